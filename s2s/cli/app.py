@@ -1,0 +1,66 @@
+"""The ``s2s`` entry point: global options, sub-commands, and one-line errors for user mistakes."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from typer.core import TyperGroup
+
+import s2s
+from s2s.cli import registry, stages
+from s2s.cli.common import DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt
+from s2s.core.errors import S2SError
+
+
+class _Group(TyperGroup):
+    """Turns an :class:`S2SError` from any sub-command into one stderr line and its exit code."""
+
+    def invoke(self, ctx):  # type: ignore[no-untyped-def]
+        try:
+            return super().invoke(ctx)
+        except S2SError as err:
+            typer.echo(f"s2s: error: {err}", err=True)
+            raise typer.Exit(err.exit_code) from None
+
+
+app = typer.Typer(
+    cls=_Group,
+    help="Sim2Sim2Sim: distil vehicle dynamics, train PPO in a learned env, deploy, report.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(registry.app, name="registry")
+stages.register(app)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"s2s {s2s.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    ctx: typer.Context,
+    registry_path: Annotated[Path, typer.Option(
+        "--registry", envvar="S2S_REGISTRY", help="Registry folder (env S2S_REGISTRY).")] = DEFAULT_REGISTRY,
+    json_flag: Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")] = False,
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    print_config: PrintConfigOpt = False,
+    seed: SeedOpt = None,
+    device: DeviceOpt = None,
+    version: Annotated[Optional[bool], typer.Option(
+        "--version", callback=_version, is_eager=True, help="Print the version and exit.")] = None,
+) -> None:
+    """Global options; each may also follow the stage command."""
+    ctx.obj = AppState(registry_path=registry_path, json=json_flag, seed=seed, device=device, config=config,
+                       sets=list(sets or []), print_config=print_config)
+
+
+def main() -> None:
+    sys.exit(app())

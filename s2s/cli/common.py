@@ -1,0 +1,98 @@
+"""What every command shares: global state, the stage options, and output in human or JSON form."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Optional, TypeVar
+
+import typer
+from rich.console import Console
+
+from s2s.core.config import Config, load_config, to_toml
+from s2s.core.registry import Registry
+
+C = TypeVar("C", bound=Config)
+
+DEFAULT_REGISTRY = Path("registry")
+
+
+@dataclass
+class AppState:
+    """Global options, set by the top-level callback and refined by each command's own options."""
+
+    registry_path: Path = DEFAULT_REGISTRY
+    json: bool = False
+    seed: int | None = None
+    device: str | None = None
+    config: Path | None = None
+    sets: list[str] = field(default_factory=list)
+    print_config: bool = False
+
+    def registry(self) -> Registry:
+        return Registry(self.registry_path)
+
+
+def state(ctx: typer.Context, json_flag: bool = False) -> AppState:
+    app_state = ctx.find_root().obj
+    if not isinstance(app_state, AppState):  # a sub-app invoked on its own (tests)
+        app_state = AppState()
+        ctx.find_root().obj = app_state
+    app_state.json = app_state.json or json_flag
+    return app_state
+
+
+# Options every stage command accepts (also accepted before the command, as global options).
+JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")]
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML file with the stage's config.")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override one config key: key=value (repeatable, dotted keys).")]
+PrintConfigOpt = Annotated[bool, typer.Option("--print-config", help="Print the resolved config as TOML and exit.")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed for every random number generator.")]
+DeviceOpt = Annotated[Optional[str], typer.Option("--device", help="auto, cpu, cuda, cuda:N.")]
+
+
+def stage_state(ctx: typer.Context, *, json_flag: bool, config: Path | None, sets: list[str] | None,
+                print_config: bool, seed: int | None, device: str | None) -> AppState:
+    """Merge a stage command's options over the global ones (the command's win)."""
+    s = state(ctx, json_flag)
+    s.config = config or s.config
+    s.sets = [*s.sets, *(sets or [])]
+    s.print_config = s.print_config or print_config
+    s.seed = seed if seed is not None else s.seed
+    s.device = device or s.device
+    return s
+
+
+def resolve_config(s: AppState, cls: type[C], flags: dict[str, Any]) -> C:
+    """The stage config: defaults < --config < --set < flags (``--seed``/``--device`` included)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    run_flags = {k: v for k, v in (("seed", s.seed), ("device", s.device)) if k in names}
+    return load_config(cls, file=s.config, sets=s.sets, flags={**run_flags, **flags})
+
+
+def print_config(s: AppState, config: Config) -> None:
+    if s.json:
+        emit_json(config.to_dict())
+    else:
+        sys.stdout.write(to_toml(config))
+
+
+def console() -> Console:
+    # Created per call so that output follows sys.stdout (swapped by test runners).
+    return Console(highlight=False)
+
+
+def emit_json(data: Any) -> None:
+    sys.stdout.write(json.dumps(data, indent=2, ensure_ascii=False, default=str) + "\n")
+
+
+def emit(s: AppState, data: Any, human: Callable[[], None]) -> None:
+    """JSON with ``--json``, else the human rendering."""
+    if s.json:
+        emit_json(data)
+    else:
+        human()

@@ -1,0 +1,40 @@
+"""The five stage commands. Each parses its options and calls ``s2s.core.stages.<stage>.run``.
+
+A stage whose issue has not landed yet exits with code 2 and says so; its options are accepted as typed
+so that the documented chain (``s2s collect --sim pybullet --surface mixed`` …) parses already.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from s2s.cli.common import ConfigOpt, DeviceOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, stage_state
+from s2s.core.errors import NotBuiltError
+
+# Stage → (one-line help, the issue that builds it).
+PENDING = {
+    "collect": ("Drive the high-fidelity car and record a dynamics dataset.", 3),
+    "distill": ("Train a learned dynamics model on a dataset.", 4),
+    "train": ("Train a PPO policy inside the batched learned-dynamics env.", 5),
+    "deploy": ("Run a policy zero-shot in the high-fidelity simulator on a track.", 6),
+    "report": ("Build the paper's tables and figures from stored results.", 7),
+}
+
+_PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+def _pending(stage: str, issue: int):
+    def command(ctx: typer.Context, config: ConfigOpt = None, sets: SetOpt = None,
+                print_config: PrintConfigOpt = False, seed: SeedOpt = None, device: DeviceOpt = None,
+                json_flag: JsonOpt = False) -> None:
+        stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config,
+                    seed=seed, device=device)
+        raise NotBuiltError(f"s2s {stage} is not built yet (issue #{issue})")
+
+    command.__doc__ = PENDING[stage][0]
+    return command
+
+
+def register(app: typer.Typer) -> None:
+    for stage, (_, issue) in PENDING.items():
+        app.command(stage, context_settings=_PASS_THROUGH)(_pending(stage, issue))

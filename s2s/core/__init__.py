@@ -1,0 +1,1 @@
+"""Concepts of s2s, one package each; ``stages`` holds one recipe per CLI stage."""

@@ -1,0 +1,43 @@
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from s2s.cli.app import app
+from s2s.core.registry import Registry
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def registry(tmp_path: Path) -> Registry:
+    reg = Registry(tmp_path / "registry")
+    yield reg
+    reg.close()
+
+
+class Cli:
+    """Runs ``s2s --registry <tmp> …`` in-process and keeps stdout and stderr apart."""
+
+    def __init__(self, registry_path: Path):
+        self.registry_path = registry_path
+        self.runner = CliRunner()
+
+    def __call__(self, *args: str):
+        return self.runner.invoke(app, ["--registry", str(self.registry_path), *args], catch_exceptions=False)
+
+
+@pytest.fixture
+def cli(registry: Registry) -> Cli:
+    return Cli(registry.root)
+
+
+def run_s2s(*args: str, env: dict[str, str] | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """The real console entry point in a subprocess, as a user would run it."""
+    return subprocess.run([sys.executable, "-m", "s2s", *args], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, cwd=cwd, timeout=300)
