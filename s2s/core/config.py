@@ -173,7 +173,7 @@ def _coerce_table(cls: type[Config], data: dict[str, Any], source: str, prefix: 
     for key, value in data.items():
         if key not in known:
             raise ConfigError(
-                f"{source}: unknown key {prefix}{key!r} for {cls.__name__}; valid keys: {', '.join(known)}"
+                f"{source}: unknown key '{prefix}{key}' for {cls.__name__}; valid keys: {', '.join(known)}"
             )
         hint = hints[key]
         if _is_config_type(hint):
@@ -206,7 +206,7 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        if isinstance(value, str) and value.lower() == "none" and type(None) in args and str not in args:
+        if isinstance(value, str) and value.lower() == "none" and type(None) in args:  # TOML has no null
             return None
         for arm in (a for a in args if a is not type(None)):
             try:

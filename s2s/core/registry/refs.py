@@ -83,7 +83,7 @@ class Ref:
         match = VERSION_RE.match(tag)
         if match:
             return cls(_name(name, text), version=int(match.group(1)))
-        if tag == LATEST or ALIAS_RE.match(tag):
+        if tag == LATEST or (ALIAS_RE.match(tag) and not re.match(r"^v[0-9]+$", tag)):
             return cls(_name(name, text), alias=tag)
         raise RefError(f"ref {text!r}: the part after ':' must be a version like v3 or an alias")
 
