@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from s2s.core.errors import IntegrityError, RefError, RegistryError
 from s2s.core.registry import Ref, Registry, gc, reindex, verify
@@ -278,3 +280,14 @@ def test_reading_an_unreadable_registry_folder_fails_clearly(tmp_path: Path) -> 
     not_a_dir.write_text("x")
     with pytest.raises(RegistryError, match="is not a folder"):
         Registry(not_a_dir).db()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=80))
+def test_any_ref_string_parses_or_raises_ref_error(text: str) -> None:
+    try:
+        ref = Ref.parse(text)
+    except RefError as err:
+        assert "\n" not in str(err)
+    else:
+        assert Ref.parse(str(ref)) == ref

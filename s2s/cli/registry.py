@@ -6,7 +6,8 @@ from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
-from rich.table import Table
+from rich import box
+from rich.table import Column, Table
 from rich.tree import Tree
 
 from s2s.cli.common import JsonOpt, console, emit, state
@@ -124,9 +125,12 @@ def _print_versions(versions: list[Version]) -> None:
     if not versions:
         console().print("no versions")
         return
-    table = Table("ref", "kind", "digest", "created", "aliases", "size")
+    # Refs and digests are copied from here: never wrap them.
+    table = Table(*(Column(h, no_wrap=True) for h in ("ref", "kind", "digest", "created (UTC)")), "aliases",
+                  Column("size", no_wrap=True), box=box.SIMPLE_HEAD, pad_edge=False)
     for v in versions:
-        table.add_row(v.ref, v.kind, v.digest[:12], v.created[:19], ", ".join(v.aliases), _human_size(v.size))
+        table.add_row(v.ref, v.kind, v.digest[:8], v.created[:16].replace("T", " "), ", ".join(v.aliases),
+                      _human_size(v.size))
     console().print(table)
 
 
