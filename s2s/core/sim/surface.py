@@ -1,0 +1,86 @@
+"""Where the road is asphalt and where it is ice: a flat plane with patches, queried per wheel.
+
+A patch is a polygon in the world frame, or a band given as ``(s, d)`` spans along a centre-line (converted
+to a polygon once). Queries return the surface id of :mod:`s2s.core.conventions` (asphalt 0, ice 1); the
+coefficients of each surface are a :class:`SurfaceTypes` config, so μ and the tyre's curve are tunable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from s2s.core import conventions as cv
+from s2s.core.config import Config, option
+from s2s.core.geometry import point_in_polygon, span_polygon
+from s2s.core.sim.tyre import SurfaceType
+
+
+@dataclass(frozen=True)
+class SurfaceTypes(Config):
+    """Tyre-road coefficients per surface label."""
+
+    asphalt: SurfaceType = option(default_factory=lambda: SurfaceType(mu=1.0, b=10.0, c=1.9, e=0.97),
+                                  doc="Dry asphalt (μ ≈ 1.0).")
+    ice: SurfaceType = option(default_factory=lambda: SurfaceType(mu=0.15, b=4.0, c=2.0, e=1.0),
+                              doc="Ice (μ ≈ 0.1–0.2): lower grip and a much softer tyre curve.")
+
+    def by_id(self) -> tuple[SurfaceType, ...]:
+        """Coefficients indexed by surface id (conventions.SURFACES order)."""
+        return tuple(getattr(self, name) for name in cv.SURFACES)
+
+
+@dataclass(frozen=True)
+class Patch:
+    """A region of one surface: ``polygon`` ``[M, 2]`` world x, y in metres."""
+
+    polygon: np.ndarray
+    surface: int = cv.ICE
+    bbox: tuple[float, float, float, float] = field(init=False)
+
+    def __post_init__(self) -> None:
+        poly = np.asarray(self.polygon, dtype=np.float64)
+        if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.isfinite(poly).all():
+            raise ValueError(f"a patch polygon needs at least 3 finite (x, y) points, got shape {poly.shape}")
+        object.__setattr__(self, "polygon", poly)
+        object.__setattr__(self, "bbox", (poly[:, 0].min(), poly[:, 1].min(), poly[:, 0].max(), poly[:, 1].max()))
+
+    @classmethod
+    def span(cls, centre: np.ndarray, s0: float, s1: float, d0: float, d1: float, surface: int = cv.ICE) -> Patch:
+        """A band along a centre-line ``[N, 2]``: arc length ``s0..s1``, lateral offset ``d0..d1`` (m)."""
+        return cls(span_polygon(np.asarray(centre, dtype=np.float64), s0, s1, d0, d1), surface)
+
+    def contains(self, x: float, y: float) -> bool:
+        x0, y0, x1, y1 = self.bbox
+        return x0 <= x <= x1 and y0 <= y <= y1 and point_in_polygon(x, y, self.polygon)
+
+
+class SurfaceMap:
+    """The surface id at any world point: the last patch containing it, else the base surface."""
+
+    def __init__(self, patches: list[Patch] | tuple[Patch, ...] = (), base: int = cv.ASPHALT,
+                 types: SurfaceTypes | None = None):
+        self.patches = tuple(patches)
+        self.base = base
+        self.types = types or SurfaceTypes()
+        self._coefficients = self.types.by_id()
+
+    def surface_at(self, x: float, y: float) -> int:
+        for patch in reversed(self.patches):
+            if patch.contains(x, y):
+                return patch.surface
+        return self.base
+
+    def coefficients(self, surface: int) -> SurfaceType:
+        return self._coefficients[surface]
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready description (stored with datasets and drawn in logs)."""
+        return {
+            "base": cv.SURFACES[self.base],
+            "types": self.types.to_dict(),
+            "patches": [{"surface": cv.SURFACES[p.surface], "polygon": p.polygon.round(3).tolist()}
+                        for p in self.patches],
+        }
