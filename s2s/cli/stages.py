@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import typer
 
-from s2s.cli.common import ConfigOpt, DeviceOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, stage_state
+from typing import Annotated, Optional
+
+from s2s.cli.common import (
+    ConfigOpt, DeviceOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, print_config, resolve_config,
+    stage_state,
+)
 from s2s.core.errors import NotBuiltError
 
 # Stage → (one-line help, the issue that builds it).
 PENDING = {
-    "collect": ("Drive the high-fidelity car and record a dynamics dataset.", 3),
     "distill": ("Train a learned dynamics model on a dataset.", 4),
     "train": ("Train a PPO policy inside the batched learned-dynamics env.", 5),
     "deploy": ("Run a policy zero-shot in the high-fidelity simulator on a track.", 6),
@@ -35,6 +39,33 @@ def _pending(stage: str, issue: int):
     return command
 
 
+def collect(
+    ctx: typer.Context,
+    sim: Annotated[Optional[str], typer.Option("--sim", help="High-fidelity simulator: pybullet.")] = None,
+    surface: Annotated[Optional[list[str]], typer.Option(
+        "--surface", help="Layout: asphalt, ice or mixed (repeat for several, each driven for --duration).")] = None,
+    duration: Annotated[Optional[str], typer.Option("--duration", help="Per layout: 90s, 10m, 4h.")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Processes, one simulator each.")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Dataset name (default pybullet-<layouts>).")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Drive the high-fidelity car and record a dynamics dataset."""
+    from s2s.core.stages import collect as stage
+
+    s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
+                    seed=seed, device=device)
+    cfg = resolve_config(s, stage.CollectConfig, {"sim": sim, "surfaces": tuple(surface) if surface else None,
+                                                  "duration": duration, "workers": workers, "name": name})
+    if s.print_config:
+        return print_config(s, cfg)
+    version = stage.run(cfg, s.registry(), show_progress=not s.json)
+    emit(s, version.summary() | {"metrics": version.metrics},
+         lambda: console().print(f"published {version.ref}: {version.metrics['samples']} samples, "
+                                 f"{version.metrics['episodes']} episodes"))
+
+
 def register(app: typer.Typer) -> None:
+    app.command("collect")(collect)
     for stage, (_, issue) in PENDING.items():
         app.command(stage, context_settings=_PASS_THROUGH)(_pending(stage, issue))

@@ -1,4 +1,4 @@
-"""Keep Bullet's C-level prints ("argv[0]=", "pybullet build time") off stdout, which carries ``--json``."""
+"""Silence Bullet's C-level prints ("argv[0]=", "pybullet build time"): stdout carries ``--json``."""
 
 from __future__ import annotations
 
@@ -12,15 +12,17 @@ _libc = ctypes.CDLL(None)
 
 
 @contextlib.contextmanager
-def c_stdout_to_stderr() -> Iterator[None]:
-    """Point file descriptor 1 at stderr while the block runs (C buffers flushed on both sides)."""
+def silenced_c_stdout() -> Iterator[None]:
+    """Point file descriptor 1 at /dev/null while the block runs (C buffers flushed on both sides)."""
     sys.stdout.flush()
     _libc.fflush(None)
     saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(2, 1)
+        os.dup2(devnull, 1)
         yield
         _libc.fflush(None)
     finally:
         os.dup2(saved, 1)
         os.close(saved)
+        os.close(devnull)

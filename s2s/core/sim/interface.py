@@ -16,6 +16,7 @@ import numpy as np
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
 from s2s.core.sim.surface import SurfaceMap
+from s2s.core.sim.vehicle import VehicleParams
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,7 @@ class Simulator(abc.ABC):
 
     rates: Rates
     surface_map: SurfaceMap
+    params: VehicleParams  # the car's geometry and limits (wheelbase, maximum steering angle, …)
 
     @abc.abstractmethod
     def reset(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, speed: float = 0.0) -> VehicleState:

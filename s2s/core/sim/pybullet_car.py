@@ -19,9 +19,9 @@ import math
 import os
 import tempfile
 
-from s2s.core.sim._quiet import c_stdout_to_stderr
+from s2s.core.sim._quiet import silenced_c_stdout
 
-with c_stdout_to_stderr():
+with silenced_c_stdout():
     import pybullet as pb
     from pybullet_utils import bullet_client
 
@@ -44,7 +44,7 @@ class PyBulletCar(Simulator):
         self.surface_map = surface_map or SurfaceMap()
         self.rates = rates or Rates()
         self._dt = self.rates.physics_dt
-        with c_stdout_to_stderr():
+        with silenced_c_stdout():
             self._client = bullet_client.BulletClient(connection_mode=pb.DIRECT)
         self._build(solver_iterations)
         self._settle()

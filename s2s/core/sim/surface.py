@@ -7,6 +7,7 @@ coefficients of each surface are a :class:`SurfaceTypes` config, so μ and the t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,17 +61,34 @@ class Patch:
 class SurfaceMap:
     """The surface id at any world point: the last patch containing it, else the base surface."""
 
+    CELL_M = 25.0  # bucket size of the lookup grid: each query tests only the patches overlapping its cell
+
     def __init__(self, patches: list[Patch] | tuple[Patch, ...] = (), base: int = cv.ASPHALT,
                  types: SurfaceTypes | None = None):
         self.patches = tuple(patches)
         self.base = base
         self.types = types or SurfaceTypes()
         self._coefficients = self.types.by_id()
+        # Patch indices per grid cell, ascending; patches too large to bucket are always tested.
+        self._grid: dict[tuple[int, int], list[int]] = {}
+        self._huge: list[int] = []
+        for index, patch in enumerate(self.patches):
+            x0, y0, x1, y1 = (math.floor(v / self.CELL_M) for v in patch.bbox)
+            if (x1 - x0 + 1) * (y1 - y0 + 1) > 10_000:
+                self._huge.append(index)
+                continue
+            for i in range(x0, x1 + 1):
+                for j in range(y0, y1 + 1):
+                    self._grid.setdefault((i, j), []).append(index)
 
     def surface_at(self, x: float, y: float) -> int:
-        for patch in reversed(self.patches):
-            if patch.contains(x, y):
-                return patch.surface
+        """Surface id at world ``(x, y)`` (m); where patches overlap, the later one wins."""
+        candidates = self._grid.get((math.floor(x / self.CELL_M), math.floor(y / self.CELL_M)), [])
+        if self._huge:
+            candidates = sorted(candidates + self._huge)
+        for index in reversed(candidates):
+            if self.patches[index].contains(x, y):
+                return self.patches[index].surface
         return self.base
 
     def coefficients(self, surface: int) -> SurfaceType:

@@ -1,0 +1,99 @@
+"""Record driving: one task drives the simulator for a number of control steps on one surface layout and
+returns its 10 Hz rows, writing the physics-rate MCAP log as it goes. Tasks are independent and seeded, so
+they run in any order, in any process, with the same result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from s2s.core.data.dataset import RowBuffer
+from s2s.core.data.mcap_log import RawLogWriter
+from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig, surface_layout
+from s2s.core.driving.session import DriverConfig, drive
+from s2s.core.parallel import report
+from s2s.core.sim import Rates, SurfaceMap, SurfaceTypes, VehicleParams
+
+PROGRESS_EVERY = 50  # control steps between progress reports
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """Everything a task needs besides its own slice (picklable, for worker processes)."""
+
+    seed: int
+    vehicle: VehicleParams
+    rates: Rates
+    surface_types: SurfaceTypes
+    mixed: MixedLayoutConfig
+    driver: DriverConfig
+    viz_hz: int
+
+
+@dataclass(frozen=True)
+class RecordingTask:
+    layout: str
+    chunk: int  # index of this slice among the layout's slices
+    steps: int  # control steps to drive
+    log_path: str | None  # MCAP file to write, or None
+
+
+def layout_surface(spec: RecordingSpec, layout: str) -> SurfaceMap:
+    """The layout's surface map: seeded by (seed, layout) only, so every slice drives the same arena."""
+    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, LAYOUTS.index(layout)]))
+    return surface_layout(layout, spec.driver.supervisor.arena_m, rng, spec.mixed, spec.surface_types)
+
+
+def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
+    """Drive one task; episode ids in the returned table are local (0, 1, …)."""
+    from s2s.core.sim import PyBulletCar
+
+    surface = layout_surface(spec, task.layout)
+    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, LAYOUTS.index(task.layout), task.chunk + 1]))
+    car = PyBulletCar(spec.vehicle, surface, spec.rates)
+    rows = RowBuffer()
+    log = RawLogWriter(Path(task.log_path), _log_metadata(spec, task)) if task.log_path else None
+    dt_ns = 1_000_000_000 // spec.rates.physics_hz
+    viz_every = max(1, spec.rates.physics_hz // spec.viz_hz)
+    tick = 0
+    try:
+        if log:
+            log.write_surface(0, surface.to_json()["patches"])
+        for cs in drive(car, task.steps, spec.driver, rng):
+            s = cs.state
+            rows.append(episode=cs.episode, step=cs.step, t=s.t, x=s.x, y=s.y, yaw=s.yaw, vx=s.vx, vy=s.vy,
+                        yaw_rate=s.yaw_rate, tau=cs.tau, delta=cs.delta, steer_rad=s.steer_rad,
+                        ax=float(np.mean([u.ax for u in cs.substeps])), ay=float(np.mean([u.ay for u in cs.substeps])),
+                        surface=s.surface, mu=surface.coefficients(s.surface).mu, layout=task.layout,
+                        maneuver=cs.maneuver)
+            if log:
+                if cs.step == 0:
+                    log.write("/episode", tick * dt_ns, {"episode": cs.episode, "event": "start",
+                                                         "layout": task.layout, "reason": ""})
+                for sub in cs.substeps:
+                    tick += 1
+                    log.write_state(tick * dt_ns, cs.episode, sub)
+                    if tick % viz_every == 0:
+                        log.write_pose(tick * dt_ns, sub)
+                if cs.end:
+                    log.write("/episode", tick * dt_ns, {"episode": cs.episode, "event": "end",
+                                                         "layout": task.layout, "reason": cs.end})
+            if len(rows) % PROGRESS_EVERY == 0:
+                report(PROGRESS_EVERY * spec.rates.control_dt)
+        report((len(rows) % PROGRESS_EVERY) * spec.rates.control_dt)
+        if log:
+            log.finish()
+            log = None
+    finally:
+        if log:
+            log.abandon()
+        car.close()
+    return rows.to_table()
+
+
+def _log_metadata(spec: RecordingSpec, task: RecordingTask) -> dict[str, str]:
+    return {"layout": task.layout, "chunk": str(task.chunk), "seed": str(spec.seed),
+            "physics_hz": str(spec.rates.physics_hz), "control_hz": str(spec.rates.control_hz)}

@@ -1,0 +1,66 @@
+"""Run independent tasks in worker processes (one simulator each), reporting progress as they go.
+
+Results come back in task order whatever order the workers finish in, so a run is repeatable for the same
+tasks. ``workers == 1`` runs in this process.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+_progress_queue: Any = None
+
+
+def _init_worker(q: Any) -> None:
+    global _progress_queue
+    _progress_queue = q
+
+
+def report(amount: float) -> None:
+    """Called from inside a task: add ``amount`` to the caller's progress."""
+    if _progress_queue is not None:
+        _progress_queue.put(amount)
+    elif _local_report is not None:
+        _local_report(amount)
+
+
+_local_report: Callable[[float], None] | None = None
+
+
+def run_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
+              on_progress: Callable[[float], None] = lambda _: None) -> list[R]:
+    global _local_report
+    if workers <= 1 or len(tasks) <= 1:
+        _local_report = on_progress
+        try:
+            return [fn(task) for task in tasks]
+        finally:
+            _local_report = None
+    context = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited Bullet or torch state
+    progress = context.Queue()
+    results: dict[int, R] = {}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                             initargs=(progress,)) as pool:
+        pending = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
+        while pending:
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            _drain(progress, on_progress)
+            for future in done:
+                results[pending.pop(future)] = future.result()
+        _drain(progress, on_progress)
+    return [results[i] for i in range(len(tasks))]
+
+
+def _drain(q: Any, on_progress: Callable[[float], None]) -> None:
+    while True:
+        try:
+            on_progress(q.get_nowait())
+        except queue.Empty:
+            return

@@ -1,0 +1,53 @@
+"""Progress reporting for long stages: a rich bar on a terminal, a plain line every few seconds otherwise.
+
+Always on stderr, so stdout stays clean for ``--json``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+class Progress:
+    """Counts work done towards ``total`` (in ``unit``) and shows the rate."""
+
+    def __init__(self, description: str, total: float, unit: str, enabled: bool = True):
+        self.description, self.total, self.unit, self.enabled = description, total, unit, enabled
+        self.done = 0.0
+        self._start = time.monotonic()
+        self._last_line = 0.0
+        self._bar = None
+        self._task = None
+
+    def advance(self, amount: float) -> None:
+        self.done += amount
+        if not self.enabled:
+            return
+        if self._bar is not None:
+            self._bar.update(self._task, completed=self.done, rate=f"{self.rate():,.0f} {self.unit}/s")
+        elif time.monotonic() - self._last_line > 5.0 or self.done >= self.total:
+            self._last_line = time.monotonic()
+            print(f"{self.description}: {self.done:,.0f}/{self.total:,.0f} {self.unit} "
+                  f"({self.rate():,.0f} {self.unit}/s)", file=sys.stderr, flush=True)
+
+    def rate(self) -> float:
+        return self.done / max(time.monotonic() - self._start, 1e-9)
+
+    @contextmanager
+    def running(self) -> Iterator[Progress]:
+        if self.enabled and sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress as RichProgress, TextColumn, TimeRemainingColumn
+
+            with RichProgress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+                              TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
+                              console=Console(stderr=True)) as bar:
+                self._bar = bar
+                self._task = bar.add_task(self.description, total=self.total, rate="")
+                yield self
+            self._bar = None
+        else:
+            yield self

@@ -1,0 +1,142 @@
+"""``s2s collect``: drive the high-fidelity car and publish a dynamics dataset.
+
+    s2s collect --sim pybullet --surface mixed --duration 10m --seed 1
+    s2s collect --surface asphalt --surface mixed --duration 4h --workers 2   # the paper's 8 h dataset
+
+Published artifact (kind ``dataset``, default name ``pybullet-<layouts>``, e.g. ``pybullet-asphalt-mixed``)::
+
+    data.parquet      10 Hz rows, schema in schema.json and docs/datasets.md
+    schema.json       column names, types, units
+    summary.json      hours per surface and layout, samples, episodes, coverage histograms per surface
+    surfaces.json     the surface map of each layout (patch polygons, μ and tyre coefficients)
+    raw/<layout>-<k>.mcap   physics-rate logs, one per task (Foxglove-readable)
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from s2s.core.config import Config, option
+from s2s.core.data.dataset import PARQUET_FILE, schema_json, summarize, write_parquet
+from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
+from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
+from s2s.core.driving.session import DriverConfig
+from s2s.core.errors import ConfigError
+from s2s.core.parallel import run_tasks
+from s2s.core.progress import Progress
+from s2s.core.registry import Registry, Version
+from s2s.core.registry.refs import NAME_RE
+from s2s.core.sim import Rates, SurfaceTypes, VehicleParams
+
+DURATION_RE = re.compile(r"^\s*([0-9]+(?:\.[0-9]+)?)\s*(s|m|h)?\s*$")
+UNIT_S = {"s": 1, "m": 60, "h": 3600, None: 1}
+
+
+@dataclass(frozen=True)
+class CollectConfig(Config):
+    """What to drive, for how long, and how."""
+
+    sim: str = option("pybullet", "High-fidelity simulator.", choices=("pybullet",))
+    surfaces: tuple[str, ...] = option(("mixed",), "Surface layouts to drive, each for `duration`: "
+                                                   "asphalt, ice, mixed (asphalt with ice patches).")
+    duration: str = option("10m", "Driving time per layout: seconds, or with a unit (90s, 10m, 4h).")
+    workers: int = option(1, "Worker processes, one simulator each. Same seed and workers give the same data.",
+                          ge=1, le=64)
+    seed: int = option(0, "Seed of the driver, the maneuvers and the ice layout.", ge=0)
+    name: str = option("", "Dataset name; empty means pybullet-<layouts> (e.g. pybullet-mixed).")
+    raw_log: bool = option(True, "Write the physics-rate MCAP logs.")
+    viz_hz: int = option(50, "Rate of the Foxglove pose and transform topics in the logs, Hz.", ge=1)
+    rates: Rates = option(default_factory=Rates, doc="Physics and control rates.")
+    vehicle: VehicleParams = option(default_factory=VehicleParams, doc="The car.")
+    surface_types: SurfaceTypes = option(default_factory=SurfaceTypes, doc="Tyre-road coefficients per surface.")
+    mixed: MixedLayoutConfig = option(default_factory=MixedLayoutConfig, doc="Ice patches of the mixed layout.")
+    driver: DriverConfig = option(default_factory=DriverConfig, doc="The data-collection driver.")
+
+    def validate(self) -> None:
+        unknown = [s for s in self.surfaces if s not in LAYOUTS]
+        if not self.surfaces or unknown or len(set(self.surfaces)) != len(self.surfaces):
+            raise ConfigError(f"CollectConfig.surfaces = {list(self.surfaces)}: give distinct layouts from "
+                              f"{', '.join(LAYOUTS)}")
+        if self.steps_per_layout < 1:
+            raise ConfigError(f"CollectConfig.duration = {self.duration!r}: shorter than one control step")
+        if self.name and not NAME_RE.match(self.name):
+            raise ConfigError(f"CollectConfig.name = {self.name!r}: use letters, digits, '.', '_' and '-'")
+        if self.rates.physics_hz % self.viz_hz:
+            raise ConfigError(f"CollectConfig.viz_hz = {self.viz_hz}: must divide physics_hz ({self.rates.physics_hz})")
+
+    @property
+    def duration_s(self) -> float:
+        match = DURATION_RE.match(self.duration)
+        if not match:
+            raise ConfigError(f"CollectConfig.duration = {self.duration!r}: expected a number of seconds or "
+                              "a number with s, m or h (90s, 10m, 4h)")
+        return float(match.group(1)) * UNIT_S[match.group(2)]
+
+    @property
+    def steps_per_layout(self) -> int:
+        return round(self.duration_s * self.rates.control_hz)
+
+    @property
+    def dataset_name(self) -> str:
+        return self.name or f"{self.sim}-{'-'.join(self.surfaces)}"
+
+
+def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> Version:
+    spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz)
+    with registry.publish(cfg.dataset_name, "dataset", config=cfg.to_dict()) as out:
+        # 1. Plan: each layout's steps split into one slice per worker, each slice seeded on its own.
+        (out.path / "raw").mkdir()
+        tasks = _plan(cfg, out.path / "raw")
+        # 2. Drive every slice (in worker processes when workers > 1).
+        progress = Progress("collect", cfg.duration_s * len(cfg.surfaces), "sim-s", enabled=show_progress)
+        with progress.running():
+            tables = run_tasks(_record, [(t, spec) for t in tasks], cfg.workers, progress.advance)
+        # 3. One table with dataset-wide episode ids, then the files beside it.
+        table = _merge(tables)
+        write_parquet(table, out.path / PARQUET_FILE)
+        summary = summarize(table, cfg.rates.control_hz)
+        _write_json(out.path / "schema.json", schema_json())
+        _write_json(out.path / "summary.json", summary)
+        _write_json(out.path / "surfaces.json", {layout: layout_surface(spec, layout).to_json()
+                                                 for layout in cfg.surfaces})
+        out.metrics.update(samples=summary["samples"], episodes=summary["episodes"], hours=summary["hours"],
+                           sim_seconds_per_second=round(progress.rate(), 1))
+        out.metadata.update(rates={"physics_hz": cfg.rates.physics_hz, "control_hz": cfg.rates.control_hz})
+    assert out.version is not None
+    return out.version
+
+
+def _plan(cfg: CollectConfig, raw: Path) -> list[RecordingTask]:
+    tasks = []
+    for layout in cfg.surfaces:
+        base, extra = divmod(cfg.steps_per_layout, cfg.workers)
+        for chunk in range(cfg.workers):
+            steps = base + (1 if chunk < extra else 0)
+            if steps:
+                log = str(raw / f"{layout}-{chunk}.mcap") if cfg.raw_log else None
+                tasks.append(RecordingTask(layout, chunk, steps, log))
+    return tasks
+
+
+def _record(job: tuple[RecordingTask, RecordingSpec]) -> pa.Table:
+    return record(*job)
+
+
+def _merge(tables: list[pa.Table]) -> pa.Table:
+    """Concatenate task tables in task order, renumbering episodes so ids are unique and ascending."""
+    shifted, offset = [], 0
+    for table in tables:
+        episodes = table.column("episode")
+        shifted.append(table.set_column(0, "episode", pc.add(episodes, pa.scalar(offset, pa.int32()))))
+        offset += (pc.max(episodes).as_py() + 1) if table.num_rows else 0
+    return pa.concat_tables(shifted)
+
+
+def _write_json(path: Path, data: object) -> None:
+    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
