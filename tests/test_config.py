@@ -119,3 +119,28 @@ def test_describe_lists_nested_keys_with_docs() -> None:
 def test_configs_are_frozen() -> None:
     with pytest.raises(AttributeError):
         DemoConfig().epochs = 3  # type: ignore[misc]
+
+
+@dataclass(frozen=True)
+class OptionalConfig(Config):
+    limit: int | None = option(5, "A limit; none = unlimited.")
+    mode: str | None = option(None, "A mode.", choices=("a", "b"))
+    flag: Literal[0, 1] = option(0, "Zero or one.")
+
+
+def test_unset_optionals_round_trip_through_printed_toml(tmp_path: Path) -> None:
+    cfg = load_config(OptionalConfig, sets=["limit=none", "mode=b"])
+    assert cfg.limit is None and cfg.mode == "b"
+    (tmp_path / "c.toml").write_text(to_toml(cfg))
+    assert load_config(OptionalConfig, file=tmp_path / "c.toml") == cfg
+
+
+def test_literals_do_not_accept_lookalike_types() -> None:
+    for bad in (True, 1.0):
+        with pytest.raises(ConfigError, match="must be one of"):
+            OptionalConfig(flag=bad)
+
+
+def test_a_partial_nested_table_builds_over_the_field_default_everywhere() -> None:
+    assert DemoConfig(optim={"betas": [0.5, 0.5]}).optim.lr == 1e-3
+    assert DemoConfig.from_dict({"optim": {"betas": [0.5, 0.5]}}).optim.lr == 1e-3

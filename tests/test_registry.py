@@ -268,7 +268,7 @@ def test_reindex_sets_a_damaged_index_aside(registry: Registry) -> None:
     registry.layout.db.write_bytes(b"this is not a database" * 100)
     for suffix in ("-wal", "-shm"):
         Path(str(registry.layout.db) + suffix).unlink(missing_ok=True)
-    with pytest.raises(RegistryError, match="cannot be opened.*reindex"):
+    with pytest.raises(RegistryError, match="is damaged.*reindex"):
         Registry(registry.root).list()
     fresh = Registry(registry.root)
     assert reindex(fresh).versions == 3
@@ -278,7 +278,7 @@ def test_reindex_sets_a_damaged_index_aside(registry: Registry) -> None:
 def test_reading_an_unreadable_registry_folder_fails_clearly(tmp_path: Path) -> None:
     not_a_dir = tmp_path / "file"
     not_a_dir.write_text("x")
-    with pytest.raises(RegistryError, match="is not a folder"):
+    with pytest.raises(RegistryError, match="is a file, not a folder"):
         Registry(not_a_dir).db()
 
 
@@ -291,3 +291,114 @@ def test_any_ref_string_parses_or_raises_ref_error(text: str) -> None:
         assert "\n" not in str(err)
     else:
         assert Ref.parse(str(ref)) == ref
+
+
+# --- regressions from review ------------------------------------------------------------------------
+
+
+def test_version_numbers_are_never_reused_and_names_keep_their_kind(registry: Registry) -> None:
+    publish(registry, "x", "one")
+    publish(registry, "x", "two")
+    registry.remove("x:v2")
+    assert publish(registry, "x", "three").ref == "x:v3"
+    for v in registry.list(name="x"):
+        registry.remove(v.ref)
+    with pytest.raises(RefError, match="every version of x was removed"):
+        registry.resolve("x")
+    with pytest.raises(RegistryError, match="'x' is a dataset; cannot publish a policy"):
+        publish(registry, "x", "p", kind="policy")
+
+
+def test_a_kind_clash_is_refused_before_the_caller_does_any_work(registry: Registry) -> None:
+    publish(registry, "x", "one")
+    ran = False
+    with pytest.raises(RegistryError, match="is a dataset"):
+        with registry.publish("x", "policy"):
+            ran = True
+    assert not ran
+
+
+def test_a_parent_removed_during_publish_refuses_the_child(registry: Registry) -> None:
+    parent = publish(registry, "data", "raw")
+    with pytest.raises(RegistryError, match="parent data@sha256:.* was removed while dyn was being made"):
+        with registry.publish("dyn", "dynamics", parents=[parent]) as out:
+            (out.path / "w").write_text("w")
+            Registry(registry.root).remove("data")
+    assert registry.list(name="dyn") == []
+
+
+def test_configs_with_non_string_keys_stay_verifiable(registry: Registry) -> None:
+    with registry.publish("m", "dataset", config={"bins": {2: "a", 10: "b"}, "t": (1, 2)}) as out:
+        (out.path / "f").write_text("f")
+    assert out.version.config == {"bins": {"2": "a", "10": "b"}, "t": [1, 2]}
+    assert verify(registry) == (1, [])
+    assert reindex(registry).skipped == []
+
+
+def test_file_names_that_are_not_utf8_are_refused_before_storing(registry: Registry) -> None:
+    with pytest.raises(RegistryError, match="not valid UTF-8"):
+        with registry.publish("bad", "dataset") as out:
+            (out.path / os.fsdecode(b"caf\xe9.txt")).write_text("x")
+    assert list(registry.layout.objects.glob("*/*")) == []
+
+
+@pytest.mark.parametrize("alias", ["v0", "v01", "latest", "best\n", "9lives"])
+def test_aliases_that_refs_could_not_name_are_refused(registry: Registry, alias: str) -> None:
+    publish(registry, "x", "one")
+    with pytest.raises(RegistryError, match="alias"):
+        registry.alias("x", alias)
+
+
+@pytest.mark.parametrize("text", ["k:v1\nx", "k:v99999999999999999999", "k@sha256:0123abcd\n0"])
+def test_refs_with_embedded_junk_or_huge_numbers_are_refused(text: str) -> None:
+    with pytest.raises(RefError):
+        Ref.parse(text)
+
+
+def test_names_with_a_trailing_newline_are_refused(registry: Registry) -> None:
+    with pytest.raises(RegistryError, match="artifact name"):
+        publish(registry, "abc\n", "x")
+
+
+def test_errors_on_a_mistyped_registry_create_nothing(tmp_path: Path) -> None:
+    typo = Registry(tmp_path / "no-such-registry")
+    for action in (lambda: typo.remove("x"), lambda: typo.alias("x", "best"), lambda: reindex(typo)):
+        with pytest.raises((RefError, RegistryError)):
+            action()
+    assert not typo.root.exists()
+
+
+def test_gc_on_an_index_without_schema_does_not_hang(registry: Registry) -> None:
+    registry.root.mkdir(parents=True)
+    registry.layout.db.touch()  # what a publish killed before its first commit can leave
+    assert gc(Registry(registry.root), apply=True).versions == []
+
+
+def test_reindex_leaves_a_healthy_index_in_place(registry: Registry) -> None:
+    chain(registry)
+    assert reindex(registry).versions == 3
+    assert not list(registry.root.glob("registry.db.damaged-*"))
+
+
+def test_verify_repair_rewrites_lost_manifest_and_alias_files(registry: Registry) -> None:
+    v = publish(registry, "x", "one")
+    registry.alias(v.ref, "best")
+    registry.layout.manifest(v.digest).unlink()
+    registry.layout.alias_file("x", "best").write_text("0" * 64)
+    checked, problems = verify(registry)
+    assert len(problems) == 2 and "--repair" in problems[-1]
+    assert verify(registry, repair=True) == (1, [])
+    assert verify(registry) == (1, [])
+
+
+def test_copying_a_folder_does_not_copy_its_permissions(registry: Registry, tmp_path: Path) -> None:
+    src = tmp_path / "src" / "sub"
+    src.mkdir(parents=True)
+    (src / "f.txt").write_text("f")
+    src.chmod(0o555)
+    try:
+        v = registry.add(tmp_path / "src", "folder", "dataset")
+    finally:
+        src.chmod(0o755)
+    assert [f.path for f in v.files] == ["sub/f.txt"]
+    assert list(registry.layout.tmp.iterdir()) == []

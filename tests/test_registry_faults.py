@@ -92,3 +92,25 @@ def test_eight_concurrent_cli_adders_times_twenty_files(tmp_path: Path) -> None:
     assert len(listed) == 160
     result = run_s2s("--registry", str(root), "registry", "verify")
     assert result.returncode == 0 and "160 versions checked, 0 problems" in result.stdout
+
+
+def test_gc_and_reindex_running_beside_publishers_lose_nothing(tmp_path: Path) -> None:
+    from s2s.core.registry import reindex
+
+    root = tmp_path / "registry"
+    Registry(root).db()  # create it, so the loop below has something to clean from the start
+    procs = [start_publisher(root, "busy", f"p{p}", 10) for p in range(4)]
+    rounds = 0
+    while any(proc.poll() is None for proc in procs):
+        reg = Registry(root)
+        gc(reg, keep_last=10_000, apply=True)
+        if rounds % 3 == 2:
+            reindex(reg)
+        reg.close()
+        rounds += 1
+    for proc in procs:
+        assert proc.returncode == 0, proc.stderr.read()
+    reg = Registry(root)
+    assert rounds > 3
+    assert len(reg.list()) == 40 and verify(reg) == (40, [])
+    assert_every_listed_version_is_whole(reg)

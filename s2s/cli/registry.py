@@ -75,10 +75,12 @@ def alias(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="The versi
 
 @app.command("verify")
 def verify_(ctx: typer.Context, ref: Annotated[Optional[str], typer.Argument(help="One version (default: all).")] = None,
+            repair: Annotated[bool, typer.Option("--repair", help="Rewrite missing or stale manifest and alias "
+                                                 "files from the index.")] = False,
             json_flag: JsonOpt = False) -> None:
-    """Re-hash stored files; exit code 3 if any is missing or corrupted."""
+    """Re-hash stored files and check manifests; exit code 3 if anything is missing or corrupted."""
     s = state(ctx, json_flag)
-    checked, problems = verify(s.registry(), ref)
+    checked, problems = verify(s.registry(), ref, repair=repair)
     emit(s, {"checked": checked, "problems": problems}, lambda: _print_verify(checked, problems))
     if problems:
         raise typer.Exit(IntegrityError.exit_code)
@@ -188,9 +190,10 @@ def _print_reindex(report: dict[str, Any]) -> None:
         console().print(f"renumbered {line}")
 
 
-def _human_size(n: int) -> str:
+def _human_size(n: float) -> str:
+    unit = "B"
     for unit in ("B", "KiB", "MiB", "GiB"):
         if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+            break
         n /= 1024
-    return f"{n} B"
+    return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"

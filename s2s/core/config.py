@@ -64,7 +64,10 @@ class Config:
         hints = typing.get_type_hints(type(self))
         for f in fields(self):
             name = f"{type(self).__name__}.{f.name}"
-            value = _coerce(getattr(self, f.name), hints[f.name], name)
+            value, hint = getattr(self, f.name), hints[f.name]
+            if _is_config_type(hint) and isinstance(value, dict):  # a partial table: over the field's default
+                value = dataclasses.replace(_default(f), **_build_nested(hint, _coerce_table(hint, value, name, "")))
+            value = _coerce(value, hint, name)
             _check_bounds(value, f.metadata, name)
             object.__setattr__(self, f.name, value)
         self.validate()
@@ -215,7 +218,7 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
                 continue
         raise ConfigError(f"{name} = {value!r}: expected {_type_name(hint)}")
     if origin is Literal:
-        if value not in args:
+        if not any(value == a and type(value) is type(a) for a in args):  # 1.0 and True are not 1
             raise ConfigError(f"{name} = {value!r}: must be one of {', '.join(map(repr, args))}")
         return value
     if origin in (tuple, list):
@@ -262,6 +265,8 @@ def _coerce_scalar(value: Any, hint: Any, name: str) -> Any:
 
 
 def _check_bounds(value: Any, meta: typing.Mapping[str, Any], name: str) -> None:
+    if value is None:
+        return
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(f"{name} = {value!r}: must be one of {', '.join(map(repr, choices))}")
@@ -320,7 +325,7 @@ def _emit_table(config: Config, lines: list[str], prefix: str) -> None:
             continue
         lines.append(f"# {f.metadata.get('doc', '')}")
         if value is None:
-            lines.append(f'# {f.name} = "none"  (unset)')
+            lines.append(f'{f.name} = "none"')
         else:
             lines.append(f"{f.name} = {_toml_value(_plain(value))}")
     for name, sub in nested:

@@ -23,9 +23,10 @@ BUSY_TIMEOUT_S = 60.0
 
 _DDL = """
 CREATE TABLE IF NOT EXISTS artifact (
-    id    INTEGER PRIMARY KEY,
-    name  TEXT NOT NULL UNIQUE,
-    kind  TEXT NOT NULL
+    id         INTEGER PRIMARY KEY,
+    name       TEXT NOT NULL UNIQUE,
+    kind       TEXT NOT NULL,            -- kept after its versions are removed: a name keeps its kind
+    next_vnum  INTEGER NOT NULL DEFAULT 1  -- version numbers are never handed out twice
 );
 CREATE TABLE IF NOT EXISTS version (
     id          INTEGER PRIMARY KEY,
@@ -60,7 +61,7 @@ CREATE TABLE IF NOT EXISTS alias (
 
 
 def connect(db_path: Path, lock_path: Path) -> sqlite3.Connection:
-    """Open (creating if needed) the index at ``db_path``."""
+    """Open (creating if needed) the index at ``db_path``; ``lock_path`` serialises schema creation."""
     try:
         conn = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
@@ -68,8 +69,11 @@ def connect(db_path: Path, lock_path: Path) -> sqlite3.Connection:
         conn.execute("PRAGMA synchronous = FULL")
         if conn.execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
             _create_schema(conn, lock_path)
-    except sqlite3.DatabaseError as err:
-        raise RegistryError(f"registry index {db_path}: cannot be opened ({err}); try `s2s registry reindex`") from None
+    except sqlite3.OperationalError as err:  # permissions, a read-only file, a full disk …
+        raise RegistryError(f"registry index {db_path}: cannot be opened ({err})") from None
+    except sqlite3.DatabaseError as err:  # not a database any more
+        raise RegistryError(f"registry index {db_path}: is damaged ({err}); `s2s registry reindex` rebuilds it "
+                            "from the manifest files") from None
     return conn
 
 
@@ -80,7 +84,9 @@ def _create_schema(conn: sqlite3.Connection, lock_path: Path) -> None:
             return  # another process created it while we waited
         if version > SCHEMA_VERSION:
             raise RegistryError(f"registry schema v{version} is newer than this s2s understands (v{SCHEMA_VERSION})")
-        conn.execute("PRAGMA journal_mode = WAL")
+        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        if mode != "wal":
+            raise RegistryError(f"registry index: WAL journaling refused (got {mode!r}); use a local filesystem")
         with transaction(conn):
             for statement in filter(str.strip, _DDL.split(";")):
                 conn.execute(statement)
@@ -90,13 +96,22 @@ def _create_schema(conn: sqlite3.Connection, lock_path: Path) -> None:
 @contextlib.contextmanager
 def transaction(conn: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
     """One short write transaction; rolled back if the block raises."""
-    _begin_immediate(conn)
+    try:
+        _begin_immediate(conn)
+    except sqlite3.OperationalError as err:
+        raise RegistryError(f"registry index: cannot write ({err})") from None
     try:
         yield conn
     except BaseException:
-        conn.execute("ROLLBACK")
+        if conn.in_transaction:  # SQLite may already have rolled back (e.g. after a full disk)
+            conn.execute("ROLLBACK")
         raise
-    conn.execute("COMMIT")
+    try:
+        conn.execute("COMMIT")
+    except sqlite3.OperationalError as err:
+        if conn.in_transaction:
+            conn.execute("ROLLBACK")
+        raise RegistryError(f"registry index: cannot commit ({err})") from None
 
 
 def _begin_immediate(conn: sqlite3.Connection) -> None:

@@ -7,7 +7,8 @@
       refs/<name>/<alias>         the digest an alias points to
       views/<digest>/<path>       a version's files under their own names (hard links to the blobs)
       tmp/                        staging; anything here without a live owner is garbage
-      gc.lock                     shared by publishers placing blobs, exclusive for gc / rm sweeps
+      gc.lock                     shared by publishers and alias changes, exclusive for gc / rm / reindex
+      init.lock                   held while the first process creates the index schema
 
 Every file reaches its final place by write-to-temp, fsync, ``os.replace``, fsync of the directory, so a
 process killed at any moment leaves either the old state or the new one, never a torn file.
@@ -42,6 +43,7 @@ class Layout:
         self.views = root / "views"
         self.tmp = root / "tmp"
         self.gc_lock = root / "gc.lock"
+        self.init_lock = root / "init.lock"
 
     def create(self) -> None:
         try:
@@ -143,20 +145,42 @@ def build_view(layout: Layout, digest: str, files: list[tuple[str, str]]) -> Pat
 
 
 def staged_files(folder: Path) -> list[tuple[str, Path]]:
-    """Regular files under a staging folder as ``(posix relative path, absolute path)``, sorted."""
+    """Regular files under a staging folder as ``(posix relative path, absolute path)``, sorted.
+
+    Checked before anything is stored: no symlinks, no special files, names that are valid UTF-8.
+    """
     out = []
     for path in sorted(folder.rglob("*")):
+        rel = path.relative_to(folder).as_posix()
+        try:
+            rel.encode("utf-8")
+        except UnicodeEncodeError:
+            raise RegistryError(f"staged file {rel!r}: its name is not valid UTF-8") from None
         if path.is_symlink():
-            raise RegistryError(f"staged file {path.relative_to(folder)} is a symlink; publish real files")
+            raise RegistryError(f"staged file {rel}: is a symlink; publish real files")
         if path.is_file():
-            out.append((path.relative_to(folder).as_posix(), path))
+            out.append((rel, path))
+        elif not path.is_dir():
+            raise RegistryError(f"staged file {rel}: is not a regular file")
     return out
+
+
+def copy_into(src: Path, dest: Path) -> None:
+    """Copy a file or the files of a folder into ``dest`` (contents only: permissions are not copied)."""
+    files = [src] if src.is_file() else sorted(p for p in src.rglob("*") if p.is_file() or p.is_symlink())
+    for path in files:
+        target = dest / (src.name if path == src else path.relative_to(src))
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, target)
 
 
 @contextlib.contextmanager
 def file_lock(path: Path, *, shared: bool = False, blocking: bool = True) -> Iterator[bool]:
     """An ``flock`` held for the block; yields False if non-blocking and someone else holds it."""
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)  # flock needs no write access
+    except OSError as err:
+        raise RegistryError(f"registry {path.parent}: cannot open {path.name} ({err.strerror})") from None
     try:
         mode = (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | (0 if blocking else fcntl.LOCK_NB)
         try:
@@ -170,9 +194,14 @@ def file_lock(path: Path, *, shared: bool = False, blocking: bool = True) -> Ite
 
 
 def remove_tree(path: Path) -> None:
-    """Delete a file or a folder of read-only files."""
+    """Delete a file or a folder, read-only entries included; a path already gone is fine."""
+    def make_writable_and_retry(func, failed, _exc_info):  # noqa: ANN001
+        with contextlib.suppress(OSError):
+            os.chmod(os.path.dirname(failed), 0o755)
+            func(failed)
+
     if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path, ignore_errors=True)
+        shutil.rmtree(path, onerror=make_writable_and_retry)
     else:
         with contextlib.suppress(FileNotFoundError):
             path.unlink()

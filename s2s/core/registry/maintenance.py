@@ -4,51 +4,66 @@ from __future__ import annotations
 
 import json
 import os
+import sqlite3
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from s2s.core.errors import IntegrityError
+from s2s.core.errors import IntegrityError, RegistryError
 from s2s.core.registry import db
-from s2s.core.registry.files import file_lock, hash_file, remove_tree, write_atomic
-from s2s.core.registry.manifest import Version, canonical_json, check_record
+from s2s.core.registry.files import file_lock, remove_tree, write_atomic
+from s2s.core.registry.manifest import Version, canonical_json, check_record, parent_digest, pretty_json
 from s2s.core.registry.refs import Ref
-from s2s.core.registry.store import Registry, _pretty
+from s2s.core.registry.store import Registry
 
 # Scratch files younger than this are left alone by gc: their writer may still be using them.
 TMP_GRACE_S = 60.0
 
 
-def verify(reg: Registry, ref: Ref | str | None = None) -> tuple[int, list[str]]:
-    """Re-hash every file of one version (or all) and check each manifest file against the index.
+def verify(reg: Registry, ref: Ref | str | None = None, repair: bool = False) -> tuple[int, list[str]]:
+    """Re-hash every file of one version (or all); check manifest and alias files against the index.
 
-    Returns the number of versions checked and one line per problem (empty when all is well).
+    ``repair`` rewrites missing or stale manifest and alias files from the index (stored bytes that are
+    missing or corrupted cannot be repaired). Returns the number of versions checked and one line per
+    problem that remains.
     """
     versions = [reg.resolve(ref)] if ref is not None else reg.list()
     problems: list[str] = []
     for version in versions:
-        problems += _manifest_problems(reg, version)
-        for entry in version.files:
-            blob = reg.layout.blob(entry.sha256)
-            if not blob.exists():
-                problems.append(f"{version.ref}: file {entry.path!r} is missing from the object store")
-            elif hash_file(blob) != (entry.sha256, entry.size):
-                problems.append(f"{version.ref}: file {entry.path!r} is corrupted (sha256 mismatch)")
+        problems += _record_problems(reg, version, repair)
+        problems += [f"{version.ref}: file {entry.path!r} {why}"
+                     for entry in version.files if (why := reg.blob_problem(entry))]
     return len(versions), problems
 
 
-def _manifest_problems(reg: Registry, version: Version) -> list[str]:
+def _record_problems(reg: Registry, version: Version, repair: bool) -> list[str]:
+    problems = []
     path = reg.layout.manifest(version.digest)
     try:
         record = check_record(json.loads(path.read_text("utf-8")), str(path))
+        if canonical_json(record) != canonical_json(version.record()):
+            problems.append(f"{version.ref}: manifest file {path.name} disagrees with the index")
     except FileNotFoundError:
-        return [f"{version.ref}: manifest file {path.name} is missing (`s2s registry gc --yes` rewrites it)"]
-    except (ValueError, IntegrityError) as err:
-        return [f"{version.ref}: manifest file {path.name} is damaged ({err})"]
-    if canonical_json(record) != canonical_json(version.record()):
-        return [f"{version.ref}: manifest file {path.name} disagrees with the index"]
-    return []
+        problems.append(f"{version.ref}: manifest file {path.name} is missing")
+    except (OSError, ValueError, IntegrityError) as err:
+        problems.append(f"{version.ref}: manifest file {path.name} is damaged ({err})")
+    for alias in version.aliases:
+        alias_path = reg.layout.alias_file(version.name, alias)
+        try:
+            ok = alias_path.read_text("utf-8").strip() == version.digest
+        except (OSError, UnicodeDecodeError):
+            ok = False
+        if not ok:
+            problems.append(f"{version.ref}: alias file refs/{version.name}/{alias} disagrees with the index")
+    if problems and repair:
+        write_atomic(path, pretty_json(version.record()), reg.layout.tmp)
+        for alias in version.aliases:
+            write_atomic(reg.layout.alias_file(version.name, alias), version.digest.encode(), reg.layout.tmp)
+        return []
+    if problems:
+        problems[-1] += " (`s2s registry verify --repair` rewrites it from the index)"
+    return problems
 
 
 @dataclass
@@ -57,12 +72,12 @@ class GcPlan:
 
     versions: list[Version] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
-    bytes: int = 0
+    freed_bytes: int = 0
     applied: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return {"applied": self.applied, "versions": [v.ref for v in self.versions],
-                "files": [str(p) for p in self.files], "bytes": self.bytes}
+                "files": [str(p) for p in self.files], "bytes": self.freed_bytes}
 
 
 def gc(reg: Registry, keep_last: int = 1, apply: bool = False) -> GcPlan:
@@ -74,34 +89,33 @@ def gc(reg: Registry, keep_last: int = 1, apply: bool = False) -> GcPlan:
     """
     if not reg.exists():
         return GcPlan(applied=apply)
-    with file_lock(reg.layout.gc_lock):  # exclusive: publishers are not between blob and commit
+    conn = reg.db()
+    # Exclusive: no publisher is between blob and commit, no alias or rm is changing the keep set.
+    with file_lock(reg.layout.gc_lock):
         doomed = _outside_keep_set(reg.list(), keep_last)
         # Files are judged as if the doomed versions were already gone, so a dry run lists the same.
         orphans = _orphans(reg, gone={v.digest for v in doomed})
-        plan = GcPlan(versions=doomed, files=orphans, bytes=sum(map(_size, orphans)), applied=apply)
+        plan = GcPlan(versions=doomed, files=orphans, freed_bytes=sum(map(_size, orphans)), applied=apply)
         if apply:
-            with db.transaction(reg.db()):
-                for version in doomed:
-                    reg._delete_rows(version)
+            with db.transaction(conn):
+                reg.delete_rows(doomed)
             for path in orphans:
                 remove_tree(path)
-            _rewrite_missing_manifests(reg)
     return plan
 
 
 def _outside_keep_set(versions: list[Version], keep_last: int) -> list[Version]:
     by_digest = {v.digest: v for v in versions}
     keep: set[str] = set()
-    newest_first = sorted(versions, key=lambda v: (v.name, -v.version))
     count: dict[str, int] = {}
-    for v in newest_first:
+    for v in sorted(versions, key=lambda v: (v.name, -v.version)):
         count[v.name] = count.get(v.name, 0) + 1
         if count[v.name] <= keep_last or v.aliases:
             keep.add(v.digest)
     stack = list(keep)
     while stack:  # ancestors of what is kept are kept
         for parent in by_digest[stack.pop()].parents:
-            digest = parent.rpartition(":")[2]
+            digest = parent_digest(parent)
             if digest in by_digest and digest not in keep:
                 keep.add(digest)
                 stack.append(digest)
@@ -114,8 +128,9 @@ def _orphans(reg: Registry, gone: set[str]) -> list[Path]:
     live_digests = {r[0] for r in conn.execute("SELECT digest FROM version")} - gone
     live_blobs = {sha for digest, sha in conn.execute(
         "SELECT v.digest, f.sha256 FROM file f JOIN version v ON v.id = f.version_id") if digest not in gone}
-    live_aliases = {(r[0], r[1]) for r in conn.execute(
-        "SELECT a.name, l.alias FROM alias l JOIN artifact a ON a.id = l.artifact_id")}
+    live_aliases = {(name, alias) for name, alias, digest in conn.execute(
+        "SELECT a.name, l.alias, v.digest FROM alias l JOIN artifact a ON a.id = l.artifact_id "
+        "JOIN version v ON v.id = l.version_id") if digest not in gone}
     layout = reg.layout
     out = [p for p in layout.objects.glob("*/*") if p.parent.name + p.name not in live_blobs]
     out += [p for p in layout.manifests.glob("*.json") if p.stem not in live_digests]
@@ -126,7 +141,10 @@ def _orphans(reg: Registry, gone: set[str]) -> list[Path]:
 
 
 def _dead_scratch(path: Path) -> bool:
-    if time.time() - path.lstat().st_mtime < TMP_GRACE_S:
+    try:
+        if time.time() - path.lstat().st_mtime < TMP_GRACE_S:
+            return False
+    except FileNotFoundError:  # its writer finished meanwhile
         return False
     if path.name.startswith("stage-"):
         lock = path if path.suffix == ".lock" else path.with_name(path.name + ".lock")
@@ -136,18 +154,14 @@ def _dead_scratch(path: Path) -> bool:
     return True
 
 
-def _rewrite_missing_manifests(reg: Registry) -> None:
-    """A version whose manifest file was lost gets it back from the index row."""
-    for version in reg.list():
-        path = reg.layout.manifest(version.digest)
-        if not path.exists():
-            write_atomic(path, _pretty(version.record()), reg.layout.tmp)
-
-
 def _size(path: Path) -> int:
-    if path.is_dir():
-        return sum(p.lstat().st_size for p in path.rglob("*") if p.is_file() and os.stat(p).st_nlink == 1)
-    return path.lstat().st_size
+    """Bytes freed by deleting ``path`` (hard links to blobs that stay free nothing)."""
+    try:
+        if path.is_dir():
+            return sum(p.lstat().st_size for p in path.rglob("*") if p.is_file() and p.stat().st_nlink == 1)
+        return path.lstat().st_size
+    except FileNotFoundError:
+        return 0
 
 
 @dataclass
@@ -167,22 +181,32 @@ def reindex(reg: Registry) -> ReindexReport:
 
     A damaged index file is moved aside first. Versions keep their numbers; if two manifests claim the same
     number (possible only after a crash mid-publish), the later-created one is renumbered after the newest.
+    Names whose every version was removed are forgotten (their kind and numbering with them).
     """
+    if not reg.layout.manifests.is_dir():
+        raise RegistryError(f"registry {reg.root}: has no manifests folder; nothing to rebuild from")
     report = ReindexReport()
     _set_aside_if_damaged(reg)
-    records = _read_manifests(reg, report)
     conn = reg.db()
+    # Files are read under the exclusive lock inside the transaction: nothing can publish meanwhile.
     with file_lock(reg.layout.gc_lock), db.transaction(conn):
+        records = _read_manifests(reg, report)
         for table in ("alias", "edge", "file", "version", "artifact"):
             conn.execute(f"DELETE FROM {table}")
         for name, group in _by_name(records, report).items():
-            conn.execute("INSERT INTO artifact (name, kind) VALUES (?, ?)", (name, group[0]["manifest"]["kind"]))
+            numbered = _numbered(group, report, reg)
+            conn.execute("INSERT INTO artifact (name, kind, next_vnum) VALUES (?, ?, ?)",
+                         (name, group[0]["manifest"]["kind"], max(r["version"] for r in numbered) + 1))
             artifact_id = conn.execute("SELECT id FROM artifact WHERE name = ?", (name,)).fetchone()[0]
-            for record in _numbered(group, report, reg):
-                reg._insert(conn, artifact_id, record)
+            for record in numbered:
+                reg.insert(conn, artifact_id, record)
                 report.versions += 1
-        for alias_file in sorted(reg.layout.refs.glob("*/*")):
-            digest = alias_file.read_text("utf-8").strip()
+        for alias_file in sorted(p for p in reg.layout.refs.glob("*/*") if p.is_file()):
+            try:
+                digest = alias_file.read_text("utf-8").strip()
+            except (OSError, UnicodeDecodeError) as err:
+                report.skipped.append(f"refs/{alias_file.parent.name}/{alias_file.name}: unreadable ({err})")
+                continue
             cur = conn.execute(
                 "INSERT OR REPLACE INTO alias (artifact_id, alias, version_id) SELECT v.artifact_id, ?, v.id "
                 "FROM version v JOIN artifact a ON a.id = v.artifact_id WHERE v.digest = ? AND a.name = ?",
@@ -192,11 +216,18 @@ def reindex(reg: Registry) -> ReindexReport:
 
 
 def _set_aside_if_damaged(reg: Registry) -> None:
-    if not reg.exists():
+    """Move a corrupt index (and its WAL) aside; a healthy or merely unreadable one is left alone."""
+    if not reg.layout.db.exists():
         return
     try:
-        ok = reg.db().execute("PRAGMA quick_check").fetchone()[0] == "ok"
-    except Exception:  # noqa: BLE001 — any failure to read the index means it must be rebuilt
+        probe = sqlite3.connect(f"file:{reg.layout.db}?mode=ro", uri=True)
+        try:
+            ok = probe.execute("PRAGMA quick_check").fetchone()[0] == "ok"
+        finally:
+            probe.close()
+    except sqlite3.OperationalError as err:
+        raise RegistryError(f"registry index {reg.layout.db}: cannot be read ({err})") from None
+    except sqlite3.DatabaseError:
         ok = False
     if ok:
         return
@@ -213,7 +244,7 @@ def _read_manifests(reg: Registry, report: ReindexReport) -> list[dict[str, Any]
     for path in sorted(reg.layout.manifests.glob("*.json")):
         try:
             record = check_record(json.loads(path.read_text("utf-8")), str(path))
-        except (ValueError, IntegrityError) as err:
+        except (OSError, ValueError, IntegrityError) as err:
             report.skipped.append(f"{path.name}: {err}")
             continue
         missing = [f["path"] for f in record["manifest"]["files"] if not reg.layout.blob(f["sha256"]).exists()]
@@ -239,19 +270,15 @@ def _by_name(records: list[dict[str, Any]], report: ReindexReport) -> dict[str, 
 def _numbered(group: list[dict[str, Any]], report: ReindexReport, reg: Registry) -> list[dict[str, Any]]:
     """Keep recorded version numbers; a duplicate number (later-created) moves after the newest."""
     taken: set[int] = set()
-    clashes = []
-    out = []
+    clashes, out = [], []
     for record in sorted(group, key=lambda r: (r["version"], r["created"])):
-        if record["version"] in taken:
-            clashes.append(record)
-        else:
-            taken.add(record["version"])
-            out.append(record)
+        (clashes if record["version"] in taken else out).append(record)
+        taken.add(record["version"])
     for record in clashes:
         old = record["version"]
         record = {**record, "version": max(taken) + 1}
         taken.add(record["version"])
-        write_atomic(reg.layout.manifest(record["digest"]), _pretty(record), reg.layout.tmp)
+        write_atomic(reg.layout.manifest(record["digest"]), pretty_json(record), reg.layout.tmp)
         report.renumbered.append(f"{record['manifest']['name']}: v{old} → v{record['version']}")
         out.append(record)
     return out

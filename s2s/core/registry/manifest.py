@@ -55,6 +55,16 @@ def digest_of(manifest: dict[str, Any]) -> str:
     return hashlib.sha256(canonical_json(manifest)).hexdigest()
 
 
+def parent_digest(parent_ref: str) -> str:
+    """The digest inside a recorded parent ref ``name@sha256:<digest>``."""
+    return parent_ref.rpartition(":")[2]
+
+
+def pretty_json(record: dict[str, Any]) -> bytes:
+    """How a record is written to ``manifests/<digest>.json`` (indented for people; digests use canonical JSON)."""
+    return (json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False) + "\n").encode("utf-8")
+
+
 @dataclass(frozen=True)
 class Version:
     """One published version, as read from the registry. ``root`` holds its files by relative path."""
@@ -134,7 +144,11 @@ def check_record(record: Any, source: str) -> dict[str, Any]:
         digest = record["digest"]
         if digest_of(record["manifest"]) != digest:
             raise IntegrityError(f"manifest {source}: content does not match its digest {digest[:12]}")
+        if not isinstance(record["version"], int) or isinstance(record["version"], bool) or record["version"] < 1:
+            raise ValueError(f"version {record['version']!r} is not a positive integer")
+        if not isinstance(record["created"], str):
+            raise ValueError(f"created {record['created']!r} is not a timestamp")
         Version.from_record(record)
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise IntegrityError(f"manifest {source}: malformed ({type(err).__name__}: {err})") from None
     return record

@@ -15,11 +15,13 @@ from dataclasses import dataclass
 
 from s2s.core.errors import RefError, RegistryError
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
-ALIAS_RE = re.compile(r"^[A-Za-z][A-Za-z0-9._-]{0,63}$")
-KIND_RE = re.compile(r"^[a-z][a-z0-9-]{0,31}$")
-VERSION_RE = re.compile(r"^v([1-9][0-9]*)$")
-HEX_RE = re.compile(r"^[0-9a-f]{8,64}$")
+# Patterns are used with fullmatch (a "$" would accept a trailing newline).
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+ALIAS_RE = re.compile(r"[A-Za-z][A-Za-z0-9._-]{0,63}")
+KIND_RE = re.compile(r"[a-z][a-z0-9-]{0,31}")
+VERSION_RE = re.compile(r"v([1-9][0-9]{0,17})")  # v1 … v999999999999999999 (fits SQLite's integers)
+RESERVED_RE = re.compile(r"v[0-9]+")  # anything shaped like a version number is never an alias
+HEX_RE = re.compile(r"[0-9a-f]{8,64}")
 LATEST = "latest"
 
 # The kinds stages publish. Extensions add theirs with :func:`register_kind`.
@@ -28,7 +30,7 @@ KINDS: set[str] = {"dataset", "dynamics", "policy", "evaluation", "report", "sce
 
 def register_kind(kind: str) -> None:
     """Allow a new artifact kind (lower-case letters, digits and dashes)."""
-    if not KIND_RE.match(kind):
+    if not KIND_RE.fullmatch(kind):
         raise RegistryError(f"kind {kind!r}: use lower-case letters, digits and dashes")
     KINDS.add(kind)
 
@@ -40,7 +42,7 @@ def check_kind(kind: str) -> str:
 
 
 def check_name(name: str) -> str:
-    if not NAME_RE.match(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise RegistryError(
             f"artifact name {name!r} is invalid: use letters, digits, '.', '_' and '-', starting with a "
             "letter or digit, at most 128 characters"
@@ -49,7 +51,7 @@ def check_name(name: str) -> str:
 
 
 def check_alias(alias: str) -> str:
-    if alias == LATEST or VERSION_RE.match(alias) or not ALIAS_RE.match(alias):
+    if alias == LATEST or RESERVED_RE.fullmatch(alias) or not ALIAS_RE.fullmatch(alias):
         raise RegistryError(
             f"alias {alias!r} is invalid: start with a letter, use letters, digits, '.', '_' and '-'; "
             f"'{LATEST}' and version numbers like 'v3' are reserved"
@@ -74,16 +76,16 @@ class Ref:
         if "@" in text:
             name, _, rest = text.partition("@")
             algo, _, hexpart = rest.partition(":")
-            if algo != "sha256" or not HEX_RE.match(hexpart):
+            if algo != "sha256" or not HEX_RE.fullmatch(hexpart):
                 raise RefError(f"ref {text!r}: expected name@sha256:<at least 8 lower-case hex digits>")
             return cls(_name(name, text), digest_prefix=hexpart)
         name, sep, tag = text.partition(":")
         if not sep:
             return cls(_name(name, text), alias=LATEST)
-        match = VERSION_RE.match(tag)
+        match = VERSION_RE.fullmatch(tag)
         if match:
             return cls(_name(name, text), version=int(match.group(1)))
-        if tag == LATEST or (ALIAS_RE.match(tag) and not re.match(r"^v[0-9]+$", tag)):
+        if tag == LATEST or (ALIAS_RE.fullmatch(tag) and not RESERVED_RE.fullmatch(tag)):
             return cls(_name(name, text), alias=tag)
         raise RefError(f"ref {text!r}: the part after ':' must be a version like v3 or an alias")
 
@@ -101,6 +103,6 @@ def digest_ref(name: str, digest: str) -> str:
 
 
 def _name(name: str, text: str) -> str:
-    if not NAME_RE.match(name):
+    if not NAME_RE.fullmatch(name):
         raise RefError(f"ref {text!r}: {name!r} is not a valid artifact name")
     return name

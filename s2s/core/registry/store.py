@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import shutil
 import sqlite3
 import uuid
 from collections.abc import Callable, Iterable, Iterator
@@ -30,9 +29,11 @@ from s2s.core.errors import IntegrityError, RefError, RegistryError
 from s2s.core.provenance import code_version
 from s2s.core.registry import db
 from s2s.core.registry.files import (
-    Layout, build_view, file_lock, hash_file, place_blob, remove_tree, staged_files, write_atomic,
+    Layout, build_view, copy_into, file_lock, hash_file, place_blob, remove_tree, staged_files, write_atomic,
 )
-from s2s.core.registry.manifest import FileEntry, Version, canonical_json, digest_of, make_manifest
+from s2s.core.registry.manifest import (
+    FileEntry, Version, canonical_json, digest_of, make_manifest, parent_digest, pretty_json,
+)
 from s2s.core.registry.refs import LATEST, Ref, check_alias, check_kind, check_name, digest_ref
 
 ParentLike = Version | Ref | str
@@ -52,7 +53,10 @@ class Registry:
     """An embedded artifact registry in one folder (layout in :mod:`s2s.core.registry.files`)."""
 
     def __init__(self, root: Path | str):
-        self.root = Path(root).expanduser().absolute()
+        try:
+            self.root = Path(root).expanduser().absolute()
+        except RuntimeError as err:  # "~nosuchuser/…"
+            raise RegistryError(f"registry {root}: {err}") from None
         self.layout = Layout(self.root)
         self._conn: sqlite3.Connection | None = None
         self._verified: set[str] = set()
@@ -60,17 +64,22 @@ class Registry:
     # --- connection ---------------------------------------------------------------------------------
 
     def exists(self) -> bool:
+        """Whether an index exists here (reading a registry that was never written to sees it empty)."""
+        self.check_folder()
         return self.layout.db.exists()
+
+    def check_folder(self) -> None:
+        if self.root.exists() and not self.root.is_dir():
+            raise RegistryError(f"registry {self.root}: is a file, not a folder")
+        if self.root.exists() and not os.access(self.root, os.R_OK | os.X_OK):
+            raise RegistryError(f"registry {self.root}: folder is not readable")
 
     def db(self) -> sqlite3.Connection:
         """The index connection, creating the registry on first use."""
         if self._conn is None:
-            if self.root.exists() and not self.root.is_dir():
-                raise RegistryError(f"registry {self.root}: is not a folder")
-            if self.root.exists() and not os.access(self.root, os.R_OK | os.X_OK):
-                raise RegistryError(f"registry {self.root}: folder is not readable")
+            self.check_folder()
             self.layout.create()
-            self._conn = db.connect(self.layout.db, self.layout.gc_lock)
+            self._conn = db.connect(self.layout.db, self.layout.init_lock)
         return self._conn
 
     def close(self) -> None:
@@ -78,11 +87,9 @@ class Registry:
             self._conn.close()
             self._conn = None
 
-    def _rows(self, sql: str, args: Iterable[Any] = ()) -> list[sqlite3.Row]:
+    def _rows(self, sql: str, args: Iterable[Any] = ()) -> list[tuple[Any, ...]]:
         if self._conn is None and not self.exists():
-            if self.root.exists() and not os.access(self.root, os.R_OK | os.X_OK):
-                raise RegistryError(f"registry {self.root}: folder is not readable")
-            return []  # reading a registry that was never written to: it is empty
+            return []
         return self.db().execute(sql, tuple(args)).fetchall()
 
     # --- reading ------------------------------------------------------------------------------------
@@ -90,7 +97,7 @@ class Registry:
     def resolve(self, ref: Ref | str, kind: str | None = None) -> Version:
         """The version a ref names (no file hashing); ``kind`` refuses a version of another kind."""
         parsed = ref if isinstance(ref, Ref) else Ref.parse(ref)
-        base = "SELECT v.id, v.record FROM version v JOIN artifact a ON a.id = v.artifact_id WHERE a.name = ?"
+        base = _SELECT + " WHERE a.name = ?"
         if parsed.version is not None:
             rows = self._rows(base + " AND v.vnum = ?", (parsed.name, parsed.version))
         elif parsed.digest_prefix is not None:
@@ -98,16 +105,13 @@ class Registry:
         elif parsed.alias == LATEST:
             rows = self._rows(base + " ORDER BY v.vnum DESC LIMIT 1", (parsed.name,))
         else:
-            rows = self._rows(
-                "SELECT v.id, v.record FROM alias l JOIN version v ON v.id = l.version_id "
-                "JOIN artifact a ON a.id = l.artifact_id WHERE a.name = ? AND l.alias = ?",
-                (parsed.name, parsed.alias),
-            )
+            rows = self._rows(_SELECT + " JOIN alias l ON l.version_id = v.id WHERE a.name = ? AND l.alias = ?",
+                              (parsed.name, parsed.alias))
         if not rows:
             raise RefError(self._why_unresolved(parsed, str(ref)))
         if len(rows) > 1:
             raise RefError(f"ref {str(ref)!r}: digest prefix matches {len(rows)} versions; give more digits")
-        version = self._version(rows[0])
+        version = self._versions(rows)[0]
         if kind is not None and version.kind != kind:
             raise RefError(f"ref {str(ref)!r} is a {version.kind} artifact ({version.ref}), expected a {kind}")
         return version
@@ -117,52 +121,53 @@ class Registry:
         version = self.resolve(ref, kind)
         if verify and version.digest not in self._verified:
             for entry in version.files:
-                self._check_blob(version, entry)
+                problem = self.blob_problem(entry)
+                if problem:
+                    raise IntegrityError(f"artifact {version.ref}: file {entry.path!r} {problem}; "
+                                         "run `s2s registry verify`")
             self._verified.add(version.digest)
         self._ensure_view(version)
         return version
 
     def list(self, kind: str | None = None, name: str | None = None) -> list[Version]:
         """Every version, by name then version number."""
-        sql = "SELECT v.id, v.record FROM version v JOIN artifact a ON a.id = v.artifact_id WHERE 1=1"
-        args: list[Any] = []
+        sql, args = _SELECT + " WHERE 1=1", []
         if kind is not None:
             sql, args = sql + " AND a.kind = ?", [*args, kind]
         if name is not None:
             sql, args = sql + " AND a.name = ?", [*args, name]
-        return [self._version(row) for row in self._rows(sql + " ORDER BY a.name, v.vnum", args)]
+        return self._versions(self._rows(sql + " ORDER BY a.name, v.vnum", args))
 
     def newest(self, kind: str, where: Callable[[Version], bool] | None = None) -> Version | None:
         """The most recently created version of ``kind`` (across names) that ``where`` accepts."""
-        rows = self._rows(
-            "SELECT v.id, v.record FROM version v JOIN artifact a ON a.id = v.artifact_id "
-            "WHERE a.kind = ? ORDER BY v.created DESC, v.id DESC", (kind,),
-        )
-        for row in rows:
-            version = self._version(row)
-            if where is None or where(version):
-                return version
-        return None
+        rows = self._rows(_SELECT + " WHERE a.kind = ? ORDER BY v.created DESC, v.id DESC", (kind,))
+        return next((v for v in self._versions(rows) if where is None or where(v)), None)
 
     def by_digest(self, digest: str) -> Version | None:
-        rows = self._rows("SELECT id, record FROM version WHERE digest = ?", (digest,))
-        return self._version(rows[0]) if rows else None
+        rows = self._rows(_SELECT + " WHERE v.digest = ?", (digest,))
+        return self._versions(rows)[0] if rows else None
 
     def children(self, version: Version) -> list[Version]:
-        rows = self._rows(
-            "SELECT v.id, v.record FROM edge e JOIN version v ON v.id = e.child_id "
-            "WHERE e.parent_digest = ? ORDER BY v.created", (version.digest,),
-        )
-        return [self._version(row) for row in rows]
+        rows = self._rows(_SELECT + " JOIN edge e ON e.child_id = v.id WHERE e.parent_digest = ? ORDER BY v.created",
+                          (version.digest,))
+        return self._versions(rows)
 
     def lineage(self, ref: Ref | str) -> dict[str, Any]:
         """``{ref, kind, ancestors: [tree], descendants: [tree]}``; removed parents are marked."""
         version = self.resolve(ref)
-        return {
-            "ref": version.ref, "kind": version.kind,
-            "ancestors": self._ancestor_tree(version, set()),
-            "descendants": self._descendant_tree(version, set()),
-        }
+        return {"ref": version.ref, "kind": version.kind, "ancestors": self._ancestor_tree(version, set()),
+                "descendants": self._descendant_tree(version, set())}
+
+    def blob_problem(self, entry: FileEntry) -> str | None:
+        """Why a stored file is not what its version recorded ("is missing", "is corrupted …"), or None."""
+        blob = self.layout.blob(entry.sha256)
+        try:
+            found = hash_file(blob)
+        except FileNotFoundError:
+            return "is missing from the object store"
+        except OSError as err:
+            return f"cannot be read ({err.strerror})"
+        return None if found == (entry.sha256, entry.size) else "is corrupted (sha256 mismatch)"
 
     # --- writing ------------------------------------------------------------------------------------
 
@@ -180,6 +185,7 @@ class Registry:
         """Stage files for a new version of ``name``; committed only if the block exits cleanly."""
         check_name(name)
         check_kind(kind)
+        self._check_kind_of(name, kind)  # before the caller does any work, not after
         parent_refs = [self._parent_ref(p) for p in parents]
         self.db()
         stage_id = uuid.uuid4().hex
@@ -191,7 +197,7 @@ class Registry:
             staging = Staging(folder, dict(metrics or {}), dict(metadata or {}))
             try:
                 yield staging
-                staging.version = self._commit(staging, name, kind, dict(config or {}), parent_refs)
+                staging.version = self._commit(staging, name, kind, config or {}, parent_refs)
             finally:
                 remove_tree(folder)
                 lock.unlink(missing_ok=True)
@@ -202,151 +208,155 @@ class Registry:
         src = Path(path)
         if not src.exists():
             raise RegistryError(f"{src}: no such file or folder")
-        with self.publish(name, kind, parents=parents, metadata={"source": str(src.absolute()), **(metadata or {})}) as out:
+        if not os.access(src, os.R_OK):
+            raise RegistryError(f"{src}: is not readable")
+        with self.publish(name, kind, parents=parents,
+                          metadata={"source": str(src.absolute()), **(metadata or {})}) as out:
             try:
-                if src.is_dir():
-                    shutil.copytree(src, out.path, dirs_exist_ok=True)
-                else:
-                    shutil.copy2(src, out.path / src.name)
+                copy_into(src, out.path)
             except OSError as err:
-                raise RegistryError(f"{src}: cannot be read ({err.strerror})") from None
+                raise RegistryError(f"{src}: cannot be copied ({err})") from None
         assert out.version is not None
         return out.version
 
     def alias(self, ref: Ref | str, alias: str) -> Version:
         """Point ``name:<alias>`` at the version ``ref`` names (moving it if it pointed elsewhere)."""
         check_alias(alias)
+        target = self.resolve(ref)  # a bad ref fails here, before anything is created
         conn = self.db()
-        with db.transaction(conn):
-            version = self.resolve(ref)
-            conn.execute(
-                "INSERT OR REPLACE INTO alias (artifact_id, alias, version_id) "
-                "SELECT artifact_id, ?, id FROM version WHERE digest = ?", (alias, version.digest),
-            )
-            write_atomic(self.layout.alias_file(version.name, alias), version.digest.encode(), self.layout.tmp)
-        return self.resolve(ref)
+        with file_lock(self.layout.gc_lock, shared=True), db.transaction(conn):
+            if self.by_digest(target.digest) is None:
+                raise RegistryError(f"{target.ref} was removed meanwhile")
+            conn.execute("INSERT OR REPLACE INTO alias (artifact_id, alias, version_id) "
+                         "SELECT artifact_id, ?, id FROM version WHERE digest = ?", (alias, target.digest))
+            # Written last inside the transaction: a kill before COMMIT leaves the file ahead of the index,
+            # which `verify` reports and `verify --repair` puts back.
+            write_atomic(self.layout.alias_file(target.name, alias), target.digest.encode(), self.layout.tmp)
+        found = self.by_digest(target.digest)
+        assert found is not None
+        return found
 
     def remove(self, ref: Ref | str, force: bool = False) -> Version:
         """Delete one version; refused while another version lists it as a parent unless ``force``."""
+        target = self.resolve(ref)
         conn = self.db()
         with file_lock(self.layout.gc_lock):  # exclusive: no publisher is placing blobs meanwhile
             with db.transaction(conn):
-                version = self.resolve(ref)
+                version = self.by_digest(target.digest)
+                if version is None:
+                    raise RegistryError(f"{target.ref} was removed meanwhile")
                 children = self.children(version)
                 if children and not force:
-                    raise RegistryError(
-                        f"{version.ref} is a parent of {', '.join(c.ref for c in children)}; "
-                        "remove those first or pass --force"
-                    )
-                self._delete_rows(version)
-            self._delete_files([version])
+                    raise RegistryError(f"{version.ref} is a parent of {', '.join(c.ref for c in children)}; "
+                                        "remove those first or pass --force")
+                self.delete_rows([version])
+            self.delete_unreferenced_files([version])
         return version
 
-    # --- internals ----------------------------------------------------------------------------------
+    # --- shared with maintenance ----------------------------------------------------------------------
 
-    def _commit(self, staging: Staging, name: str, kind: str, config: dict[str, Any],
-                parent_refs: list[str]) -> Version:
-        _check_json("config", config)
-        _check_json("metrics", staging.metrics)
-        _check_json("metadata", staging.metadata)
-        # Shared lock from the first blob to the commit: gc (exclusive) never sweeps a blob in between.
-        with file_lock(self.layout.gc_lock, shared=True):
-            entries = []
-            for relpath, path in staged_files(staging.path):
-                sha, size = place_blob(path, self.layout)
-                entries.append(FileEntry(relpath, size, sha))
-            manifest = make_manifest(name, kind, entries, config, parent_refs)
-            digest = digest_of(manifest)
-            view = build_view(self.layout, digest, [(e.path, e.sha256) for e in entries])
-            conn = self.db()
-            with db.transaction(conn):
-                artifact_id = self._artifact_id(name, kind)
-                row = conn.execute("SELECT id, record FROM version WHERE digest = ?", (digest,)).fetchone()
-                if row is not None:
-                    return self._version(row)  # identical content and config: the existing version
-                vnum = conn.execute(
-                    "SELECT COALESCE(MAX(vnum), 0) + 1 FROM version WHERE artifact_id = ?", (artifact_id,)
-                ).fetchone()[0]
-                record = {
-                    "digest": digest, "manifest": manifest, "version": vnum, "created": _now(),
-                    "code": code_version(), "metrics": staging.metrics, "metadata": staging.metadata,
-                }
-                write_atomic(self.layout.manifest(digest), _pretty(record), self.layout.tmp)
-                self._insert(conn, artifact_id, record)
-        return Version.from_record(record, root=view)
+    def delete_rows(self, versions: list[Version]) -> None:
+        """Inside the caller's transaction: drop the versions' rows, then their manifest and alias files.
 
-    @staticmethod
-    def _insert(conn: sqlite3.Connection, artifact_id: int, record: dict[str, Any]) -> None:
-        """Rows of one version (shared by publish and reindex)."""
-        cur = conn.execute(
-            "INSERT INTO version (artifact_id, vnum, digest, created, record) VALUES (?, ?, ?, ?, ?)",
-            (artifact_id, record["version"], record["digest"], record["created"],
-             canonical_json(record).decode()),
-        )
-        version_id = cur.lastrowid
-        manifest = record["manifest"]
-        conn.executemany(
-            "INSERT INTO file (version_id, path, sha256, size) VALUES (?, ?, ?, ?)",
-            [(version_id, f["path"], f["sha256"], f["size"]) for f in manifest["files"]],
-        )
-        conn.executemany(
-            "INSERT INTO edge (child_id, parent_digest) VALUES (?, ?)",
-            [(version_id, p.rpartition(":")[2]) for p in manifest["parents"]],
-        )
-
-    def _artifact_id(self, name: str, kind: str) -> int:
-        conn = self.db()
-        conn.execute("INSERT OR IGNORE INTO artifact (name, kind) VALUES (?, ?)", (name, kind))
-        artifact_id, existing = conn.execute("SELECT id, kind FROM artifact WHERE name = ?", (name,)).fetchone()
-        if existing != kind:
-            raise RegistryError(f"artifact {name!r} is a {existing}; cannot publish a {kind} under that name")
-        return artifact_id
-
-    def _delete_rows(self, version: Version) -> None:
-        """Delete a version's rows (inside the caller's transaction), and its artifact if now empty."""
-        conn = self.db()
-        artifact_id = conn.execute("SELECT artifact_id FROM version WHERE digest = ?", (version.digest,)).fetchone()[0]
-        conn.execute("DELETE FROM version WHERE digest = ?", (version.digest,))
-        if conn.execute("SELECT 1 FROM version WHERE artifact_id = ? LIMIT 1", (artifact_id,)).fetchone() is None:
-            conn.execute("DELETE FROM alias WHERE artifact_id = ?", (artifact_id,))
-            conn.execute("DELETE FROM artifact WHERE id = ?", (artifact_id,))
-
-    def _delete_files(self, versions: list[Version]) -> None:
-        """After their rows are gone: manifests, alias files, views, and blobs no other version uses.
-
-        The caller holds the exclusive gc lock.
+        The artifact row stays, so a name keeps its kind and never reuses a version number. Files go last
+        before COMMIT: a kill in between leaves a row without its manifest, which `verify --repair` rewrites.
         """
         conn = self.db()
+        for version in versions:
+            conn.execute("DELETE FROM version WHERE digest = ?", (version.digest,))
         for version in versions:
             self.layout.manifest(version.digest).unlink(missing_ok=True)
             for alias in version.aliases:
                 self.layout.alias_file(version.name, alias).unlink(missing_ok=True)
+
+    def delete_unreferenced_files(self, versions: list[Version]) -> None:
+        """After their rows are gone (exclusive gc lock held): views, and blobs no other version uses."""
+        conn = self.db()
+        for version in versions:
             remove_tree(self.layout.view(version.digest))
             for entry in version.files:
                 if conn.execute("SELECT 1 FROM file WHERE sha256 = ? LIMIT 1", (entry.sha256,)).fetchone() is None:
                     self.layout.blob(entry.sha256).unlink(missing_ok=True)
 
-    def _version(self, row: sqlite3.Row | tuple[Any, ...]) -> Version:
-        version_id, record_json = row[0], row[1]
-        aliases = tuple(r[0] for r in self.db().execute(
-            "SELECT alias FROM alias WHERE version_id = ? ORDER BY alias", (version_id,)))
-        record = json.loads(record_json)
-        return Version.from_record(record, aliases=aliases, root=self.layout.view(record["digest"]))
+    @staticmethod
+    def insert(conn: sqlite3.Connection, artifact_id: int, record: dict[str, Any]) -> None:
+        """Rows of one version (shared by publish and reindex)."""
+        cur = conn.execute(
+            "INSERT INTO version (artifact_id, vnum, digest, created, record) VALUES (?, ?, ?, ?, ?)",
+            (artifact_id, record["version"], record["digest"], record["created"], canonical_json(record).decode()),
+        )
+        manifest = record["manifest"]
+        conn.executemany("INSERT INTO file (version_id, path, sha256, size) VALUES (?, ?, ?, ?)",
+                         [(cur.lastrowid, f["path"], f["sha256"], f["size"]) for f in manifest["files"]])
+        conn.executemany("INSERT INTO edge (child_id, parent_digest) VALUES (?, ?)",
+                         [(cur.lastrowid, parent_digest(p)) for p in manifest["parents"]])
+
+    # --- internals ----------------------------------------------------------------------------------
+
+    def _commit(self, staging: Staging, name: str, kind: str, config: dict[str, Any],
+                parent_refs: list[str]) -> Version:
+        config = _json_ready("config", config)
+        metrics = _json_ready("metrics", staging.metrics)
+        metadata = _json_ready("metadata", staging.metadata)
+        files = staged_files(staging.path)  # refuses bad names before any blob is stored
+        # Shared lock from the first blob to the commit: gc (exclusive) never sweeps a blob in between.
+        with file_lock(self.layout.gc_lock, shared=True):
+            entries = [FileEntry(rel, *reversed(place_blob(path, self.layout))) for rel, path in files]
+            manifest = make_manifest(name, kind, entries, config, parent_refs)
+            digest = digest_of(manifest)
+            view = build_view(self.layout, digest, [(e.path, e.sha256) for e in entries])
+            conn = self.db()
+            with db.transaction(conn):
+                existing = self.by_digest(digest)
+                if existing is not None:
+                    return existing  # identical content and config: the existing version
+                gone = [p for p in parent_refs if self.by_digest(parent_digest(p)) is None]
+                if gone:
+                    raise RegistryError(f"parent {gone[0].partition('@')[0]}@sha256:{parent_digest(gone[0])[:12]} "
+                                        f"was removed while {name} was being made; nothing was published")
+                artifact_id, vnum = self._claim_version(name, kind)
+                record = {"digest": digest, "manifest": manifest, "version": vnum, "created": _now(),
+                          "code": code_version(), "metrics": metrics, "metadata": metadata}
+                self.insert(conn, artifact_id, record)
+                write_atomic(self.layout.manifest(digest), pretty_json(record), self.layout.tmp)
+        return Version.from_record(record, root=view)
+
+    def _claim_version(self, name: str, kind: str) -> tuple[int, int]:
+        """Inside a transaction: the artifact's id and the next version number (consumed)."""
+        conn = self.db()
+        conn.execute("INSERT OR IGNORE INTO artifact (name, kind) VALUES (?, ?)", (name, kind))
+        artifact_id, existing, vnum = conn.execute(
+            "SELECT id, kind, next_vnum FROM artifact WHERE name = ?", (name,)).fetchone()
+        if existing != kind:
+            raise RegistryError(f"artifact {name!r} is a {existing}; cannot publish a {kind} under that name")
+        conn.execute("UPDATE artifact SET next_vnum = ? WHERE id = ?", (vnum + 1, artifact_id))
+        return artifact_id, vnum
+
+    def _check_kind_of(self, name: str, kind: str) -> None:
+        rows = self._rows("SELECT kind FROM artifact WHERE name = ?", (name,))
+        if rows and rows[0][0] != kind:
+            raise RegistryError(f"artifact {name!r} is a {rows[0][0]}; cannot publish a {kind} under that name")
+
+    def _versions(self, rows: list[tuple[Any, ...]]) -> list[Version]:
+        """Versions from ``(id, record)`` rows, with their aliases (one query for all)."""
+        ids = [row[0] for row in rows]
+        aliases: dict[int, list[str]] = {}
+        for start in range(0, len(ids), 500):
+            chunk = ids[start:start + 500]
+            for version_id, alias in self.db().execute(
+                    f"SELECT version_id, alias FROM alias WHERE version_id IN ({','.join('?' * len(chunk))}) "
+                    "ORDER BY alias", chunk):
+                aliases.setdefault(version_id, []).append(alias)
+        out = []
+        for version_id, record_json in rows:
+            record = json.loads(record_json)
+            out.append(Version.from_record(record, aliases=tuple(aliases.get(version_id, ())),
+                                           root=self.layout.view(record["digest"])))
+        return out
 
     def _parent_ref(self, parent: ParentLike) -> str:
         version = parent if isinstance(parent, Version) else self.resolve(parent)
         return digest_ref(version.name, version.digest)
-
-    def _check_blob(self, version: Version, entry: FileEntry) -> None:
-        blob = self.layout.blob(entry.sha256)
-        if not blob.exists():
-            raise IntegrityError(f"artifact {version.ref}: file {entry.path!r} is missing from the object store")
-        sha, size = hash_file(blob)
-        if sha != entry.sha256 or size != entry.size:
-            raise IntegrityError(
-                f"artifact {version.ref}: file {entry.path!r} is corrupted (sha256 mismatch); "
-                "run `s2s registry verify`"
-            )
 
     def _ensure_view(self, version: Version) -> None:
         """Rebuild the view if it is missing or one of its files no longer is the verified blob."""
@@ -358,12 +368,12 @@ class Registry:
             build_view(self.layout, version.digest, [(f.path, f.sha256) for f in version.files])
 
     def _why_unresolved(self, ref: Ref, text: str) -> str:
-        names = self._rows("SELECT 1 FROM artifact WHERE name = ?", (ref.name,))
-        if not names:
+        if not self._rows("SELECT 1 FROM artifact WHERE name = ?", (ref.name,)):
             return f"ref {text!r}: no artifact named {ref.name!r} in registry {self.root}"
-        newest = self._rows(
-            "SELECT MAX(v.vnum) FROM version v JOIN artifact a ON a.id = v.artifact_id WHERE a.name = ?",
-            (ref.name,))[0][0]
+        newest = self._rows("SELECT MAX(v.vnum) FROM version v JOIN artifact a ON a.id = v.artifact_id "
+                            "WHERE a.name = ?", (ref.name,))[0][0]
+        if newest is None:
+            return f"ref {text!r}: every version of {ref.name} was removed"
         if ref.version is not None:
             return f"ref {text!r}: {ref.name} has no version v{ref.version} (newest is v{newest})"
         if ref.digest_prefix is not None:
@@ -373,36 +383,32 @@ class Registry:
     def _ancestor_tree(self, version: Version, seen: set[str]) -> list[dict[str, Any]]:
         tree = []
         for parent in version.parents:
-            name, _, digest = parent.partition("@sha256:")
-            found = self.by_digest(digest)
+            found = self.by_digest(parent_digest(parent))
             if found is None:
+                name, _, digest = parent.partition("@sha256:")
                 tree.append({"ref": f"{name}@sha256:{digest[:12]}", "kind": None, "removed": True, "parents": []})
-            elif found.digest in seen:
-                tree.append({"ref": found.ref, "kind": found.kind, "parents": []})
             else:
-                tree.append({"ref": found.ref, "kind": found.kind,
-                             "parents": self._ancestor_tree(found, seen | {found.digest})})
+                deeper = [] if found.digest in seen else self._ancestor_tree(found, seen | {found.digest})
+                tree.append({"ref": found.ref, "kind": found.kind, "parents": deeper})
         return tree
 
     def _descendant_tree(self, version: Version, seen: set[str]) -> list[dict[str, Any]]:
-        return [
-            {"ref": child.ref, "kind": child.kind,
-             "children": [] if child.digest in seen else self._descendant_tree(child, seen | {child.digest})}
-            for child in self.children(version)
-        ]
+        return [{"ref": child.ref, "kind": child.kind,
+                 "children": [] if child.digest in seen else self._descendant_tree(child, seen | {child.digest})}
+                for child in self.children(version)]
+
+
+_SELECT = "SELECT v.id, v.record FROM version v JOIN artifact a ON a.id = v.artifact_id"
 
 
 def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="microseconds").replace("+00:00", "Z")
 
 
-def _pretty(record: dict[str, Any]) -> bytes:
-    return (json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False) + "\n").encode("utf-8")
-
-
-def _check_json(what: str, value: Any) -> None:
+def _json_ready(what: str, value: Any) -> dict[str, Any]:
+    """The value as JSON will read it back (string keys, lists), so digests survive a round trip."""
     try:
-        canonical_json(value)
+        return json.loads(canonical_json(value))
     except (TypeError, ValueError) as err:
         raise RegistryError(f"artifact {what} is not JSON-serialisable: {err}") from None
 

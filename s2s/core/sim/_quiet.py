@@ -13,16 +13,19 @@ _libc = ctypes.CDLL(None)
 
 @contextlib.contextmanager
 def silenced_c_stdout() -> Iterator[None]:
-    """Point file descriptor 1 at /dev/null while the block runs (C buffers flushed on both sides)."""
+    """Point file descriptors 1 and 2 at /dev/null while the block runs (C buffers flushed on both sides)."""
     sys.stdout.flush()
+    sys.stderr.flush()
     _libc.fflush(None)
-    saved = os.dup(1)
+    saved = [os.dup(1), os.dup(2)]
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
         yield
         _libc.fflush(None)
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
         os.close(devnull)

@@ -27,11 +27,11 @@ from s2s.core.data.dataset import PARQUET_FILE, schema_json, summarize, write_pa
 from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
 from s2s.core.driving.session import DriverConfig
-from s2s.core.errors import ConfigError
+from s2s.core.errors import ConfigError, RegistryError
 from s2s.core.parallel import run_tasks
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
-from s2s.core.registry.refs import NAME_RE
+from s2s.core.registry.refs import check_name
 from s2s.core.sim import Rates, SurfaceTypes, VehicleParams
 
 DURATION_RE = re.compile(r"^\s*([0-9]+(?:\.[0-9]+)?)\s*(s|m|h)?\s*$")
@@ -65,8 +65,11 @@ class CollectConfig(Config):
                               f"{', '.join(LAYOUTS)}")
         if self.steps_per_layout < 1:
             raise ConfigError(f"CollectConfig.duration = {self.duration!r}: shorter than one control step")
-        if self.name and not NAME_RE.match(self.name):
-            raise ConfigError(f"CollectConfig.name = {self.name!r}: use letters, digits, '.', '_' and '-'")
+        if self.name:
+            try:
+                check_name(self.name)
+            except RegistryError as err:
+                raise ConfigError(f"CollectConfig.name: {err}") from None
         if self.rates.physics_hz % self.viz_hz:
             raise ConfigError(f"CollectConfig.viz_hz = {self.viz_hz}: must divide physics_hz ({self.rates.physics_hz})")
 
