@@ -9,16 +9,17 @@ step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
 step "s2s --help"
 s2s --help
 
-step "stages"
-for stage in collect distill train deploy report; do
+step "s2s collect: two simulated minutes on the mixed asphalt/ice layout"
+s2s collect --sim pybullet --surface mixed --duration 2m --seed 1
+s2s registry show pybullet-mixed
+
+step "stages still to come"
+for stage in distill train deploy report; do
     if out=$(s2s "$stage" 2>&1); then echo "$stage: ran"; else echo "$stage: ${out##*error: }"; fi
 done
 
-step "registry: publish the conventions document, derive a second artifact from it, trace the lineage"
-s2s registry add docs/conventions.md --kind report --name demo-conventions
-s2s registry add README.md --kind report --name demo-readme --parent demo-conventions
-s2s registry alias demo-conventions:v1 demo
+step "registry: what is stored, and whether it is intact"
 s2s registry list
-s2s registry lineage demo-readme
+s2s registry lineage pybullet-mixed
 s2s registry verify
 s2s registry gc

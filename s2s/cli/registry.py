@@ -143,14 +143,21 @@ def _print_version(v: Version) -> None:
     if v.aliases:
         out.print(f"aliases: {', '.join(v.aliases)}")
     out.print(f"root: {v.root}")
-    for title, data in (("parents", list(v.parents)), ("config", v.config), ("metrics", v.metrics),
-                        ("metadata", v.metadata)):
+    if v.parents:
+        out.print(f"parents: {', '.join(p.partition('@')[0] + '@' + p.rpartition(':')[2][:12] for p in v.parents)}")
+    for title, data in (("config", v.config), ("metrics", v.metrics), ("metadata", v.metadata)):
         if data:
-            out.print(f"{title}: {data}")
+            out.print(f"{title}: {_brief(data)}")
     table = Table("path", "size", "sha256")
     for f in v.files:
         table.add_row(f.path, _human_size(f.size), f.sha256[:16])
     out.print(table)
+
+
+def _brief(data: dict[str, Any]) -> str:
+    """Top-level scalars in full, nested tables by name only (``--json`` shows everything)."""
+    parts = [f"{k}={v}" if not isinstance(v, dict) else f"{k}={{…{len(v)} keys}}" for k, v in data.items()]
+    return ", ".join(parts)
 
 
 def _print_lineage(tree: dict[str, Any]) -> None:

@@ -105,7 +105,7 @@ class PyBulletCar(Simulator):
         c.resetBaseVelocity(self._car, [speed * math.cos(yaw), speed * math.sin(yaw), 0.0], [0.0, 0.0, 0.0])
         self._omega = [speed / self.params.wheel_radius_m] * 4
         self._steer_rad = 0.0
-        self._t = 0.0
+        self._ticks = 0  # physics steps since reset: time is ticks / rate, free of accumulated rounding
         self._last_velocity = (speed * math.cos(yaw), speed * math.sin(yaw), 0.0)
         self._wheels = WheelState(*([(0.0,) * 4] * 6), mu=(0.0,) * 4, surface=(ASPHALT,) * 4)
         self._state = self._read_state(0.0, 0.0)
@@ -118,7 +118,7 @@ class PyBulletCar(Simulator):
         self._substeps = []
         for _ in range(self.rates.substeps):
             self._physics_step(tau, delta)  # torques and external forces are cleared by Bullet after each step
-            self._t += self._dt
+            self._ticks += 1
             self._state = self._read_state(tau, delta)
             self._substeps.append(self._state)
         return self._state
@@ -221,7 +221,7 @@ class PyBulletCar(Simulator):
         self._last_velocity = lin
         roll, pitch, yaw = c.getEulerFromQuaternion(orn)
         return VehicleState(
-            t=self._t, x=pos[0], y=pos[1], z=pos[2], roll=roll, pitch=pitch, yaw=wrap_angle(yaw),
+            t=self._ticks / self.rates.physics_hz, x=pos[0], y=pos[1], z=pos[2], roll=roll, pitch=pitch, yaw=wrap_angle(yaw),
             vx=vb[0], vy=vb[1], vz=vb[2], roll_rate=wb[0], pitch_rate=wb[1], yaw_rate=wb[2], ax=ab[0], ay=ab[1],
             tau=tau, delta=delta, steer_rad=self._steer_rad, surface=self.surface_map.surface_at(pos[0], pos[1]),
             wheels=self._wheels)
