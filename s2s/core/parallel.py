@@ -15,7 +15,9 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 R = TypeVar("R")
 
+# Where report() sends progress: a queue to the parent inside a worker process, a callback in-process.
 _progress_queue: Any = None
+_local_report: Callable[[float], None] | None = None
 
 
 def _init_worker(q: Any) -> None:
@@ -29,9 +31,6 @@ def report(amount: float) -> None:
         _progress_queue.put(amount)
     elif _local_report is not None:
         _local_report(amount)
-
-
-_local_report: Callable[[float], None] | None = None
 
 
 def run_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int,

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -92,11 +91,6 @@ class VehicleState:
     def speed(self) -> float:
         return float(np.hypot(self.vx, self.vy))
 
-    def to_json(self) -> dict[str, Any]:
-        out = {k: v for k, v in self.__dict__.items() if k != "wheels"}
-        out["wheels"] = dict(self.wheels.__dict__)
-        return out
-
 
 class Simulator(abc.ABC):
     """A high-fidelity vehicle simulator stepped at ``rates.control_hz`` with ``rates.substeps`` physics steps."""
@@ -120,6 +114,11 @@ class Simulator(abc.ABC):
     @abc.abstractmethod
     def substeps(self) -> list[VehicleState]:
         """The physics-rate states of the last control period, oldest first."""
+
+    @property
+    @abc.abstractmethod
+    def state(self) -> VehicleState:
+        """The current state (after the last reset or step)."""
 
     def close(self) -> None:
         """Release the simulator's resources."""

@@ -23,7 +23,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from s2s.core.config import Config, option
-from s2s.core.data.dataset import PARQUET_FILE, schema_json, summarize, write_parquet
+from s2s.core import conventions as cv
+from s2s.core.data.dataset import PARQUET_FILE, SCHEMA_ID, schema_json, summarize, write_parquet
 from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
 from s2s.core.driving.session import DriverConfig
@@ -110,7 +111,8 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
                                                  for layout in cfg.surfaces})
         out.metrics.update(samples=summary["samples"], episodes=summary["episodes"], hours=summary["hours"],
                            sim_seconds_per_second=round(progress.rate(), 1))
-        out.metadata.update(rates={"physics_hz": cfg.rates.physics_hz, "control_hz": cfg.rates.control_hz})
+        out.metadata.update(schema=SCHEMA_ID, control_hz=cfg.rates.control_hz, physics_hz=cfg.rates.physics_hz,
+                            state_layout=cv.STATE.as_dict(), action_layout=cv.ACTION.as_dict())
     assert out.version is not None
     return out.version
 
