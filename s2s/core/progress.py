@@ -19,6 +19,7 @@ class Progress:
         self.done = 0.0
         self._start = time.monotonic()
         self._last_line = 0.0
+        self._finished = False
         self._bar = None
         self._task = None
 
@@ -28,8 +29,9 @@ class Progress:
             return
         if self._bar is not None:
             self._bar.update(self._task, completed=self.done, rate=f"{self.rate():,.0f} {self.unit}/s")
-        elif time.monotonic() - self._last_line > 5.0 or self.done >= self.total:
+        elif time.monotonic() - self._last_line > 5.0 or (self.done >= self.total and not self._finished):
             self._last_line = time.monotonic()
+            self._finished = self.done >= self.total
             print(f"{self.description}: {self.done:,.0f}/{self.total:,.0f} {self.unit} "
                   f"({self.rate():,.0f} {self.unit}/s)", file=sys.stderr, flush=True)
 
