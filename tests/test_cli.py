@@ -37,7 +37,6 @@ def test_unknown_ref_is_one_line_on_stderr_without_traceback(tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize("argv", [
-    ("distill", "--model", "trans-c"),
     ("train",),
     ("deploy", "--track", "putnam", "--ice-patches", "7"),
     ("report", "--table", "all"),
@@ -45,7 +44,7 @@ def test_unknown_ref_is_one_line_on_stderr_without_traceback(tmp_path: Path) -> 
 def test_stages_not_built_yet_exit_2_with_one_line(cli, argv) -> None:
     result = cli(*argv)
     assert result.exit_code == 2
-    assert result.stderr.strip().splitlines() == [f"s2s: error: s2s {argv[0]} is not built yet (issue #{ {'distill': 4, 'train': 5, 'deploy': 6, 'report': 7}[argv[0]]})"]
+    assert result.stderr.strip().splitlines() == [f"s2s: error: s2s {argv[0]} is not built yet (issue #{ {'train': 5, 'deploy': 6, 'report': 7}[argv[0]]})"]
 
 
 def test_add_then_show_json_has_the_documented_keys(cli, tmp_path: Path) -> None:

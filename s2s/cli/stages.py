@@ -18,7 +18,6 @@ from s2s.core.errors import NotBuiltError
 
 # Stage → (one-line help, the issue that builds it).
 PENDING = {
-    "distill": ("Train a learned dynamics model on a dataset.", 4),
     "train": ("Train a PPO policy inside the batched learned-dynamics env.", 5),
     "deploy": ("Run a policy zero-shot in the high-fidelity simulator on a track.", 6),
     "report": ("Build the paper's tables and figures from stored results.", 7),
@@ -65,7 +64,35 @@ def collect(
                                  f"{version.metrics['episodes']} episodes"))
 
 
+def distill(
+    ctx: typer.Context,
+    model: Annotated[Optional[str], typer.Option(
+        "--model", help="bicycle, ddm, trans, trans-c or ddm-re-c.")] = None,
+    dataset: Annotated[Optional[str], typer.Option("--dataset", help="Dataset ref (default: the newest).")] = None,
+    subset: Annotated[Optional[str], typer.Option("--subset", help="asphalt, all or auto.")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Artifact name (default dyn-<model>).")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Train a learned dynamics model on a dataset and evaluate it open loop."""
+    from s2s.core.stages import distill as stage
+
+    s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
+                    seed=seed, device=device)
+    cfg = resolve_config(s, stage.DistillConfig, {"model": model, "dataset": dataset, "subset": subset,
+                                                  "name": name})
+    if s.print_config:
+        return print_config(s, cfg)
+    version = stage.run(cfg, s.registry(), show_progress=not s.json)
+    m = version.metrics
+    emit(s, version.summary() | {"metrics": m},
+         lambda: console().print(f"published {version.ref}: SSDE {m['ssde_m']:.3f} m, ADE@10 {m['ade10_m']:.3f} m, "
+                                 f"FDE@10 {m['fde10_m']:.3f} m (constant velocity: {m['cv_ade10_m']:.3f} / "
+                                 f"{m['cv_fde10_m']:.3f} m)"))
+
+
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect)
+    app.command("distill")(distill)
     for stage, (_, issue) in PENDING.items():
         app.command(stage, context_settings=_PASS_THROUGH)(_pending(stage, issue))

@@ -60,6 +60,13 @@ X, Y, YAW, VX, VY, YAW_RATE = range(6)
 # Indices into ACTION.
 TAU, STEER = range(2)
 
+# The history a dynamics model sees, one row per past step k = t-H+1 … t (last axis of `history`):
+# the delta that arrived at k, the body-frame velocities at k, and the action that caused that delta.
+HISTORY = Layout(
+    ("dx_b", "dy_b", "dyaw", "dvx", "dvy", "dyaw_rate", "vx", "vy", "yaw_rate", "prev_tau", "prev_delta"),
+    ("m", "m", "rad", "m/s", "m/s", "rad/s", "m/s", "m/s", "rad/s", "1", "1"),
+)
+
 # Surface labels σ: the integer id is what models embed and what Parquet columns store.
 SURFACES: tuple[str, ...] = ("asphalt", "ice")
 ASPHALT, ICE = range(2)

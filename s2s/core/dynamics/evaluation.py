@@ -1,0 +1,78 @@
+"""Open-loop evaluation: single-step displacement error and 10-step autoregressive rollouts driven by the
+logged actions, for a model and for the constant-velocity baseline."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from s2s.core import conventions as cv
+from s2s.core.dynamics.windows import Windows
+
+Predictor = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def constant_velocity(dt: float) -> Predictor:
+    """Baseline: the body-frame velocities of the current step held for ``dt``."""
+
+    def predict(history: torch.Tensor, action: torch.Tensor, surface: torch.Tensor) -> torch.Tensor:
+        vx, vy, w = history[:, -1, 6], history[:, -1, 7], history[:, -1, 8]
+        zero = torch.zeros_like(vx)
+        return torch.stack([vx * dt, vy * dt, w * dt, zero, zero, zero], dim=-1)
+
+    return predict
+
+
+def model_predictor(model) -> Predictor:  # noqa: ANN001
+    def predict(history, action, surface):
+        return model(history, action, surface if model.conditional else None)
+    return predict
+
+
+@torch.no_grad()
+def open_loop(predict: Predictor, windows: Windows, horizon: int = 10, batch: int = 2048,
+              device: torch.device = torch.device("cpu")) -> dict[str, float]:
+    """``ssde_m``, ``ade{horizon}_m``, ``fde{horizon}_m`` over the windows (positions in metres).
+
+    Each rollout starts from the logged state and history at the window's end t, feeds the logged actions
+    a_t … a_{t+horizon-1}, and integrates the predicted deltas; errors compare predicted and logged
+    positions at t+1 … t+horizon. Windows must have ``horizon`` logged steps after them.
+    """
+    if len(windows) == 0:
+        return {"ssde_m": float("nan"), f"ade{horizon}_m": float("nan"), f"fde{horizon}_m": float("nan"),
+                "windows": 0}
+    ssde, ade, fde = [], [], []
+    steps = windows.steps
+    for i in range(0, len(windows), batch):
+        ends = windows.ends[i:i + batch]
+        history, _, _, _ = windows.gather(ends)
+        hist = torch.as_tensor(history, dtype=torch.float32, device=device)
+        state = torch.as_tensor(steps.state[ends], dtype=torch.float64, device=device)
+        errors = []
+        for j in range(horizon):
+            action = torch.as_tensor(steps.action[ends + j], dtype=torch.float32, device=device)
+            surface = torch.as_tensor(steps.surface[ends + j], dtype=torch.long, device=device)
+            delta = predict(hist, action, surface)
+            state = cv.apply_body_delta(state, delta.double())
+            truth = torch.as_tensor(steps.state[ends + j + 1, :2], dtype=torch.float64, device=device)
+            errors.append(torch.linalg.norm(state[:, :2] - truth, dim=-1))
+            row = torch.cat([delta, state[:, 3:6].float(), action], dim=-1)
+            hist = torch.cat([hist[:, 1:], row.unsqueeze(1)], dim=1)
+        err = torch.stack(errors, dim=1)
+        ssde.append(err[:, 0])
+        ade.append(err.mean(1))
+        fde.append(err[:, -1])
+    cat = lambda xs: float(torch.cat(xs).mean())  # noqa: E731
+    return {"ssde_m": cat(ssde), f"ade{horizon}_m": cat(ade), f"fde{horizon}_m": cat(fde),
+            "windows": int(len(windows))}
+
+
+def sample_windows(windows: Windows, cap: int, seed: int) -> Windows:
+    """At most ``cap`` windows, chosen with ``seed`` (evaluation cost stays bounded on big datasets)."""
+    if len(windows) <= cap:
+        return windows
+    keep = np.zeros(len(windows), dtype=bool)
+    keep[np.random.default_rng(seed).choice(len(windows), cap, replace=False)] = True
+    return windows.subset(keep)

@@ -1,0 +1,55 @@
+"""The model families by name, and saving / loading a model without any training code."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from s2s.core.dynamics.base import DynamicsModel, ModelSpec
+from s2s.core.dynamics.physics import DeepDynamics, KinematicBicycle
+from s2s.core.dynamics.transformer import ResidualDynamics, TransformerDynamics
+from s2s.core.errors import S2SError
+
+FAMILIES = ("bicycle", "ddm", "trans", "trans-c", "ddm-re-c")
+WEIGHTS_FILE = "model.pt"
+SPEC_FILE = "model.json"
+
+
+class ModelError(S2SError):
+    """A model name or saved model that cannot be used."""
+
+
+def make_model(spec: ModelSpec) -> DynamicsModel:
+    """A fresh model of ``spec.family`` (statistics still to be set)."""
+    if spec.family == "bicycle":
+        return KinematicBicycle(spec)
+    if spec.family == "ddm":
+        return DeepDynamics(spec)
+    if spec.family in ("trans", "trans-c"):
+        return TransformerDynamics(spec, conditional=spec.family == "trans-c")
+    if spec.family == "ddm-re-c":
+        return ResidualDynamics(spec)
+    raise ModelError(f"unknown dynamics model {spec.family!r}; known: {', '.join(FAMILIES)}")
+
+
+def save_model(model: DynamicsModel, folder: Path) -> None:
+    """``model.pt`` (the state dict of the unwrapped module, buffers included) and ``model.json`` (its spec)."""
+    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / WEIGHTS_FILE)
+    (folder / SPEC_FILE).write_text(json.dumps(model.spec.to_dict(), indent=1, sort_keys=True) + "\n")
+
+
+def load_model(folder: Path, device: str | torch.device = "cpu") -> DynamicsModel:
+    """Rebuild a saved model from its folder, in eval mode, on ``device``."""
+    try:
+        spec = ModelSpec.from_dict(json.loads((folder / SPEC_FILE).read_text()))
+        state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 — torch.load of a damaged file raises many kinds of error
+        raise ModelError(f"dynamics model in {folder}: cannot be loaded ({type(err).__name__}: {err})") from None
+    model = make_model(spec)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:
+        raise ModelError(f"dynamics model in {folder}: weights do not fit {spec.family} ({err})") from None
+    return model.to(device).eval()

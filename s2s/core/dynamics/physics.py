@@ -1,0 +1,164 @@
+"""The physics-based families: a kinematic single track with learned actuation, and the Deep Dynamics
+Model (a dynamic single track whose parameters a GRU estimates, bounded by a Physics Guard)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from s2s.core.dynamics.base import G, DynamicsModel, ModelSpec, current_velocity, delta_from_motion, mlp
+
+KINEMATIC_SUBSTEPS = 5
+DYNAMIC_SUBSTEPS = 4  # RK4 at 0.025 s: stable on asphalt above ~2 m/s (the slip floor below)
+SLIP_SPEED_FLOOR = 2.0  # m/s in the slip angles
+BLEND = (1.0, 4.0)  # m/s: kinematic below the first, dynamic above the second, linear between
+
+
+def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_r: float, wheelbase: float,
+                   dt: float, steer_rate: torch.Tensor | None = None,
+                   substeps: int = KINEMATIC_SUBSTEPS) -> tuple[torch.Tensor, ...]:
+    """Integrate the kinematic single track at the CG for ``dt`` from pose 0 (body frame at t).
+
+    Args: speed ``v``, road-wheel angle ``steer`` (rad), acceleration ``accel`` (m/s²), optional
+    ``steer_rate`` (rad/s), each ``[B]``.
+    Returns: ``dx, dy, dyaw, vx1, vy1, w1`` — displacement and heading change in the body frame at t,
+    and the kinematic velocities at t+dt (no slip: vy and ω follow from the steering).
+    """
+    x = torch.zeros_like(v)
+    y = torch.zeros_like(v)
+    yaw = torch.zeros_like(v)
+    h = dt / substeps
+    for _ in range(substeps):
+        beta = torch.atan(l_r / wheelbase * torch.tan(steer))
+        x = x + v * torch.cos(yaw + beta) * h
+        y = y + v * torch.sin(yaw + beta) * h
+        yaw = yaw + v * torch.cos(beta) * torch.tan(steer) / wheelbase * h
+        v = (v + accel * h).clamp_min(0.0)  # no reverse gear: braking stops the car
+        if steer_rate is not None:
+            steer = steer + steer_rate * h
+    beta = torch.atan(l_r / wheelbase * torch.tan(steer))
+    return x, y, yaw, v * torch.cos(beta), v * torch.sin(beta), v * torch.cos(beta) * torch.tan(steer) / wheelbase
+
+
+def no_slip_steer(v: torch.Tensor, yaw_rate: torch.Tensor, l_r: float, wheelbase: float,
+                  limit: float) -> torch.Tensor:
+    """The road-wheel angle (rad) under which the kinematic single track turns at ``yaw_rate``.
+
+    From ω = v·cos β·tan δ / L with tan β = (l_r/L)·tan δ: tan δ = (ωL/v) / sqrt(1 − (ω·l_r/v)²).
+    """
+    v = v.clamp_min(1.0)
+    ratio = (yaw_rate * l_r / v).clamp(-0.95, 0.95)
+    return torch.atan(yaw_rate * wheelbase / v / torch.sqrt(1 - ratio**2)).clamp(-limit, limit)
+
+
+class KinematicBicycle(DynamicsModel):
+    """Kinematic single track (no slip) with two small MLPs: τ → longitudinal acceleration and δ → steering
+    rate. The road-wheel angle at t is the one that explains the current yaw rate without slip, so the
+    model's yaw rate continues from the measured one."""
+
+    MAX_STEER_RATE = 2.0  # rad/s
+
+    def __init__(self, spec: ModelSpec):
+        super().__init__(spec)
+        self.accel = mlp([2, spec.hidden, spec.hidden, 1])  # (τ, v/20) → a / 10 m/s²
+        self.steer_rate = mlp([3, spec.hidden, spec.hidden, 1])  # (δ_cmd, δ/δ_max, v/20) → rate / max rate
+
+    def forward(self, history, action, surface=None):
+        veh = self.spec.vehicle
+        vx, vy, yaw_rate = current_velocity(history)
+        speed = torch.hypot(vx, vy)
+        tau, delta = action[:, 0], action[:, 1]
+        accel = 10.0 * self.accel(torch.stack([tau, speed / 20.0], -1)).squeeze(-1)
+        angle = no_slip_steer(speed, yaw_rate, veh.cg_to_rear_m, veh.wheelbase_m, veh.max_steer_rad)
+        features = torch.stack([delta, angle / veh.max_steer_rad, speed / 20.0], -1)
+        rate = self.MAX_STEER_RATE * torch.tanh(self.steer_rate(features).squeeze(-1))
+        motion = kinematic_step(speed, angle, accel, veh.cg_to_rear_m, veh.wheelbase_m, self.spec.dt, rate)
+        return delta_from_motion(*motion, history=history)
+
+
+# Physics Guard: each parameter is min + sigmoid(·)·(max − min).  (name, min, max)
+GUARD = (
+    ("b_front", 3.0, 20.0), ("c_front", 1.0, 2.5), ("mu_front", 0.05, 1.3), ("e_front", -2.0, 1.0),
+    ("b_rear", 3.0, 20.0), ("c_rear", 1.0, 2.5), ("mu_rear", 0.05, 1.3), ("e_rear", -2.0, 1.0),
+    ("drive_n", 1_000.0, 12_000.0), ("brake_n", 1_000.0, 30_000.0), ("roll_n", 0.0, 400.0),
+    ("drag_ns2", 0.0, 2.0), ("yaw_inertia", 1_000.0, 4_000.0), ("steer_gain", 0.3, 0.9),
+)
+
+
+class DeepDynamics(DynamicsModel):
+    """Dynamic single track with drivetrain forces and Pacejka tyres; a GRU over the history estimates the
+    physical parameters through the Physics Guard. The 0.1 s step is four RK4 substeps, blended to the
+    kinematic model at low speed so it stays finite."""
+
+    def __init__(self, spec: ModelSpec):
+        super().__init__(spec)
+        self.encoder = nn.GRU(11, spec.hidden, num_layers=1, batch_first=True)
+        self.head = nn.Linear(spec.hidden, len(GUARD))
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+        self.register_buffer("guard_min", torch.tensor([g[1] for g in GUARD]))
+        self.register_buffer("guard_max", torch.tensor([g[2] for g in GUARD]))
+
+    def parameters_from(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Physical parameters ``{name: [B]}`` estimated from the history, each inside its guard."""
+        _, hidden = self.encoder(self.normalized_history(history))
+        bounded = self.guard_min + torch.sigmoid(self.head(hidden[-1])) * (self.guard_max - self.guard_min)
+        return {name: bounded[:, i] for i, (name, _, _) in enumerate(GUARD)}
+
+    def forward(self, history, action, surface=None):
+        return self.predict(history, action, self.parameters_from(history))
+
+    def predict(self, history: torch.Tensor, action: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        vx, vy, w = current_velocity(history)
+        tau, delta = action[:, 0], action[:, 1]
+        steer = p["steer_gain"] * delta
+        state = torch.stack([torch.zeros_like(vx)] * 3 + [vx, vy, w], -1)  # pose 0 in the body frame at t
+        h = self.spec.dt / DYNAMIC_SUBSTEPS
+        for _ in range(DYNAMIC_SUBSTEPS):
+            k1 = self._derivative(state, tau, steer, p)
+            k2 = self._derivative(state + 0.5 * h * k1, tau, steer, p)
+            k3 = self._derivative(state + 0.5 * h * k2, tau, steer, p)
+            k4 = self._derivative(state + h * k3, tau, steer, p)
+            state = self._bounded(state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+        dynamic = delta_from_motion(*state.unbind(-1), history=history)
+        accel = self._longitudinal_force(vx, tau, p) / self.spec.vehicle.mass_kg
+        v = self.spec.vehicle
+        kinematic = delta_from_motion(*kinematic_step(torch.hypot(vx, vy), steer, accel, v.cg_to_rear_m,
+                                                      v.wheelbase_m, self.spec.dt), history=history)
+        blend = ((vx - BLEND[0]) / (BLEND[1] - BLEND[0])).clamp(0.0, 1.0).unsqueeze(-1)
+        return blend * dynamic + (1 - blend) * kinematic
+
+    def _longitudinal_force(self, vx: torch.Tensor, tau: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        moving = torch.tanh(vx / 0.5)  # smooth sign: brakes and rolling resistance oppose motion
+        return (p["drive_n"] * tau.clamp_min(0) - p["brake_n"] * (-tau).clamp_min(0) * moving
+                - p["roll_n"] * moving - p["drag_ns2"] * vx * vx.abs())
+
+    def _derivative(self, s: torch.Tensor, tau: torch.Tensor, steer: torch.Tensor,
+                    p: dict[str, torch.Tensor]) -> torch.Tensor:
+        veh = self.spec.vehicle
+        m, lf, lr = veh.mass_kg, veh.cg_to_front_m, veh.cg_to_rear_m
+        yaw, vx, vy, w = s[:, 2], s[:, 3], s[:, 4], s[:, 5]
+        vx_slip = vx.clamp_min(SLIP_SPEED_FLOOR)
+        alpha_f = steer - torch.atan2(vy + lf * w, vx_slip)
+        alpha_r = -torch.atan2(vy - lr * w, vx_slip)
+        f_front = p["mu_front"] * m * G * lr / veh.wheelbase_m * _pacejka(alpha_f, p["b_front"], p["c_front"], p["e_front"])
+        f_rear = p["mu_rear"] * m * G * lf / veh.wheelbase_m * _pacejka(alpha_r, p["b_rear"], p["c_rear"], p["e_rear"])
+        f_x = self._longitudinal_force(vx, tau, p)
+        dvx = (f_x - f_front * torch.sin(steer)) / m + vy * w
+        dvy = (f_rear + f_front * torch.cos(steer)) / m - vx * w
+        dw = (f_front * lf * torch.cos(steer) - f_rear * lr) / p["yaw_inertia"]
+        dx = vx * torch.cos(yaw) - vy * torch.sin(yaw)
+        dy = vx * torch.sin(yaw) + vy * torch.cos(yaw)
+        return torch.stack([dx, dy, w, dvx, dvy, dw], -1)
+
+    @staticmethod
+    def _bounded(s: torch.Tensor) -> torch.Tensor:
+        """Keep a diverging substep finite (|vy| ≤ 40 m/s, |ω| ≤ 6 rad/s, vx ≥ -5 m/s)."""
+        lo = s.new_tensor([-1e3, -1e3, -10.0, -5.0, -40.0, -6.0])
+        hi = s.new_tensor([1e3, 1e3, 10.0, 80.0, 40.0, 6.0])
+        return torch.nan_to_num(s).clamp(lo, hi)
+
+
+def _pacejka(alpha: torch.Tensor, b: torch.Tensor, c: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+    ba = b * alpha
+    return torch.sin(c * torch.atan(ba - e * (ba - torch.atan(ba))))

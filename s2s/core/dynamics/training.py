@@ -1,0 +1,114 @@
+"""Fit a dynamics model: MSE on normalised targets, AdamW with warm-up and cosine decay, early stopping on
+the validation loss, a wall-clock budget, seeded shuffling. Keeps the best validation state."""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.dynamics.windows import Windows
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    epochs: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    warmup_steps: int
+    patience: int
+    max_minutes: float
+    windows_per_epoch: int  # 0 = all training windows every epoch
+    validation_windows: int  # cap on windows scored per validation pass
+    grad_clip: float
+    seed: int
+
+
+@dataclass
+class FitResult:
+    epochs_run: int = 0
+    best_epoch: int = 0
+    best_val_loss: float = math.inf
+    stopped: str = "epochs"  # "epochs", "early-stopping", "time"
+    wall_s: float = 0.0
+    curve: list[dict[str, float]] = field(default_factory=list)
+
+
+def batch_tensors(windows: Windows, ends: np.ndarray, device: torch.device) -> tuple[torch.Tensor, ...]:
+    history, action, surface, target = windows.gather(ends)
+    to = lambda a, dtype=torch.float32: torch.as_tensor(a, dtype=dtype, device=device)  # noqa: E731
+    return to(history), to(action), to(surface, torch.long), to(target)
+
+
+def loss_on(model: DynamicsModel, windows: Windows, ends: np.ndarray, device: torch.device) -> torch.Tensor:
+    history, action, surface, target = batch_tensors(windows, ends, device)
+    pred = model(history, action, surface if model.conditional else None)
+    return torch.mean((model.normalized_delta(pred) - model.normalized_delta(target)) ** 2)
+
+
+@torch.no_grad()
+def validation_loss(model: DynamicsModel, windows: Windows, ends: np.ndarray, batch: int,
+                    device: torch.device) -> float:
+    model.eval()
+    total = 0.0
+    for i in range(0, len(ends), batch):
+        chunk = ends[i:i + batch]
+        total += float(loss_on(model, windows, chunk, device)) * len(chunk)
+    model.train()
+    return total / max(len(ends), 1)
+
+
+def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, device: torch.device,
+        on_epoch=lambda result: None) -> FitResult:
+    rng = np.random.default_rng(s.seed)
+    per_epoch = len(train) if s.windows_per_epoch <= 0 else min(s.windows_per_epoch, len(train))
+    steps_per_epoch = max(1, math.ceil(per_epoch / s.batch_size))
+    total_steps = steps_per_epoch * s.epochs
+    optim = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optim, lambda k: _lr_factor(k, s.warmup_steps, total_steps))
+    val_ends = val.ends if len(val) <= s.validation_windows else np.sort(
+        rng.choice(val.ends, s.validation_windows, replace=False))
+    result, best_state, start = FitResult(), copy.deepcopy(model.state_dict()), time.monotonic()
+    model.train()
+    for epoch in range(1, s.epochs + 1):
+        order = rng.permutation(train.ends)[:per_epoch]
+        train_loss = 0.0
+        for i in range(0, per_epoch, s.batch_size):
+            loss = loss_on(model, train, order[i:i + s.batch_size], device)
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), s.grad_clip)
+            optim.step()
+            schedule.step()
+            train_loss += float(loss.detach()) * len(order[i:i + s.batch_size])
+        val_loss = validation_loss(model, val, val_ends, 4 * s.batch_size, device)
+        result.epochs_run = epoch
+        result.curve.append({"epoch": epoch, "train_loss": train_loss / per_epoch, "val_loss": val_loss,
+                             "lr": schedule.get_last_lr()[0], "wall_s": round(time.monotonic() - start, 2)})
+        if val_loss < result.best_val_loss:
+            result.best_val_loss, result.best_epoch = val_loss, epoch
+            best_state = copy.deepcopy(model.state_dict())
+        on_epoch(result)
+        if epoch - result.best_epoch >= s.patience:
+            result.stopped = "early-stopping"
+            break
+        if time.monotonic() - start > 60 * s.max_minutes:
+            result.stopped = "time"
+            break
+    model.load_state_dict(best_state)
+    model.eval()
+    result.wall_s = time.monotonic() - start
+    return result
+
+
+def _lr_factor(step: int, warmup: int, total: int) -> float:
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress))

@@ -1,0 +1,174 @@
+"""``s2s distill``: fit a learned dynamics model to a dataset and evaluate it open loop.
+
+    s2s distill --model trans-c                      # newest dataset, all surfaces
+    s2s distill --model ddm --dataset pybullet-asphalt-mixed:v1
+
+Published artifact (kind ``dynamics``, default name ``dyn-<model>``)::
+
+    model.pt        state dict of the unwrapped module (weights + normalisation buffers)
+    model.json      the spec that rebuilds it: family, sizes, H, dt, vehicle constants, layouts
+    training.json   the loss curve and why training stopped
+
+Metrics: ``ssde_m``, ``ade10_m``, ``fde10_m`` on held-out asphalt validation windows, the same for the
+constant-velocity baseline (``cv_*``), and per surface (``asphalt``/``ice``) for conditional models.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from s2s.core import conventions as cv
+from s2s.core.config import Config, option
+from s2s.core.data.dataset import PARQUET_FILE, read_parquet
+from s2s.core.dynamics.base import ModelSpec, VehicleConstants
+from s2s.core.dynamics.evaluation import constant_velocity, model_predictor, open_loop, sample_windows
+from s2s.core.dynamics.models import FAMILIES, make_model, save_model
+from s2s.core.dynamics.training import FitSettings, fit
+from s2s.core.dynamics.windows import Steps, Windows, split_episodes
+from s2s.core.errors import ConfigError, S2SError
+from s2s.core.progress import Progress
+from s2s.core.registry import Registry, Version
+from s2s.core.runtime import check_device, resolve_device, seed_everything
+
+ROLLOUT = 10  # ADE@10 / FDE@10
+
+
+@dataclass(frozen=True)
+class DistillConfig(Config):
+    """Which model to fit, on what, and how hard."""
+
+    model: str = option("trans", "Model family: bicycle, ddm, trans, trans-c, ddm-re-c.", choices=FAMILIES)
+    dataset: str = option("", "Dataset ref; empty means the newest dataset in the registry.")
+    subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
+                                 "bicycle/ddm/trans, all for the conditional models, as in the paper).",
+                         choices=("auto", "asphalt", "all"))
+    name: str = option("", "Artifact name; empty means dyn-<model>.")
+    horizon: int = option(12, "History length H in control steps (1.2 s at 10 Hz).", ge=1, le=100)
+    validation_fraction: float = option(0.2, "Share of episodes held out for validation.", gt=0, lt=1)
+    epochs: int = option(20, "Most training epochs.", ge=1)
+    patience: int = option(4, "Stop after this many epochs without a better validation loss.", ge=1)
+    batch_size: int = option(512, "Windows per optimisation step.", ge=1)
+    lr: float = option(1e-3, "Peak AdamW learning rate.", gt=0)
+    weight_decay: float = option(1e-4, "AdamW weight decay.", ge=0)
+    warmup_steps: int = option(200, "Linear warm-up steps before the cosine decay.", ge=0)
+    grad_clip: float = option(1.0, "Gradient-norm clip.", gt=0)
+    max_minutes: float = option(14.0, "Wall-clock budget for training; the best epoch so far is kept.", gt=0)
+    windows_per_epoch: int = option(0, "Training windows drawn per epoch (0 = all).", ge=0)
+    validation_windows: int = option(20_000, "Most validation windows scored per epoch.", ge=1)
+    eval_windows: int = option(4_000, "Most windows in each open-loop evaluation.", ge=1)
+    d_model: int = option(64, "Transformer width.", ge=8)
+    layers: int = option(2, "Transformer layers.", ge=1)
+    heads: int = option(4, "Attention heads.", ge=1)
+    hidden: int = option(64, "MLP / GRU width of the physics models.", ge=4)
+    seed: int = option(0, "Seed of the split, the initialisation and the shuffling.", ge=0)
+    device: str = option("auto", "auto, cpu, cuda, cuda:N.")
+    threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
+
+    def validate(self) -> None:
+        try:
+            check_device(self.device)
+        except S2SError as err:
+            raise ConfigError(f"DistillConfig.device: {err}") from None
+        if self.d_model % self.heads:
+            raise ConfigError(f"DistillConfig.heads = {self.heads}: must divide d_model ({self.d_model})")
+
+    @property
+    def artifact_name(self) -> str:
+        return self.name or f"dyn-{self.model}"
+
+    @property
+    def training_subset(self) -> str:
+        if self.subset != "auto":
+            return self.subset
+        return "all" if self.model in ("trans-c", "ddm-re-c") else "asphalt"
+
+
+def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> Version:
+    seed_everything(cfg.seed)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    # 1. The dataset, as windows split by episode.
+    dataset = registry.get(cfg.dataset, kind="dataset") if cfg.dataset else _newest_dataset(registry)
+    steps = Steps.from_table(read_parquet(dataset.path(PARQUET_FILE), source=dataset.ref))
+    dt = 1.0 / dataset.metadata.get("control_hz", 10)
+    windows = Windows.build(steps, cfg.horizon, rollout=ROLLOUT)
+    train_eps, val_eps = split_episodes(steps.episode, cfg.validation_fraction, cfg.seed)
+    train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))
+    val = windows.subset(windows.in_episodes(val_eps) & _subset_mask(windows, cfg.training_subset))
+    if len(train) == 0 or len(val) == 0:
+        raise S2SError(f"dataset {dataset.ref}: too little data for {cfg.model} on the {cfg.training_subset} "
+                       f"subset ({len(train)} training and {len(val)} validation windows of H={cfg.horizon})")
+    # 2. The model, its normalisation from the training split, and the fit.
+    spec = ModelSpec(cfg.model, cfg.horizon, dt, cfg.d_model, cfg.layers, cfg.heads, cfg.hidden,
+                     _vehicle_constants(dataset))
+    model = make_model(spec)
+    rows = windows.history_rows[np.unique((train.ends[:, None] - np.arange(cfg.horizon)).ravel())]
+    model.set_statistics(torch.as_tensor(rows, dtype=torch.float32),
+                         torch.as_tensor(windows.next_delta[train.ends], dtype=torch.float32))
+    model.to(device)
+    progress = Progress(f"distill {cfg.model}", cfg.epochs, "epochs", enabled=show_progress)
+    with progress.running():
+        result = fit(model, train, val, _fit_settings(cfg), device, on_epoch=lambda r: progress.advance(1))
+    # 3. Open-loop evaluation on held-out asphalt windows, beside the constant-velocity baseline.
+    metrics = _evaluate(model, windows, val_eps, cfg, dt, device)
+    metrics.update(best_val_loss=result.best_val_loss, epochs=result.epochs_run, train_windows=len(train),
+                   train_minutes=round(result.wall_s / 60, 2))
+    # 4. Publish weights, spec and curve.
+    with registry.publish(cfg.artifact_name, "dynamics", config=cfg.to_dict(), parents=[dataset],
+                          metrics=metrics) as out:
+        save_model(model.cpu(), out.path)
+        (out.path / "training.json").write_text(json.dumps({
+            "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
+            "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
+        }, indent=1) + "\n")
+        out.metadata.update(family=cfg.model, horizon=cfg.horizon, dt=dt, conditional=model.conditional,
+                            subset=cfg.training_subset, dataset=dataset.ref)
+    assert out.version is not None
+    return out.version
+
+
+def _newest_dataset(registry: Registry) -> Version:
+    newest = registry.newest("dataset")
+    if newest is None:
+        raise S2SError(f"registry {registry.root} holds no dataset; run `s2s collect` first or pass --dataset")
+    return registry.get(newest.ref, kind="dataset")
+
+
+def _subset_mask(windows: Windows, subset: str) -> np.ndarray:
+    return windows.on_surface(cv.ASPHALT) if subset == "asphalt" else np.ones(len(windows), dtype=bool)
+
+
+def _vehicle_constants(dataset: Version) -> VehicleConstants:
+    car = dataset.config.get("vehicle", {})
+    defaults = VehicleConstants()
+    return VehicleConstants(mass_kg=car.get("mass_kg", defaults.mass_kg),
+                            cg_to_front_m=car.get("cg_to_front_m", defaults.cg_to_front_m),
+                            wheelbase_m=car.get("wheelbase_m", defaults.wheelbase_m),
+                            max_steer_rad=car.get("max_steer_rad", defaults.max_steer_rad))
+
+
+def _fit_settings(cfg: DistillConfig) -> FitSettings:
+    return FitSettings(cfg.epochs, cfg.batch_size, cfg.lr, cfg.weight_decay, cfg.warmup_steps, cfg.patience,
+                       cfg.max_minutes, cfg.windows_per_epoch, cfg.validation_windows, cfg.grad_clip, cfg.seed)
+
+
+def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,  # noqa: ANN001
+              device: torch.device) -> dict[str, float]:
+    held_out = windows.in_episodes(val_eps)
+    surfaces = [("asphalt", cv.ASPHALT)] + ([("ice", cv.ICE)] if model.conditional else [])
+    metrics: dict[str, float] = {}
+    for name, sid in surfaces:
+        subset = sample_windows(windows.subset(held_out & windows.on_surface(sid, rollout=ROLLOUT)),
+                                cfg.eval_windows, cfg.seed)
+        ours = open_loop(model_predictor(model), subset, ROLLOUT, device=device)
+        baseline = open_loop(constant_velocity(dt), subset, ROLLOUT, device=device)
+        prefix = "" if name == "asphalt" else "ice_"
+        metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
+        metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})
+        metrics[f"{prefix}eval_windows"] = ours["windows"]
+    return metrics

@@ -1,0 +1,162 @@
+"""Dynamics models: interface, stability, windows, training that must beat a baseline, artifacts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from s2s.core import conventions as cv
+from s2s.core.dynamics.base import ModelSpec
+from s2s.core.dynamics.models import FAMILIES, ModelError, load_model, make_model, save_model
+from s2s.core.dynamics.windows import Steps, Windows, split_episodes
+from s2s.core.registry import Registry
+from s2s.core.stages.collect import CollectConfig
+from s2s.core.stages.collect import run as collect
+from s2s.core.stages.distill import DistillConfig
+from s2s.core.stages.distill import run as distill
+from tests.conftest import run_s2s
+
+B, H = 64, 12
+
+
+def random_inputs(seed: int = 0, speed: float | None = None):
+    g = torch.Generator().manual_seed(seed)
+    history = torch.randn(B, H, len(cv.HISTORY), generator=g) * 0.1
+    history[:, :, 6] = speed if speed is not None else torch.rand(B, H, generator=g) * 40
+    action = torch.rand(B, 2, generator=g) * 2 - 1
+    surface = torch.randint(0, 2, (B,), generator=g)
+    return history, action, surface
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_every_family_maps_the_interface_shapes_and_has_gradients(family: str) -> None:
+    model = make_model(ModelSpec(family))
+    history, action, surface = random_inputs()
+    out = model(history, action, surface if model.conditional else None)
+    assert out.shape == (B, len(cv.DELTA)) and torch.isfinite(out).all()
+    out.square().mean().backward()
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    assert trainable and any(p.grad is not None and p.grad.abs().sum() > 0 for p in trainable)
+
+
+def test_conditional_models_need_the_surface() -> None:
+    model = make_model(ModelSpec("trans-c"))
+    history, action, surface = random_inputs()
+    with pytest.raises(ValueError, match="surface-conditioned"):
+        model(history, action, None)
+    assert not torch.equal(model(history, action, torch.zeros(B, dtype=torch.long)),
+                           model(history, action, torch.ones(B, dtype=torch.long)))
+
+
+@pytest.mark.parametrize("family", ["ddm", "ddm-re-c"])
+@pytest.mark.parametrize("speed", [1.0, 5.0, 15.0, 40.0])
+def test_physics_models_stay_finite_over_100_autoregressive_steps(family: str, speed: float) -> None:
+    model = make_model(ModelSpec(family))
+    g = torch.Generator().manual_seed(int(speed))
+    history, _, _ = random_inputs(speed=speed)
+    history[:, :, :6] = 0.0
+    history[:, :, 7:9] = 0.0
+    state = torch.zeros(B, 6, dtype=torch.float64)
+    state[:, 3] = speed
+    for surface_id in (cv.ASPHALT, cv.ICE):
+        surface = torch.full((B,), surface_id)
+        h, s = history.clone(), state.clone()
+        with torch.no_grad():
+            for _ in range(100):
+                action = torch.rand(B, 2, generator=g) * 2 - 1
+                delta = model(h, action, surface if model.conditional else None)
+                assert torch.isfinite(delta).all()
+                s = cv.apply_body_delta(s, delta.double())
+                h = torch.cat([h[:, 1:], torch.cat([delta, s[:, 3:6].float(), action], -1).unsqueeze(1)], 1)
+        assert torch.isfinite(s).all() and s[:, 4].abs().max() <= 40 and s[:, 5].abs().max() <= 6.5
+
+
+def synthetic_steps(lengths: list[int]) -> Steps:
+    episode = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)])
+    n = len(episode)
+    state = np.zeros((n, 6))
+    state[:, 0] = np.arange(n) * 1.0
+    state[:, 3] = 10.0
+    return Steps(episode, state, np.zeros((n, 2)), np.zeros(n, dtype=np.int64), np.array(["asphalt"] * n, object))
+
+
+def test_windows_never_cross_episodes_and_splits_are_by_episode() -> None:
+    steps = synthetic_steps([30, 5, 40])
+    windows = Windows.build(steps, horizon=12, rollout=10)
+    for end in windows.ends:
+        span = steps.episode[end - 11: end + 11]
+        assert (span == span[0]).all()
+    assert len(windows) == (30 - 12 - 10) + (40 - 12 - 10)
+    train, val = split_episodes(steps.episode, 0.34, seed=0)
+    assert set(train).isdisjoint(val) and set(train) | set(val) == {0, 1, 2}
+    history, action, surface, target = windows.gather(windows.ends[:3])
+    assert history.shape == (3, 12, 11) and target.shape == (3, 6)
+    np.testing.assert_allclose(target[:, 0], 1.0)  # the next step moves 1 m forward
+
+
+def test_saved_models_reload_bit_identical(tmp_path) -> None:
+    for family in FAMILIES:
+        model = make_model(ModelSpec(family, d_model=32, hidden=16)).eval()
+        model.set_statistics(torch.randn(100, 11), torch.randn(100, 6))
+        folder = tmp_path / family
+        folder.mkdir()
+        save_model(model, folder)
+        again = load_model(folder)
+        history, action, surface = random_inputs()
+        with torch.no_grad():
+            assert torch.equal(model(history, action, surface), again(history, action, surface))
+    (tmp_path / "trans" / "model.pt").write_bytes(b"junk")
+    with pytest.raises(ModelError, match="cannot be loaded"):
+        load_model(tmp_path / "trans")
+
+
+@pytest.fixture(scope="module")
+def small_registry(tmp_path_factory) -> Registry:
+    reg = Registry(tmp_path_factory.mktemp("dyn") / "registry")
+    collect(CollectConfig(surfaces=("mixed",), duration="15m", workers=2, seed=2, raw_log=False), reg,
+            show_progress=False)
+    return reg
+
+
+BRIEF = dict(epochs=15, batch_size=128, warmup_steps=50, eval_windows=1500, device="cpu")
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry, family: str) -> None:
+    version = distill(DistillConfig(model=family, **BRIEF), small_registry, show_progress=False)
+    m = version.metrics
+    assert m["ade10_m"] < m["cv_ade10_m"], f"{family}: ADE@10 {m['ade10_m']:.3f} ≥ baseline {m['cv_ade10_m']:.3f}"
+    assert version.ref == f"dyn-{family}:v1" and version.parents[0].startswith("pybullet-mixed@sha256:")
+    if family in ("trans-c", "ddm-re-c"):
+        assert m["ice_eval_windows"] > 0 and "ice_ade10_m" in m
+    spec = json.loads(version.path("model.json").read_text())
+    assert spec["family"] == family and spec["horizon"] == 12 and spec["dt"] == pytest.approx(0.1)
+    assert json.loads(version.path("training.json").read_text())["curve"]
+
+
+def test_a_published_model_loads_without_its_dataset(small_registry: Registry) -> None:
+    shown = json.loads(run_s2s("--registry", str(small_registry.root), "registry", "show", "dyn-trans",
+                               "--json").stdout)
+    for key in ("ssde_m", "ade10_m", "fde10_m"):
+        assert key in shown["metrics"]
+    dataset = small_registry.resolve("pybullet-mixed")
+    small_registry.remove(dataset.ref, force=True)
+    model = load_model(small_registry.get("dyn-trans").root)
+    history, action, _ = random_inputs()
+    assert torch.isfinite(model(history, action)).all()
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (("distill", "--model", "mlp"), 2, "DistillConfig.model = 'mlp'"),
+    (("distill", "--subset", "ice"), 2, "DistillConfig.subset = 'ice'"),
+    (("distill", "--dataset", "nosuch"), 1, "no artifact named 'nosuch'"),
+    (("distill", "--device", "tpu"), 2, "device 'tpu'"),
+    (("distill",), 1, "holds no dataset"),
+])
+def test_bad_distill_input_is_one_line(cli, registry, args, code, message) -> None:
+    result = cli(*args)
+    assert result.exit_code == code and message in result.stderr and result.stderr.count("\n") == 1
+    assert registry.list() == []
