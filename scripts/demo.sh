@@ -13,13 +13,16 @@ step "s2s collect: two simulated minutes on the mixed asphalt/ice layout"
 s2s collect --sim pybullet --surface mixed --duration 2m --seed 1
 s2s registry show pybullet-mixed
 
+step "s2s distill: the surface-conditioned transformer, briefly trained on that dataset"
+s2s distill --model trans-c --set epochs=4 --set batch_size=128
+
 step "stages still to come"
-for stage in distill train deploy report; do
+for stage in train deploy report; do
     if out=$(s2s "$stage" 2>&1); then echo "$stage: ran"; else echo "$stage: ${out##*error: }"; fi
 done
 
 step "registry: what is stored, and whether it is intact"
 s2s registry list
-s2s registry lineage pybullet-mixed
+s2s registry lineage dyn-trans-c
 s2s registry verify
 s2s registry gc
