@@ -92,9 +92,21 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def ensure_dir(path: Path) -> None:
+    """Create a folder (and its parents) durably: a new entry is fsynced into its parent folder."""
+    if path.is_dir():
+        return
+    ensure_dir(path.parent)
+    try:
+        path.mkdir()
+    except FileExistsError:
+        return
+    fsync_dir(path.parent)
+
+
 def write_atomic(path: Path, data: bytes, tmp_dir: Path) -> None:
     """Write ``data`` to ``path`` so that readers see the old content or the new, never a part."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    ensure_dir(path.parent)
     part = tmp_dir / f"{uuid.uuid4().hex}.part"
     with open(part, "wb") as fh:
         fh.write(data)
@@ -113,7 +125,7 @@ def place_blob(staged: Path, layout: Layout) -> tuple[str, int]:
         return sha, size
     fsync_file(staged)
     os.chmod(staged, stat.S_IRUSR | stat.S_IRGRP | stat.S_IROTH)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    ensure_dir(target.parent)
     os.replace(staged, target)
     fsync_dir(target.parent)
     return sha, size
