@@ -159,3 +159,24 @@ def test_a_corrupted_log_is_refused(tmp_path: Path, collected) -> None:
     (tmp_path / "bad.mcap").write_bytes(bytes(data))
     with pytest.raises(LogError, match="bad.mcap: unreadable or corrupted"):
         list(read_log(tmp_path / "bad.mcap"))
+
+
+def test_an_unfinished_log_is_recovered_up_to_its_last_complete_chunk(cli, tmp_path: Path) -> None:
+    from s2s.core.data.mcap_log import RawLogWriter
+
+    writer = RawLogWriter(tmp_path / "run.mcap", {"layout": "mixed"})
+    for i in range(3000):
+        writer.write("/episode", i * 1000, {"episode": i, "event": "start", "layout": "mixed", "reason": ""})
+        if i == 1999:
+            writer.flush()  # as the recorder does at episode ends
+    writer.abandon()  # a killed writer: no summary, no footer, still .partial
+    assert not (tmp_path / "run.mcap").exists()
+    with pytest.raises(LogError):
+        log_summary(tmp_path / "run.mcap.partial")
+    result = cli("logs", "recover", str(tmp_path / "run.mcap.partial"), "--json")
+    assert result.exit_code == 0, result.stderr
+    recovered = json.loads(result.stdout)
+    assert recovered["messages"] >= 2000
+    assert log_summary(Path(recovered["path"]))["topics"]["/episode"] == recovered["messages"]
+    bad = cli("logs", "recover", str(tmp_path / "nope.mcap"))
+    assert bad.exit_code == 1 and "not found" in bad.stderr

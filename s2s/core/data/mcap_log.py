@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,8 @@ from typing import Any
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from s2s.core.errors import S2SError
@@ -106,7 +109,7 @@ TOPICS = {"/vehicle/state": "s2s.VehicleState", "/vehicle/pose": "foxglove.PoseI
 
 
 # What a damaged file raises inside the mcap reader (CRC mismatches are ValueErrors; zstd has its own).
-_READ_ERRORS = (McapError, OSError, ValueError, zstandard.ZstdError)
+_READ_ERRORS = (McapError, OSError, ValueError, struct.error, zstandard.ZstdError)
 
 
 class LogError(S2SError):
@@ -166,6 +169,12 @@ class RawLogWriter:
         } for i, p in enumerate(patches)]
         self.write("/surface", time_ns, {"deletions": [], "entities": entities})
 
+    def flush(self) -> None:
+        """Close the open chunk and hand it to the OS (called at episode ends): what a kill can lose stays
+        within the current episode, and ``recover_log`` gets everything before it."""
+        self._writer.flush()
+        self._file.flush()
+
     def finish(self) -> None:
         """Write the summary and footer, fsync, and rename to the final name."""
         self._writer.finish()
@@ -200,6 +209,55 @@ def read_log(path: Path, topics: list[str] | None = None) -> Iterator[tuple[str,
         raise LogError(f"log {path}: not found") from None
     except _READ_ERRORS as err:
         raise LogError(f"log {path}: unreadable or corrupted ({type(err).__name__}: {err})") from None
+
+
+def recover_log(path: Path, out: Path | None = None) -> dict[str, Any]:
+    """Rebuild a finished, indexed MCAP file from a damaged or unfinished one (a killed writer's
+    ``.partial`` file): every record up to the first unreadable one is kept, in order, CRCs validated.
+
+    Returns ``{"path", "messages", "topics", "stopped"}`` — where the scan stopped and why.
+    """
+    target = out or path.with_name(path.name.removesuffix(PARTIAL_SUFFIX).removesuffix(".mcap") + ".recovered.mcap")
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    messages: list[Any] = []
+    metadata: list[Any] = []
+    stopped = "end of file"
+    try:
+        with open(path, "rb") as fh:
+            for record in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    messages.append(record)
+                elif isinstance(record, Metadata):
+                    metadata.append(record)
+    except FileNotFoundError:
+        raise LogError(f"log {path}: not found") from None
+    except _READ_ERRORS as err:
+        stopped = f"{type(err).__name__}: {err}"
+    if not channels:
+        raise LogError(f"log {path}: nothing recoverable (no channel record before the damage; {stopped})")
+    with open(target, "wb") as fh:
+        writer = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
+        writer.start(profile="", library="s2s-recover")
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items()}
+        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
+                                                    c.metadata) for cid, c in channels.items()}
+        for m in metadata:
+            writer.add_metadata(m.name, m.metadata)
+        for m in messages:
+            writer.add_message(channel_ids[m.channel_id], log_time=m.log_time, publish_time=m.publish_time,
+                               sequence=m.sequence, data=m.data)
+        writer.finish()
+        fh.flush()
+        os.fsync(fh.fileno())
+    topics: dict[str, int] = {}
+    for m in messages:
+        topics[channels[m.channel_id].topic] = topics.get(channels[m.channel_id].topic, 0) + 1
+    return {"path": str(target), "messages": len(messages), "topics": topics, "stopped": stopped}
 
 
 def log_summary(path: Path) -> dict[str, Any]:

@@ -81,6 +81,7 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
                 if cs.end:
                     log.write("/episode", tick * dt_ns, {"episode": cs.episode, "event": "end",
                                                          "layout": task.layout, "reason": cs.end})
+                    log.flush()
             if len(rows) % PROGRESS_EVERY == 0:
                 report(PROGRESS_EVERY * spec.rates.control_dt)
         report((len(rows) % PROGRESS_EVERY) * spec.rates.control_dt)
