@@ -154,8 +154,13 @@ def test_dataset_loader_refuses_broken_tables(tmp_path: Path, collected) -> None
 
 
 def test_a_corrupted_log_is_refused(tmp_path: Path, collected) -> None:
-    data = bytearray(version_of(collected).path("raw/mixed-0.mcap").read_bytes())
-    data[len(data) // 2] ^= 0xFF
+    from mcap.reader import make_reader
+
+    path = version_of(collected).path("raw/mixed-0.mcap")
+    with open(path, "rb") as fh:
+        chunk = make_reader(fh).get_summary().chunk_indexes[1]
+    data = bytearray(path.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # inside a chunk's compressed records
     (tmp_path / "bad.mcap").write_bytes(bytes(data))
     with pytest.raises(LogError, match="bad.mcap: unreadable or corrupted"):
         list(read_log(tmp_path / "bad.mcap"))

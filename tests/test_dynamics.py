@@ -90,11 +90,32 @@ def test_windows_never_cross_episodes_and_splits_are_by_episode() -> None:
         span = steps.episode[end - 11: end + 11]
         assert (span == span[0]).all()
     assert len(windows) == (30 - 12 - 10) + (40 - 12 - 10)
-    train, val = split_episodes(steps.episode, 0.34, seed=0)
+    assert len(Windows.build(steps, horizon=12).with_rollout(10)) == len(windows)
+    train, val = split_episodes(steps, 0.34, seed=0)
     assert set(train).isdisjoint(val) and set(train) | set(val) == {0, 1, 2}
     history, action, surface, target = windows.gather(windows.ends[:3])
     assert history.shape == (3, 12, 11) and target.shape == (3, 6)
     np.testing.assert_allclose(target[:, 0], 1.0)  # the next step moves 1 m forward
+
+
+def test_windows_do_not_bridge_missing_steps_or_care_about_row_order(tmp_path) -> None:
+    import pyarrow as pa
+
+    from s2s.core.data.dataset import COLUMNS, SCHEMA
+
+    n = 60
+    rows = {c.name: np.zeros(n) for c in COLUMNS}
+    rows.update(episode=np.zeros(n, np.int32), step=np.arange(n, dtype=np.int32), surface=np.zeros(n, np.int8),
+                layout=["asphalt"] * n, maneuver=["cruise"] * n, x=np.arange(n) * 1.0, vx=np.full(n, 10.0))
+    keep = np.r_[0:30, 35:60]  # steps 30–34 were dropped
+    table = pa.Table.from_pydict({k: np.asarray(v)[keep] for k, v in rows.items()}, schema=SCHEMA)
+    shuffled = table.take(np.random.default_rng(0).permutation(table.num_rows))
+    steps = Steps.from_table(shuffled)
+    assert (np.diff(steps.state[:, 0]) > 0).all(), "rows must come back in (episode, step) order"
+    windows = Windows.build(steps, horizon=12)
+    for end in windows.ends:  # no window or target spans the gap
+        assert steps.segment[end - 11] == steps.segment[end + 1]
+    assert len(windows) == (30 - 12 - 1) + (25 - 12 - 1)
 
 
 def test_saved_models_reload_bit_identical(tmp_path) -> None:
@@ -138,13 +159,15 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
 
 
 def test_a_published_model_loads_without_its_dataset(small_registry: Registry) -> None:
-    shown = json.loads(run_s2s("--registry", str(small_registry.root), "registry", "show", "dyn-trans",
+    distill(DistillConfig(model="trans", name="dyn-loadable", **{**BRIEF, "epochs": 1}), small_registry,
+            show_progress=False)
+    shown = json.loads(run_s2s("--registry", str(small_registry.root), "registry", "show", "dyn-loadable",
                                "--json").stdout)
     for key in ("ssde_m", "ade10_m", "fde10_m"):
         assert key in shown["metrics"]
     dataset = small_registry.resolve("pybullet-mixed")
     small_registry.remove(dataset.ref, force=True)
-    model = load_model(small_registry.get("dyn-trans").root)
+    model = load_model(small_registry.get("dyn-loadable").root)
     history, action, _ = random_inputs()
     assert torch.isfinite(model(history, action)).all()
 

@@ -120,11 +120,12 @@ def validate_table(table: pa.Table, source: str) -> pa.Table:
         values = table.column(name).to_numpy()
         if values.size and (values.min() < -1 or values.max() > 1):
             raise DataError(f"dataset {source}: column {name} leaves [-1, 1]")
+    table = table.select([c.name for c in COLUMNS])  # column order and extra columns do not matter
     return table.cast(SCHEMA) if table.schema != SCHEMA else table
 
 
 HISTOGRAMS = {  # column → bin edges for the coverage report
-    "vx": np.linspace(0, 45, 19),
+    "vx": np.linspace(0, 70, 29),
     "tau": np.linspace(-1, 1, 21),
     "delta": np.linspace(-1, 1, 21),
     "ay": np.linspace(-12, 12, 25),
@@ -134,6 +135,7 @@ HISTOGRAMS = {  # column → bin edges for the coverage report
 def summarize(table: pa.Table, control_hz: int) -> dict[str, Any]:
     """Hours per surface and layout, sample and episode counts, and coverage histograms per surface."""
     surface = table.column("surface").to_numpy()
+    speed = np.hypot(table.column("vx").to_numpy(), table.column("vy").to_numpy())
     layout = np.asarray(table.column("layout").to_pylist(), dtype=object)
     coverage = {}
     for sid, name in enumerate(cv.SURFACES):
@@ -151,7 +153,7 @@ def summarize(table: pa.Table, control_hz: int) -> dict[str, Any]:
         "hours": {name: float((surface == sid).sum() / control_hz / 3600) for sid, name in enumerate(cv.SURFACES)},
         "hours_by_layout": {str(k): float((layout == k).sum() / control_hz / 3600) for k in sorted(set(layout))},
         "maneuvers": {m["values"]: m["counts"] for m in maneuvers},
-        "speed_mps": {"mean": float(np.mean(table.column("vx").to_numpy())) if table.num_rows else 0.0,
-                      "max": float(np.max(table.column("vx").to_numpy())) if table.num_rows else 0.0},
+        "speed_mps": {"mean": float(np.mean(speed)) if table.num_rows else 0.0,
+                      "max": float(np.max(speed)) if table.num_rows else 0.0},
         "coverage": coverage,
     }

@@ -56,7 +56,7 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
     car = PyBulletCar(spec.vehicle, surface, spec.rates)
     rows = RowBuffer()
     log = RawLogWriter(Path(task.log_path), _log_metadata(spec, task)) if task.log_path else None
-    dt_ns = 1_000_000_000 // spec.rates.physics_hz
+    ns = lambda tick: tick * 1_000_000_000 // spec.rates.physics_hz  # noqa: E731 — exact for any rate
     viz_every = max(1, spec.rates.physics_hz // spec.viz_hz)
     tick = 0
     try:
@@ -71,15 +71,15 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
                         maneuver=cs.maneuver)
             if log:
                 if cs.step == 0:
-                    log.write("/episode", tick * dt_ns, {"episode": cs.episode, "event": "start",
+                    log.write("/episode", ns(tick), {"episode": cs.episode, "event": "start",
                                                          "layout": task.layout, "reason": ""})
                 for sub in cs.substeps:
                     tick += 1
-                    log.write_state(tick * dt_ns, cs.episode, sub)
+                    log.write_state(ns(tick), cs.episode, sub)
                     if tick % viz_every == 0:
-                        log.write_pose(tick * dt_ns, sub)
+                        log.write_pose(ns(tick), sub)
                 if cs.end:
-                    log.write("/episode", tick * dt_ns, {"episode": cs.episode, "event": "end",
+                    log.write("/episode", ns(tick), {"episode": cs.episode, "event": "end",
                                                          "layout": task.layout, "reason": cs.end})
                     log.flush()
             if len(rows) % PROGRESS_EVERY == 0:
@@ -96,5 +96,6 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
 
 
 def _log_metadata(spec: RecordingSpec, task: RecordingTask) -> dict[str, str]:
-    return {"layout": task.layout, "chunk": str(task.chunk), "seed": str(spec.seed),
+    return {"layout": task.layout, "slice": str(task.chunk), "seed": str(spec.seed),
+            "episodes": "task-local ids from 0; summary.json tasks[].first_episode maps them to the dataset's",
             "physics_hz": str(spec.rates.physics_hz), "control_hz": str(spec.rates.control_hz)}

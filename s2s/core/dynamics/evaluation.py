@@ -15,12 +15,18 @@ Predictor = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def constant_velocity(dt: float) -> Predictor:
-    """Baseline: the body-frame velocities of the current step held for ``dt``."""
+    """Baseline: the body-frame velocities (vx, vy, ω) of the current step held for ``dt`` — an arc of
+    constant turn rate, integrated exactly (a straight chord would be an easier baseline to beat)."""
 
     def predict(history: torch.Tensor, action: torch.Tensor, surface: torch.Tensor) -> torch.Tensor:
         vx, vy, w = history[:, -1, 6], history[:, -1, 7], history[:, -1, 8]
+        theta = w * dt
+        small = theta.abs() < 1e-6
+        safe = torch.where(small, torch.ones_like(theta), theta)
+        s = torch.where(small, 1 - theta**2 / 6, torch.sin(safe) / safe)  # sin θ / θ
+        c = torch.where(small, theta / 2, (1 - torch.cos(safe)) / safe)  # (1 − cos θ) / θ
         zero = torch.zeros_like(vx)
-        return torch.stack([vx * dt, vy * dt, w * dt, zero, zero, zero], dim=-1)
+        return torch.stack([(vx * s - vy * c) * dt, (vx * c + vy * s) * dt, theta, zero, zero, zero], dim=-1)
 
     return predict
 

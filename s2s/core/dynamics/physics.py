@@ -3,13 +3,15 @@ Model (a dynamic single track whose parameters a GRU estimates, bounded by a Phy
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
 from s2s.core.dynamics.base import G, DynamicsModel, ModelSpec, current_velocity, delta_from_motion, mlp
 
 KINEMATIC_SUBSTEPS = 5
-DYNAMIC_SUBSTEPS = 4  # RK4 at 0.025 s: stable on asphalt above ~2 m/s (the slip floor below)
+DYNAMIC_SUBSTEPS = 6  # RK4 at 1/60 s: stable over the whole guard box above the 2 m/s slip floor
 SLIP_SPEED_FLOOR = 2.0  # m/s in the slip angles
 BLEND = (1.0, 4.0)  # m/s: kinematic below the first, dynamic above the second, linear between
 
@@ -28,14 +30,17 @@ def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_
     y = torch.zeros_like(v)
     yaw = torch.zeros_like(v)
     h = dt / substeps
+    limit = math.radians(60)
     for _ in range(substeps):
         beta = torch.atan(l_r / wheelbase * torch.tan(steer))
-        x = x + v * torch.cos(yaw + beta) * h
-        y = y + v * torch.sin(yaw + beta) * h
-        yaw = yaw + v * torch.cos(beta) * torch.tan(steer) / wheelbase * h
+        yaw_rate = v * torch.cos(beta) * torch.tan(steer) / wheelbase
+        heading = yaw + 0.5 * yaw_rate * h + beta  # midpoint heading: second-order in h
+        x = x + v * torch.cos(heading) * h
+        y = y + v * torch.sin(heading) * h
+        yaw = yaw + yaw_rate * h
         v = (v + accel * h).clamp_min(0.0)  # no reverse gear: braking stops the car
         if steer_rate is not None:
-            steer = steer + steer_rate * h
+            steer = (steer + steer_rate * h).clamp(-limit, limit)
     beta = torch.atan(l_r / wheelbase * torch.tan(steer))
     return x, y, yaw, v * torch.cos(beta), v * torch.sin(beta), v * torch.cos(beta) * torch.tan(steer) / wheelbase
 
@@ -78,10 +83,11 @@ class KinematicBicycle(DynamicsModel):
 
 # Physics Guard: each parameter is min + sigmoid(·)·(max − min).  (name, min, max)
 GUARD = (
-    ("b_front", 3.0, 20.0), ("c_front", 1.0, 2.5), ("mu_front", 0.05, 1.3), ("e_front", -2.0, 1.0),
-    ("b_rear", 3.0, 20.0), ("c_rear", 1.0, 2.5), ("mu_rear", 0.05, 1.3), ("e_rear", -2.0, 1.0),
-    ("drive_n", 1_000.0, 12_000.0), ("brake_n", 1_000.0, 30_000.0), ("roll_n", 0.0, 400.0),
-    ("drag_ns2", 0.0, 2.0), ("yaw_inertia", 1_000.0, 4_000.0), ("steer_gain", 0.3, 0.9),
+    ("b_front", 3.0, 15.0), ("c_front", 1.0, 2.5), ("mu_front", 0.05, 1.3), ("e_front", -2.0, 1.0),
+    ("b_rear", 3.0, 15.0), ("c_rear", 1.0, 2.5), ("mu_rear", 0.05, 1.3), ("e_rear", -2.0, 1.0),
+    ("drive_n", 1_000.0, 12_000.0), ("drive_power_w", 20_000.0, 250_000.0), ("brake_n", 1_000.0, 30_000.0),
+    ("roll_n", 0.0, 400.0), ("drag_ns2", 0.0, 2.0), ("yaw_inertia", 1_500.0, 4_000.0),
+    ("steer_gain", 0.3, 0.9), ("steer_rate", 0.3, 3.0),
 )
 
 
@@ -111,15 +117,19 @@ class DeepDynamics(DynamicsModel):
     def predict(self, history: torch.Tensor, action: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
         vx, vy, w = current_velocity(history)
         tau, delta = action[:, 0], action[:, 1]
-        steer = p["steer_gain"] * delta
+        # The road wheel starts where the previous command left it and moves towards the new one at a
+        # learned rate (the steering actuator is rate-limited).
+        start, target = p["steer_gain"] * history[:, -1, 10], p["steer_gain"] * delta
         state = torch.stack([torch.zeros_like(vx)] * 3 + [vx, vy, w], -1)  # pose 0 in the body frame at t
         h = self.spec.dt / DYNAMIC_SUBSTEPS
-        for _ in range(DYNAMIC_SUBSTEPS):
+        for i in range(DYNAMIC_SUBSTEPS):
+            steer = _toward(start, target, p["steer_rate"] * (i + 0.5) * h)
             k1 = self._derivative(state, tau, steer, p)
             k2 = self._derivative(state + 0.5 * h * k1, tau, steer, p)
             k3 = self._derivative(state + 0.5 * h * k2, tau, steer, p)
             k4 = self._derivative(state + h * k3, tau, steer, p)
             state = self._bounded(state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+        steer = _toward(start, target, p["steer_rate"] * self.spec.dt)  # for the low-speed kinematic branch
         dynamic = delta_from_motion(*state.unbind(-1), history=history)
         accel = self._longitudinal_force(vx, tau, p) / self.spec.vehicle.mass_kg
         v = self.spec.vehicle
@@ -130,7 +140,8 @@ class DeepDynamics(DynamicsModel):
 
     def _longitudinal_force(self, vx: torch.Tensor, tau: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
         moving = torch.tanh(vx / 0.5)  # smooth sign: brakes and rolling resistance oppose motion
-        return (p["drive_n"] * tau.clamp_min(0) - p["brake_n"] * (-tau).clamp_min(0) * moving
+        drive = torch.minimum(p["drive_n"], p["drive_power_w"] / vx.abs().clamp_min(1.0))  # torque, then power
+        return (drive * tau.clamp_min(0) - p["brake_n"] * (-tau).clamp_min(0) * moving
                 - p["roll_n"] * moving - p["drag_ns2"] * vx * vx.abs())
 
     def _derivative(self, s: torch.Tensor, tau: torch.Tensor, steer: torch.Tensor,
@@ -157,6 +168,11 @@ class DeepDynamics(DynamicsModel):
         lo = s.new_tensor([-1e3, -1e3, -10.0, -5.0, -40.0, -6.0])
         hi = s.new_tensor([1e3, 1e3, 10.0, 80.0, 40.0, 6.0])
         return torch.nan_to_num(s).clamp(lo, hi)
+
+
+def _toward(start: torch.Tensor, target: torch.Tensor, reach: torch.Tensor) -> torch.Tensor:
+    """``start`` moved towards ``target`` by at most ``reach`` (all ``[B]``, rad)."""
+    return start + torch.maximum(torch.minimum(target - start, reach), -reach)
 
 
 def _pacejka(alpha: torch.Tensor, b: torch.Tensor, c: torch.Tensor, e: torch.Tensor) -> torch.Tensor:

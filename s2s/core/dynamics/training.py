@@ -66,14 +66,15 @@ def validation_loss(model: DynamicsModel, windows: Windows, ends: np.ndarray, ba
 
 def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, device: torch.device,
         on_epoch=lambda result: None) -> FitResult:
-    rng = np.random.default_rng(s.seed)
+    rng = np.random.default_rng(s.seed)  # epoch shuffles
+    val_rng = np.random.default_rng([s.seed, 1])  # the validation subsample, independent of the shuffles
     per_epoch = len(train) if s.windows_per_epoch <= 0 else min(s.windows_per_epoch, len(train))
     steps_per_epoch = max(1, math.ceil(per_epoch / s.batch_size))
     total_steps = steps_per_epoch * s.epochs
     optim = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=s.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(optim, lambda k: _lr_factor(k, s.warmup_steps, total_steps))
     val_ends = val.ends if len(val) <= s.validation_windows else np.sort(
-        rng.choice(val.ends, s.validation_windows, replace=False))
+        val_rng.choice(val.ends, s.validation_windows, replace=False))
     result, best_state, start = FitResult(), copy.deepcopy(model.state_dict()), time.monotonic()
     model.train()
     for epoch in range(1, s.epochs + 1):

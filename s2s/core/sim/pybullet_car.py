@@ -107,7 +107,9 @@ class PyBulletCar(Simulator):
         self._steer_rad = 0.0
         self._ticks = 0  # physics steps since reset: time is ticks / rate, free of accumulated rounding
         self._last_velocity = (speed * math.cos(yaw), speed * math.sin(yaw), 0.0)
-        self._wheels = WheelState(*([(0.0,) * 4] * 6), mu=(0.0,) * 4, surface=(ASPHALT,) * 4)
+        static = tuple(self._mass_share[i] * G for i in range(4))
+        self._wheels = WheelState(static, (0.0,) * 4, (0.0,) * 4, (0.0,) * 4, (0.0,) * 4, tuple(self._omega),
+                                  tuple(self.surface_map.coefficients(ASPHALT).mu for _ in range(4)), (ASPHALT,) * 4)
         self._state = self._read_state(0.0, 0.0)
         self._substeps = []
         return self._state

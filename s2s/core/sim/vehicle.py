@@ -70,9 +70,10 @@ class VehicleParams(Config):
         if not 0 < self.cg_to_front_m < self.wheelbase_m:
             raise ConfigError(f"VehicleParams.cg_to_front_m = {self.cg_to_front_m}: must lie inside the wheelbase "
                               f"(0, {self.wheelbase_m})")
-        if self.cg_height_m - self.wheel_radius_m + self.suspension_travel_m >= self.cg_height_m:
-            raise ConfigError(f"VehicleParams.suspension_travel_m = {self.suspension_travel_m}: exceeds the wheel "
-                              "radius; the body would touch the ground")
+        clearance = self.cg_height_m - self.body_height_m / 2
+        if self.suspension_travel_m >= clearance:
+            raise ConfigError(f"VehicleParams.suspension_travel_m = {self.suspension_travel_m}: not below the "
+                              f"ground clearance ({clearance:.2f} m); the body would touch the ground in bump")
 
     # --- derived figures ---------------------------------------------------------------------------
 

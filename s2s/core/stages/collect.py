@@ -24,7 +24,7 @@ import pyarrow.compute as pc
 
 from s2s.core.config import Config, option
 from s2s.core import conventions as cv
-from s2s.core.data.dataset import PARQUET_FILE, SCHEMA_ID, schema_json, summarize, write_parquet
+from s2s.core.data.dataset import PARQUET_FILE, SCHEMA, SCHEMA_ID, schema_json, summarize, write_parquet
 from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
 from s2s.core.driving.session import DriverConfig
@@ -102,9 +102,12 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
         with progress.running():
             tables = run_tasks(_record, [(t, spec) for t in tasks], cfg.workers, progress.advance)
         # 3. One table with dataset-wide episode ids, then the files beside it.
-        table = _merge(tables)
+        table, offsets = _merge(tables)
         write_parquet(table, out.path / PARQUET_FILE)
         summary = summarize(table, cfg.rates.control_hz)
+        summary["tasks"] = [{"layout": t.layout, "slice": t.chunk, "steps": t.steps, "first_episode": first,
+                             "log": Path(t.log_path).relative_to(out.path).as_posix() if t.log_path else None}
+                            for t, first in zip(tasks, offsets)]
         _write_json(out.path / "schema.json", schema_json())
         _write_json(out.path / "summary.json", summary)
         _write_json(out.path / "surfaces.json", {layout: layout_surface(spec, layout).to_json()
@@ -133,14 +136,20 @@ def _record(job: tuple[RecordingTask, RecordingSpec]) -> pa.Table:
     return record(*job)
 
 
-def _merge(tables: list[pa.Table]) -> pa.Table:
-    """Concatenate task tables in task order, renumbering episodes so ids are unique and ascending."""
-    shifted, offset = [], 0
+def _merge(tables: list[pa.Table]) -> tuple[pa.Table, list[int]]:
+    """Concatenate task tables in task order, renumbering episodes so ids are unique and ascending.
+
+    Returns the table and each task's first episode id (its logs use task-local ids from 0).
+    """
+    shifted, offsets, offset = [], [], 0
+    index = SCHEMA.get_field_index("episode")
     for table in tables:
         episodes = table.column("episode")
-        shifted.append(table.set_column(0, "episode", pc.add(episodes, pa.scalar(offset, pa.int32()))))
+        offsets.append(offset)
+        shifted.append(table.set_column(index, SCHEMA.field("episode"),
+                                        pc.add(episodes, pa.scalar(offset, pa.int32()))))
         offset += (pc.max(episodes).as_py() + 1) if table.num_rows else 0
-    return pa.concat_tables(shifted)
+    return pa.concat_tables(shifted).cast(SCHEMA), offsets
 
 
 def _write_json(path: Path, data: object) -> None:

@@ -96,8 +96,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     dataset = registry.get(cfg.dataset, kind="dataset") if cfg.dataset else _newest_dataset(registry)
     steps = Steps.from_table(read_parquet(dataset.path(PARQUET_FILE), source=dataset.ref))
     dt = 1.0 / dataset.metadata.get("control_hz", 10)
-    windows = Windows.build(steps, cfg.horizon, rollout=ROLLOUT)
-    train_eps, val_eps = split_episodes(steps.episode, cfg.validation_fraction, cfg.seed)
+    windows = Windows.build(steps, cfg.horizon)  # every transition, up to the last step of each episode
+    train_eps, val_eps = split_episodes(steps, cfg.validation_fraction, cfg.seed)
     train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))
     val = windows.subset(windows.in_episodes(val_eps) & _subset_mask(windows, cfg.training_subset))
     if len(train) == 0 or len(val) == 0:
@@ -159,6 +159,8 @@ def _fit_settings(cfg: DistillConfig) -> FitSettings:
 
 def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,  # noqa: ANN001
               device: torch.device) -> dict[str, float]:
+    # The validation episodes also chose the best epoch, so these numbers lean slightly optimistic.
+    windows = windows.with_rollout(ROLLOUT)
     held_out = windows.in_episodes(val_eps)
     surfaces = [("asphalt", cv.ASPHALT)] + ([("ice", cv.ICE)] if model.conditional else [])
     metrics: dict[str, float] = {}
