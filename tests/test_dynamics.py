@@ -172,6 +172,21 @@ def test_a_published_model_loads_without_its_dataset(small_registry: Registry) -
     assert torch.isfinite(model(history, action)).all()
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+def test_asking_for_cuda_without_it_is_a_one_line_error(cli, small_registry) -> None:
+    result = cli("--registry", str(small_registry.root), "distill", "--device", "cuda")
+    assert result.exit_code == 2 and "CUDA is not available" in result.stderr
+
+
+@pytest.mark.parametrize("family", ["trans-c", "ddm-re-c"])
+def test_models_run_on_cuda_when_there_is_one(family: str) -> None:
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device on this machine")
+    model = make_model(ModelSpec(family)).cuda()
+    history, action, surface = (t.cuda() for t in random_inputs())
+    assert model(history, action, surface).device.type == "cuda"
+
+
 @pytest.mark.parametrize("args, code, message", [
     (("distill", "--model", "mlp"), 2, "DistillConfig.model = 'mlp'"),
     (("distill", "--subset", "ice"), 2, "DistillConfig.subset = 'ice'"),
