@@ -9,12 +9,12 @@ step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
 step "s2s --help"
 s2s --help
 
-step "s2s collect: two simulated minutes on the mixed asphalt/ice layout"
-s2s collect --sim pybullet --surface mixed --duration 2m --seed 1
+step "s2s collect: six simulated minutes on the mixed asphalt/ice layout, two simulators in parallel"
+s2s collect --sim pybullet --surface mixed --duration 6m --workers 2 --seed 1
 s2s registry show pybullet-mixed
 
-step "s2s distill: the surface-conditioned transformer, briefly trained on that dataset"
-s2s distill --model trans-c --set epochs=4 --set batch_size=128
+step "s2s distill: DDM + surface-conditioned residual, briefly trained on that dataset"
+s2s distill --model ddm-re-c --set epochs=8 --set batch_size=128 --set warmup_steps=50
 
 step "stages still to come"
 for stage in train deploy report; do
@@ -23,6 +23,6 @@ done
 
 step "registry: what is stored, and whether it is intact"
 s2s registry list
-s2s registry lineage dyn-trans-c
+s2s registry lineage dyn-ddm-re-c
 s2s registry verify
 s2s registry gc
