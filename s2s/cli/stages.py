@@ -6,15 +6,18 @@ so that the documented chain (``s2s collect --sim pybullet --surface mixed`` …
 
 from __future__ import annotations
 
-import typer
+import importlib
+from collections.abc import Callable
+from typing import Annotated, Any, Optional
 
-from typing import Annotated, Optional
+import typer
 
 from s2s.cli.common import (
     ConfigOpt, DeviceOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, print_config, resolve_config,
     stage_state,
 )
 from s2s.core.errors import NotBuiltError
+from s2s.core.registry import Version
 
 # Stage → (one-line help, the issue that builds it).
 PENDING = {
@@ -38,6 +41,20 @@ def _pending(stage: str, issue: int):
     return command
 
 
+def _run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dict[str, Any],
+               describe: Callable[[Version], str], **common: Any) -> None:
+    """What every built stage command does once its options are parsed: resolve the config, print it or
+    run the stage, and report the published artifact. The stage module is imported only here, so the
+    CLI starts fast."""
+    stage = importlib.import_module(f"s2s.core.stages.{stage_name}")
+    s = stage_state(ctx, **common)
+    cfg = resolve_config(s, getattr(stage, config_class), flags)
+    if s.print_config:
+        return print_config(s, cfg)
+    version = stage.run(cfg, s.registry(), show_progress=not s.json)
+    emit(s, version.summary() | {"metrics": version.metrics}, lambda: console().print(describe(version)))
+
+
 def collect(
     ctx: typer.Context,
     sim: Annotated[Optional[str], typer.Option("--sim", help="High-fidelity simulator: pybullet.")] = None,
@@ -50,18 +67,12 @@ def collect(
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
     """Drive the high-fidelity car and record a dynamics dataset."""
-    from s2s.core.stages import collect as stage
-
-    s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
-                    seed=seed, device=device)
-    cfg = resolve_config(s, stage.CollectConfig, {"sim": sim, "surfaces": tuple(surface) if surface else None,
-                                                  "duration": duration, "workers": workers, "name": name})
-    if s.print_config:
-        return print_config(s, cfg)
-    version = stage.run(cfg, s.registry(), show_progress=not s.json)
-    emit(s, version.summary() | {"metrics": version.metrics},
-         lambda: console().print(f"published {version.ref}: {version.metrics['samples']} samples, "
-                                 f"{version.metrics['episodes']} episodes"))
+    _run_stage(ctx, "collect", "CollectConfig",
+               {"sim": sim, "surfaces": tuple(surface) if surface else None, "duration": duration,
+                "workers": workers, "name": name},
+               lambda v: f"published {v.ref}: {v.metrics['samples']} samples, {v.metrics['episodes']} episodes",
+               json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
+               device=device)
 
 
 def distill(
@@ -75,20 +86,12 @@ def distill(
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
     """Train a learned dynamics model on a dataset and evaluate it open loop."""
-    from s2s.core.stages import distill as stage
-
-    s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
-                    seed=seed, device=device)
-    cfg = resolve_config(s, stage.DistillConfig, {"model": model, "dataset": dataset, "subset": subset,
-                                                  "name": name})
-    if s.print_config:
-        return print_config(s, cfg)
-    version = stage.run(cfg, s.registry(), show_progress=not s.json)
-    m = version.metrics
-    emit(s, version.summary() | {"metrics": m},
-         lambda: console().print(f"published {version.ref}: SSDE {m['ssde_m']:.3f} m, ADE@10 {m['ade10_m']:.3f} m, "
-                                 f"FDE@10 {m['fde10_m']:.3f} m (constant velocity: {m['cv_ade10_m']:.3f} / "
-                                 f"{m['cv_fde10_m']:.3f} m)"))
+    _run_stage(ctx, "distill", "DistillConfig", {"model": model, "dataset": dataset, "subset": subset, "name": name},
+               lambda v: (f"published {v.ref}: SSDE {v.metrics['ssde_m']:.3f} m, ADE@10 {v.metrics['ade10_m']:.3f} m,"
+                          f" FDE@10 {v.metrics['fde10_m']:.3f} m (constant velocity: {v.metrics['cv_ade10_m']:.3f} "
+                          f"/ {v.metrics['cv_fde10_m']:.3f} m)"),
+               json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
+               device=device)
 
 
 def register(app: typer.Typer) -> None:
