@@ -78,6 +78,7 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
     result, best_state, start = FitResult(), copy.deepcopy(model.state_dict()), time.monotonic()
     model.train()
     for epoch in range(1, s.epochs + 1):
+        epoch_start = time.monotonic()
         order = rng.permutation(train.ends)[:per_epoch]
         train_loss = 0.0
         for i in range(0, per_epoch, s.batch_size):
@@ -99,7 +100,8 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
         if epoch - result.best_epoch >= s.patience:
             result.stopped = "early-stopping"
             break
-        if time.monotonic() - start > 60 * s.max_minutes:
+        # Stop before an epoch that would not finish inside the budget (epochs take about equally long).
+        if time.monotonic() - start + (time.monotonic() - epoch_start) > 60 * s.max_minutes:
             result.stopped = "time"
             break
     model.load_state_dict(best_state)
