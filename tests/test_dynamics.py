@@ -198,3 +198,15 @@ def test_bad_distill_input_is_one_line(cli, registry, args, code, message) -> No
     result = cli(*args)
     assert result.exit_code == code and message in result.stderr and result.stderr.count("\n") == 1
     assert registry.list() == []
+
+
+def test_training_respects_its_time_budget_and_keeps_the_best_epoch() -> None:
+    from s2s.core.dynamics.training import FitSettings, fit
+
+    steps = synthetic_steps([200, 200])
+    windows = Windows.build(steps, horizon=12)
+    model = make_model(ModelSpec("bicycle", hidden=8))
+    settings = FitSettings(epochs=50, batch_size=64, lr=1e-3, weight_decay=0.0, warmup_steps=1, patience=50,
+                           max_minutes=1e-9, windows_per_epoch=0, validation_windows=100, grad_clip=1.0, seed=0)
+    result = fit(model, windows, windows, settings, torch.device("cpu"))
+    assert result.stopped == "time" and result.epochs_run == 1 and result.best_epoch == 1
