@@ -114,10 +114,10 @@ def test_identical_content_and_config_returns_the_existing_version(registry: Reg
 
 
 def test_an_exception_inside_publish_leaves_nothing(registry: Registry) -> None:
-    with pytest.raises(ZeroDivisionError):
+    with pytest.raises(RuntimeError, match="stage crashed"):
         with registry.publish("telemetry", "dataset") as out:
             (out.path / "half.bin").write_bytes(b"x" * 1000)
-            1 / 0
+            raise RuntimeError("stage crashed")
     assert registry.list() == []
     assert list(registry.layout.tmp.iterdir()) == []
     assert list(registry.layout.objects.glob("*/*")) == []

@@ -203,7 +203,7 @@ def read_log(path: Path, topics: list[str] | None = None) -> Iterator[tuple[str,
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh, validate_crcs=True)
-            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                 yield channel.topic, message.log_time, json.loads(message.data)
     except FileNotFoundError:
         raise LogError(f"log {path}: not found") from None
