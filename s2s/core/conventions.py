@@ -67,6 +67,11 @@ HISTORY = Layout(
     ("m", "m", "rad", "m/s", "m/s", "rad/s", "m/s", "m/s", "rad/s", "1", "1"),
 )
 
+# A logged or reference trajectory point (scenes, tracks): world pose and speed along the heading.
+REFERENCE = Layout(("x", "y", "yaw", "speed"), ("m", "m", "rad", "m/s"))
+# A waypoint as the policy sees it: a REFERENCE point relative to the ego pose, in the ego body frame.
+WAYPOINT = Layout(("dx", "dy", "dyaw", "dspeed"), ("m", "m", "rad", "m/s"))
+
 # Surface labels σ: the integer id is what models embed and what Parquet columns store.
 SURFACES: tuple[str, ...] = ("asphalt", "ice")
 ASPHALT, ICE = range(2)

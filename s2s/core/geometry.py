@@ -42,3 +42,32 @@ def point_in_polygon(x: float, y: float, polygon: np.ndarray) -> bool:
             inside = not inside
         x_prev, y_prev = xi, yi
     return inside
+
+
+def boxes_overlap(a: tuple, b: tuple) -> object:
+    """Separating-axis test of 2-D oriented boxes, batched by broadcasting (numpy arrays or torch tensors).
+
+    Each box is ``(cx, cy, cos_yaw, sin_yaw, half_length, half_width)`` in one metric frame; all entries
+    broadcast against each other. Two convex boxes are disjoint exactly when their projections separate on
+    one of the four box axes, so the test is exact. Returns a boolean array of the broadcast shape.
+    """
+    ax, ay, ac, as_, al, aw = a
+    bx, by, bc, bs, bl, bw = b
+    dx, dy = bx - ax, by - ay
+    overlap = None
+    for ux, uy in ((ac, as_), (-as_, ac), (bc, bs), (-bs, bc)):  # the two axes of each box
+        reach_a = al * abs(ac * ux + as_ * uy) + aw * abs(-as_ * ux + ac * uy)
+        reach_b = bl * abs(bc * ux + bs * uy) + bw * abs(-bs * ux + bc * uy)
+        on_axis = abs(dx * ux + dy * uy) <= reach_a + reach_b
+        overlap = on_axis if overlap is None else overlap & on_axis
+    return overlap
+
+
+def segment_boxes(segments: object, half_thickness: float) -> tuple:
+    """Road-edge segments ``[..., 4]`` (x0, y0, x1, y1) as thin boxes for :func:`boxes_overlap`: centred on
+    the segment, along it, ``half_thickness`` metres to each side (GPUDrive uses 0.1 m walls)."""
+    x0, y0, x1, y1 = (segments[..., i] for i in range(4))
+    dx, dy = x1 - x0, y1 - y0
+    length = (dx * dx + dy * dy) ** 0.5
+    safe = length + (length == 0) * 1.0  # a zero-length segment keeps an arbitrary axis
+    return (x0 + x1) / 2, (y0 + y1) / 2, dx / safe, dy / safe, length / 2, half_thickness + 0 * length

@@ -1,0 +1,77 @@
+"""The policy's observation, built the same way in the learned env and in the high-fidelity simulator.
+
+Two tensors, both in SI units (the policy normalises them itself, so its bundle carries the statistics):
+    ego        ``[N, E]``: ``[vx, vy, yaw_rate, length, width]`` (``kind="full"``) or
+               ``[speed, length, width]`` (``kind="speed"``), then ``surface`` (0 asphalt, 1 ice) with the
+               oracle label
+    waypoints  ``[N, K, 4]``: the next K reference points in the ego body frame (conventions.WAYPOINT)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from s2s.core import conventions as cv
+
+KINDS = ("full", "speed")
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """Which observation a policy gets."""
+
+    kind: str = "full"
+    waypoints: int = 10
+    oracle_label: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"observation kind {self.kind!r}: use one of {', '.join(KINDS)}")
+        if self.waypoints < 1:
+            raise ValueError(f"observation waypoints = {self.waypoints}: need at least 1")
+
+    @property
+    def ego_layout(self) -> cv.Layout:
+        names, units = (("vx", "vy", "yaw_rate"), ("m/s", "m/s", "rad/s")) if self.kind == "full" else \
+            (("speed",), ("m/s",))
+        names, units = names + ("length", "width"), units + ("m", "m")
+        if self.oracle_label:
+            names, units = names + ("surface",), units + ("1",)
+        return cv.Layout(names, units)
+
+    @property
+    def ego_dim(self) -> int:
+        return len(self.ego_layout)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "waypoints": self.waypoints, "oracle_label": self.oracle_label,
+                "ego": self.ego_layout.as_dict(), "waypoint": cv.WAYPOINT.as_dict()}
+
+
+def ego_features(spec: ObservationSpec, velocity: torch.Tensor, size: torch.Tensor,
+                 surface: torch.Tensor | None = None) -> torch.Tensor:
+    """``[N, E]`` from body velocities ``[N, 3]`` (vx, vy, yaw_rate; m/s, m/s, rad/s), vehicle
+    ``size [N, 2]`` (length, width; m) and, for the oracle, the surface label ``[N]`` (0/1)."""
+    motion = velocity if spec.kind == "full" else torch.linalg.vector_norm(velocity[:, :2], dim=-1, keepdim=True)
+    parts = [motion, size.to(velocity.dtype)]
+    if spec.oracle_label:
+        if surface is None:
+            raise ValueError("an oracle-label observation needs the surface label")
+        parts.append(surface.to(velocity.dtype)[:, None])
+    return torch.cat(parts, dim=-1)
+
+
+def waypoint_features(pose: torch.Tensor, speed: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Reference points ``[N, K, 4]`` (conventions.REFERENCE, world frame) seen from the ego.
+
+    Args: ``pose [N, 3]`` (x, y, yaw; world, m, rad), ``speed [N]`` (m/s).
+    Returns: ``[N, K, 4]`` conventions.WAYPOINT: offsets in the ego body frame, wrapped heading difference,
+    speed difference (reference − ego).
+    """
+    dx_w = reference[..., 0] - pose[:, None, 0]
+    dy_w = reference[..., 1] - pose[:, None, 1]
+    dx, dy = cv.rotate_world_to_body(dx_w, dy_w, pose[:, None, 2])
+    dyaw = cv.wrap_angle(reference[..., 2] - pose[:, None, 2])
+    return torch.stack([dx, dy, dyaw, reference[..., 3] - speed[:, None]], dim=-1)
