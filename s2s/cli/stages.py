@@ -21,7 +21,6 @@ from s2s.core.registry import Version
 
 # Stage → (one-line help, the issue that builds it).
 PENDING = {
-    "train": ("Train a PPO policy inside the batched learned-dynamics env.", 5),
     "deploy": ("Run a policy zero-shot in the high-fidelity simulator on a track.", 6),
     "report": ("Build the paper's tables and figures from stored results.", 7),
 }
@@ -41,17 +40,18 @@ def _pending(stage: str, issue: int):
     return command
 
 
-def _run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dict[str, Any],
-               describe: Callable[[Version], str], **common: Any) -> None:
+def run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dict[str, Any],
+              describe: Callable[[Version], str], *, entry: str = "run", run_kwargs: dict[str, Any] | None = None,
+              **common: Any) -> None:
     """What every built stage command does once its options are parsed: resolve the config, print it or
-    run the stage, and report the published artifact. The stage module is imported only here, so the
-    CLI starts fast."""
+    run the stage (its function ``entry``), and report the published artifact. The stage module is
+    imported only here, so the CLI starts fast."""
     stage = importlib.import_module(f"s2s.core.stages.{stage_name}")
     s = stage_state(ctx, **common)
     cfg = resolve_config(s, getattr(stage, config_class), flags)
     if s.print_config:
         return print_config(s, cfg)
-    version = stage.run(cfg, s.registry(), show_progress=not s.json)
+    version = getattr(stage, entry)(cfg, s.registry(), show_progress=not s.json, **(run_kwargs or {}))
     emit(s, version.summary() | {"metrics": version.metrics}, lambda: console().print(describe(version)))
 
 
@@ -67,7 +67,7 @@ def collect(
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
     """Drive the high-fidelity car and record a dynamics dataset."""
-    _run_stage(ctx, "collect", "CollectConfig",
+    run_stage(ctx, "collect", "CollectConfig",
                {"sim": sim, "surfaces": tuple(surface) if surface else None, "duration": duration,
                 "workers": workers, "name": name},
                lambda v: f"published {v.ref}: {v.metrics['samples']} samples, {v.metrics['episodes']} episodes",
@@ -86,7 +86,7 @@ def distill(
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
     """Train a learned dynamics model on a dataset and evaluate it open loop."""
-    _run_stage(ctx, "distill", "DistillConfig", {"model": model, "dataset": dataset, "subset": subset, "name": name},
+    run_stage(ctx, "distill", "DistillConfig", {"model": model, "dataset": dataset, "subset": subset, "name": name},
                lambda v: (f"published {v.ref}: SSDE {v.metrics['ssde_m']:.3f} m, ADE@10 {v.metrics['ade10_m']:.3f} m,"
                           f" FDE@10 {v.metrics['fde10_m']:.3f} m (constant velocity: {v.metrics['cv_ade10_m']:.3f} "
                           f"/ {v.metrics['cv_fde10_m']:.3f} m)"),
@@ -94,8 +94,62 @@ def distill(
                device=device)
 
 
+def train(
+    ctx: typer.Context,
+    dynamics: Annotated[Optional[str], typer.Option("--dynamics", help="Dynamics ref (default: the newest).")] = None,
+    surface_schedule: Annotated[Optional[str], typer.Option(
+        "--surface-schedule", help="asphalt, or mixed (random asphalt/ice; conditional models).")] = None,
+    obs: Annotated[Optional[str], typer.Option("--obs", help="full (vx, vy, yaw rate) or speed.")] = None,
+    oracle_label: Annotated[Optional[bool], typer.Option(
+        "--oracle-label", help="Give the policy the true surface label.")] = None,
+    steps: Annotated[Optional[int], typer.Option("--steps", help="Env steps to train for.")] = None,
+    scenes: Annotated[Optional[str], typer.Option("--scenes", help="Training scenes ref (default: newest).")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Policy name.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue this run from its last checkpoint.")] = False,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Train a PPO tracking policy inside the batched learned-dynamics env."""
+    run_stage(ctx, "train", "TrainConfig",
+              {"dynamics": dynamics, "surface_schedule": surface_schedule, "obs": obs, "oracle_label": oracle_label,
+               "steps": steps, "scenes": scenes, "name": name},
+              lambda v: (f"published {v.ref}: {v.metrics['steps']:,} steps in {v.metrics['train_minutes']} min "
+                         f"({v.metrics['sps']:,.0f} SPS), success {100 * v.metrics['final_success_rate']:.1f}% "
+                         f"in the last iterations"),
+              run_kwargs={"resume": resume}, json_flag=json_flag, config=config, sets=sets,
+              print_config=print_config_flag, seed=seed, device=device)
+
+
+def evaluate(
+    ctx: typer.Context,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
+    scenes: Annotated[Optional[str], typer.Option("--scenes", help="mini-val, turning, or a scenes ref.")] = None,
+    surface: Annotated[Optional[str], typer.Option(
+        "--surface", help="asphalt, ice, mixed or ice-from-<t>s (default: the set's).")] = None,
+    dynamics: Annotated[Optional[str], typer.Option(
+        "--dynamics", help="Dynamics ref (default: the policy's own).")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Evaluate a policy closed loop in the learned env on a fixed scene set."""
+    run_stage(ctx, "evaluate", "EvaluateConfig",
+              {"policy": policy, "scenes": scenes, "surface": surface, "dynamics": dynamics, "name": name},
+              describe_evaluation, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
+              seed=seed, device=device)
+
+
+def describe_evaluation(v: Version) -> str:
+    m = v.metrics
+    return (f"published {v.ref}: success {m['success_pct']:.1f}%, collision {m['collision_pct']:.1f}%, off-road "
+            f"{m['off_road_pct']:.1f}%, CTE {m['cte_m']:.2f} m, PTE {m['pte_m']:.2f} m, HE {m['he_rad']:.3f} rad, "
+            f"STE {m['ste_mps']:.2f} m/s over {m['episodes']} vehicles in {m['scenes']} scenes")
+
+
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect)
     app.command("distill")(distill)
+    app.command("train")(train)
+    app.command("evaluate")(evaluate)
     for stage, (_, issue) in PENDING.items():
         app.command(stage, context_settings=_PASS_THROUGH)(_pending(stage, issue))

@@ -23,17 +23,19 @@ class Progress:
         self._bar = None
         self._task = None
 
-    def advance(self, amount: float) -> None:
+    def advance(self, amount: float, note: str = "") -> None:
+        """Count ``amount`` more; ``note`` (e.g. the latest return) is shown beside the rate."""
         self.done += amount
         if not self.enabled:
             return
+        rate = f"{self.rate():,.0f} {self.unit}/s" + (f"  {note}" if note else "")
         if self._bar is not None:
-            self._bar.update(self._task, completed=self.done, rate=f"{self.rate():,.0f} {self.unit}/s")
+            self._bar.update(self._task, completed=self.done, rate=rate)
         elif time.monotonic() - self._last_line > 5.0 or (self.done >= self.total and not self._finished):
             self._last_line = time.monotonic()
             self._finished = self.done >= self.total
-            print(f"{self.description}: {self.done:,.0f}/{self.total:,.0f} {self.unit} "
-                  f"({self.rate():,.0f} {self.unit}/s)", file=sys.stderr, flush=True)
+            print(f"{self.description}: {self.done:,.0f}/{self.total:,.0f} {self.unit} ({rate})",
+                  file=sys.stderr, flush=True)
 
     def rate(self) -> float:
         return self.done / max(time.monotonic() - self._start, 1e-9)

@@ -42,6 +42,7 @@ class Layout:
         self.refs = root / "refs"
         self.views = root / "views"
         self.tmp = root / "tmp"
+        self.runs = root / "runs"  # resumable state of unfinished stage runs (checkpoints), one folder per run
         self.gc_lock = root / "gc.lock"
         self.init_lock = root / "init.lock"
 

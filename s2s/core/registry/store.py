@@ -29,7 +29,8 @@ from s2s.core.errors import IntegrityError, RefError, RegistryError
 from s2s.core.provenance import code_version
 from s2s.core.registry import db
 from s2s.core.registry.files import (
-    Layout, build_view, copy_into, file_lock, hash_file, place_blob, remove_tree, staged_files, write_atomic,
+    Layout, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob, remove_tree, staged_files,
+    write_atomic,
 )
 from s2s.core.registry.manifest import (
     FileEntry, Version, canonical_json, digest_of, make_manifest, parent_digest, pretty_json,
@@ -170,6 +171,16 @@ class Registry:
         return None if found == (entry.sha256, entry.size) else "is corrupted (sha256 mismatch)"
 
     # --- writing ------------------------------------------------------------------------------------
+
+    def run_folder(self, key: str) -> Path:
+        """A folder for the resumable state of one stage run (``runs/<key>``), created on demand. A run
+        that publishes removes it with :meth:`finish_run`."""
+        folder = self.layout.runs / key
+        ensure_dir(folder)
+        return folder
+
+    def finish_run(self, key: str) -> None:
+        remove_tree(self.layout.runs / key)
 
     @contextlib.contextmanager
     def publish(

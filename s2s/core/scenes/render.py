@@ -65,10 +65,23 @@ def _draw_scene(ax, scene: Scene, driven: dict[int, np.ndarray]) -> None:
     for path in driven.values():
         path = np.asarray(path, np.float64)
         ax.plot(path[:, 0], path[:, 1], color="black", linewidth=1.2)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.autoscale_view()
-    ax.set_title(scene.name, fontsize=8)
+    _frame_vehicles(ax, scene, driven)
+    ax.set_title(scene.name + (f" ({', '.join(scene.tags)})" if scene.tags else ""), fontsize=8)
     ax.tick_params(labelsize=7)
+
+
+def _frame_vehicles(ax, scene: Scene, driven: dict[int, np.ndarray], margin: float = 20.0) -> None:
+    """Square view around the vehicles (roads run on for hundreds of metres beyond them)."""
+    points = [scene.traj[scene.valid][:, :2], *(np.asarray(p, np.float64) for p in driven.values())]
+    points = np.concatenate([p for p in points if len(p)]) if any(len(p) for p in points) else \
+        scene.edges.reshape(-1, 2)
+    if len(points) == 0:
+        return
+    centre = (points.min(0) + points.max(0)) / 2
+    half = float((points.max(0) - points.min(0)).max()) / 2 + margin
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal", adjustable="box")
 
 
 def _draw_agent(ax, scene: Scene, agent: int, colour: str | None) -> None:

@@ -14,18 +14,19 @@ from dataclasses import dataclass
 import torch
 
 from s2s.core import conventions as cv
+from s2s.core.config import Config, option
 
 
 @dataclass(frozen=True)
-class RewardWeights:
+class RewardWeights(Config):
     """β of each soft error (units make each product dimensionless) and the failure penalty."""
 
-    cross_track: float = 1.0  # 1/m
-    heading: float = 2.0  # 1/rad
-    speed: float = 0.3  # s/m
-    jerk: float = 0.02  # s³/m
-    action_rate: float = 0.5  # per unit change of the normalised command (|Δτ| + |Δδ|)
-    failure: float = 1.0  # subtracted on collision, off-road, divergence or a numerical fault
+    cross_track: float = option(1.0, "β of the cross-track error, 1/m.", ge=0)
+    heading: float = option(2.0, "β of the heading error, 1/rad.", ge=0)
+    speed: float = option(0.3, "β of the speed error, s/m.", ge=0)
+    jerk: float = option(0.02, "β of the longitudinal jerk, s³/m.", ge=0)
+    action_rate: float = option(0.5, "β of the command change |Δτ| + |Δδ| between steps.", ge=0)
+    failure: float = option(1.0, "Penalty on collision, off-road, divergence or a numerical fault.", ge=0)
 
 
 def project_on_path(path_xy: torch.Tensor, path_s: torch.Tensor,

@@ -1,0 +1,57 @@
+"""A policy bundle on disk: everything a deployment needs to run the policy, and nothing of training.
+
+    policy.pt    state dict of the unwrapped :class:`ActorCritic` (weights + observation statistics)
+    policy.json  {"format", "network": PolicySpec, "observation": ObservationSpec + layouts,
+                  "action": conventions.ACTION, "dt", "dynamics": ref, "env": the training env's rules}
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from s2s.core import conventions as cv
+from s2s.core.errors import S2SError
+from s2s.core.policy.network import ActorCritic, PolicySpec
+from s2s.core.tracking.observation import ObservationSpec
+
+FORMAT = "s2s.policy-bundle/1"
+WEIGHTS_FILE, SPEC_FILE = "policy.pt", "policy.json"
+
+
+class PolicyError(S2SError):
+    """A policy bundle that cannot be loaded."""
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A loaded bundle: the network (eval mode), its observation and its control period."""
+
+    net: ActorCritic
+    observation: ObservationSpec
+    dt: float
+    info: dict[str, Any]
+
+
+def save_policy(folder: Path, net: ActorCritic, observation: ObservationSpec, dt: float,
+                extra: dict[str, Any]) -> None:
+    torch.save({k: v.detach().cpu() for k, v in net.state_dict().items()}, folder / WEIGHTS_FILE)
+    spec = {"format": FORMAT, "network": net.spec.to_dict(), "observation": observation.to_dict(),
+            "action": cv.ACTION.as_dict(), "dt": dt, **extra}
+    (folder / SPEC_FILE).write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
+
+
+def load_policy(folder: Path, device: str | torch.device = "cpu") -> Policy:
+    try:
+        spec = json.loads((folder / SPEC_FILE).read_text())
+        obs = spec["observation"]
+        observation = ObservationSpec(obs["kind"], obs["waypoints"], obs["oracle_label"])
+        net = ActorCritic(PolicySpec(**spec["network"]))
+        net.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True))
+    except Exception as err:  # noqa: BLE001 — a damaged bundle fails in json, torch or the module
+        raise PolicyError(f"policy bundle in {folder}: cannot be loaded ({type(err).__name__}: {err})") from None
+    return Policy(net.to(device).eval(), observation, float(spec["dt"]), spec)

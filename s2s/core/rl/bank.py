@@ -1,0 +1,92 @@
+"""Scenes packed into padded tensors on the env's device, so a reset is a gather, not a Python loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from s2s.core.scenes.scene import Scene
+
+FAR_M = 1e6  # padding segments sit here: never near a car
+
+
+@dataclass
+class SceneBank:
+    """``B`` scenes of at most ``A`` agents and ``T`` steps (padding is invalid / far away).
+
+    traj ``[B, A, T, 4]`` conventions.REFERENCE (float32, scene frame); valid ``[B, A, T]``; size
+    ``[B, A, 2]`` (m); controlled ``[B, A]``; steps ``[B]``; path_s ``[B, A, T]`` arc length of each log
+    (m); edges ``[B, A, S, 4]``: for each agent the road-edge segments nearest its logged path.
+    """
+
+    traj: torch.Tensor
+    valid: torch.Tensor
+    size: torch.Tensor
+    controlled: torch.Tensor
+    steps: torch.Tensor
+    path_s: torch.Tensor
+    edges: torch.Tensor
+    names: list[str]
+    dt: float
+
+    @property
+    def scenes(self) -> int:
+        return self.traj.shape[0]
+
+    @property
+    def max_agents(self) -> int:
+        return self.traj.shape[1]
+
+    @property
+    def max_controlled(self) -> int:
+        return int(self.controlled.sum(1).max())
+
+    @classmethod
+    def from_scenes(cls, scenes: list[Scene], device: torch.device, edges_per_agent: int = 96,
+                    edge_radius_m: float = 12.0) -> SceneBank:
+        if not scenes:
+            raise ValueError("a scene bank needs at least one scene")
+        dts = {sc.dt for sc in scenes}
+        if len(dts) != 1:
+            raise ValueError(f"scenes have different step lengths {sorted(dts)}; one env runs one rate")
+        b, a, t = len(scenes), max(sc.agents for sc in scenes), max(sc.steps for sc in scenes)
+        traj = np.zeros((b, a, t, 4), np.float32)
+        valid = np.zeros((b, a, t), bool)
+        size = np.ones((b, a, 2), np.float32)
+        controlled = np.zeros((b, a), bool)
+        edges = np.full((b, a, edges_per_agent, 4), FAR_M, np.float32)
+        for i, sc in enumerate(scenes):
+            traj[i, :sc.agents, :sc.steps] = sc.traj
+            traj[i, :sc.agents, sc.steps:] = sc.traj[:, -1:]  # hold the last point: waypoints past the end
+            valid[i, :sc.agents, :sc.steps] = sc.valid
+            size[i, :sc.agents] = sc.size
+            controlled[i, :sc.agents] = sc.controlled
+            for j in np.flatnonzero(sc.controlled):
+                near = nearest_edges(sc.edges, sc.traj[j, sc.valid[j], :2], edges_per_agent, edge_radius_m)
+                edges[i, j, :len(near)] = near
+        steps_xy = np.diff(traj[..., :2], axis=2)
+        step_len = np.linalg.norm(steps_xy, axis=-1) * (valid[..., 1:] & valid[..., :-1])
+        path_s = np.concatenate([np.zeros((b, a, 1), np.float32), np.cumsum(step_len, axis=2)], axis=2)
+        as_t = lambda x: torch.as_tensor(x, device=device)  # noqa: E731
+        return cls(as_t(traj), as_t(valid), as_t(size), as_t(controlled),
+                   as_t(np.array([sc.steps for sc in scenes], np.int64)), as_t(path_s.astype(np.float32)),
+                   as_t(edges), [sc.name for sc in scenes], float(dts.pop()))
+
+
+def nearest_edges(edges: np.ndarray, path: np.ndarray, limit: int, radius: float) -> np.ndarray:
+    """Up to ``limit`` segments ``[S, 4]`` within ``radius`` m of the polyline ``path [P, 2]``, nearest first.
+
+    A car that strays farther than ``radius`` from its log has diverged long before it could reach an
+    edge left out, so the off-road test loses nothing a finished episode would have seen.
+    """
+    if len(edges) == 0 or len(path) == 0:
+        return edges[:0]
+    a, b = edges[:, None, :2], edges[:, None, 2:]
+    ab = b - a
+    t = np.clip(((path[None] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(path[None] - (a + t[..., None] * ab), axis=-1).min(1)
+    order = np.argsort(dist)
+    order = order[dist[order] <= radius][:limit]
+    return edges[order]

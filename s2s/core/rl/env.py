@@ -1,0 +1,345 @@
+"""The batched learned-dynamics env: GPUDrive's role, with a distilled model as the transition.
+
+``N = worlds × agents_per_world`` rows. Each world plays one scene; its rows are that scene's controlled
+vehicles, stepped together by one batched model forward, while every other vehicle replays its log.
+A row whose vehicle fails (collision, off-road, divergence, a numerical fault) or reaches its goal is
+*terminated* and parked until its world ends; a world ends when its scene runs out of steps (its live
+rows are *truncated*) or when no live row is left, and then every row of it restarts on a new scene. The
+``active`` entry of the observation marks rows that drive a vehicle: parked and padding rows are not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from s2s.core import conventions as cv
+from s2s.core.config import Config, option
+from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.geometry import boxes_overlap, segment_boxes
+from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.surface import SurfaceSchedule
+from s2s.core.tracking.errors import RewardWeights, project_on_path, segment_reaches, step_errors, tracking_reward
+from s2s.core.tracking.observation import ObservationSpec, ego_features, waypoint_features
+
+OUTCOMES = ("success", "collision", "off_road", "diverged", "fault", "timeout")
+PROJECTION_WINDOW = (-4, 8)  # log steps around the current one searched for the cross-track projection
+
+
+@dataclass(frozen=True)
+class EnvSettings(Config):
+    """The env's size and rules."""
+
+    worlds: int = option(256, "Scenes played at once.", ge=1)
+    agents_per_world: int = option(4, "Rows per world: controlled vehicles of one scene (more stay on their "
+                                      "logs; fewer leave rows idle).", ge=1)
+    first_step: int = option(10, "Log step where control starts; the log before it seeds the model history "
+                                 "(WOMD logs 1.1 s of past).", ge=1)
+    box_scale: float = option(0.7, "Vehicle boxes are shrunk by this for collision and off-road tests, as in "
+                                   "GPUDrive.", gt=0, le=1)
+    edge_half_thickness: float = option(0.1, "Road edges are walls this many metres to each side (GPUDrive: "
+                                             "0.1).", ge=0)
+    goal_radius: float = option(2.0, "Goal reached within this many metres of the log's last point "
+                                     "(GPUDrive: 2.0).", gt=0)
+    max_cross_track: float = option(4.0, "Diverged beyond this many metres from the reference path.", gt=0)
+    max_heading_error: float = option(math.pi / 2, "Diverged beyond this heading error, rad.", gt=0)
+    progress_slack: float = option(1.0, "Metres ahead of the reference that still earn progress.", ge=0)
+    max_speed: float = option(80.0, "Faster (m/s), or a non-finite state, is a numerical fault of the model.",
+                              gt=0)
+    max_yaw_rate: float = option(6.0, "Faster yaw (rad/s) is a numerical fault too.", gt=0)
+    sequential: bool = option(False, "Take scenes in order, each once (evaluation), not at random.")
+    reward: RewardWeights = option(default_factory=RewardWeights, doc="Reward weights β and penalty.")
+
+
+class LearnedDynamicsEnv(EnvBase):
+    """torchrl env over a :class:`SceneBank` with ``model`` as the transition (see module docstring).
+
+    Observation keys: ``ego [N, E]``, ``waypoints [N, K, 4]`` (tracking.observation), ``active [N, 1]``.
+    Action ``[N, 2]`` (conventions.ACTION, in [-1, 1]).
+    """
+
+    def __init__(self, model: DynamicsModel, bank: SceneBank, settings: EnvSettings,
+                 observation: ObservationSpec = ObservationSpec(), surface: SurfaceSchedule = SurfaceSchedule(),
+                 device: torch.device | str = "cpu", seed: int = 0):
+        n = settings.worlds * settings.agents_per_world
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        self.model, self.bank, self.settings = model.to(self.device).eval(), bank, settings
+        self.obs_spec, self.schedule = observation, surface
+        self.dt = bank.dt
+        self.horizon = model.spec.horizon
+        self.rows, self.m = n, settings.agents_per_world
+        self.row_world = torch.arange(n, device=self.device) // self.m
+        self.generator = torch.Generator(device=self.device)
+        self._make_specs()
+        self._allocate()
+        self._set_seed(seed)
+        self.next_scene = 0  # sequential mode: the next scene to hand out
+        self.finished: list[dict[str, torch.Tensor]] = []
+
+    # --- torchrl plumbing ------------------------------------------------------------------------
+    def _make_specs(self) -> None:
+        n, spec = self.rows, self.obs_spec
+        self.observation_spec = Composite(
+            ego=Unbounded(shape=(n, spec.ego_dim), device=self.device),
+            waypoints=Unbounded(shape=(n, spec.waypoints, 4), device=self.device),
+            active=Binary(n=1, shape=(n, 1), device=self.device, dtype=torch.bool),
+            shape=(n,), device=self.device)
+        self.action_spec = Bounded(low=-1.0, high=1.0, shape=(n, 2), device=self.device)
+        self.reward_spec = Unbounded(shape=(n, 1), device=self.device)
+        flag = lambda: Categorical(2, shape=(n, 1), dtype=torch.bool, device=self.device)  # noqa: E731
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n,), device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.generator.manual_seed(0 if seed is None else int(seed))
+
+    def _allocate(self) -> None:
+        n, w, dev = self.rows, self.settings.worlds, self.device
+        z = lambda *shape, dtype=torch.float32: torch.zeros(*shape, device=dev, dtype=dtype)  # noqa: E731
+        self.scene, self.agent = z(w, dtype=torch.long), z(n, dtype=torch.long)
+        self.clock = z(w, dtype=torch.long)
+        self.world_done = torch.ones(w, device=dev, dtype=torch.bool)
+        self.active = z(n, dtype=torch.bool)  # drives a vehicle now
+        self.holds = z(n, dtype=torch.bool)  # was given a vehicle when its world started (live or parked)
+        self.state, self.history = z(n, 6), z(n, self.horizon, len(cv.HISTORY))
+        self.prev_action, self.prev_accel = z(n, 2), z(n)
+        self.best_s, self.surface = z(n), z(n, dtype=torch.long)
+        self.sums = {k: z(n) for k in ("cross_track", "position", "heading", "speed", "steps", "reward")}
+
+    def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
+        if tensordict is None or "_reset" not in tensordict.keys():
+            self._start_worlds(torch.arange(self.settings.worlds, device=self.device))
+        else:
+            rows = tensordict["_reset"].reshape(self.rows)
+            ended = torch.zeros_like(self.world_done).index_fill_(0, self.row_world[rows], True) & self.world_done
+            self.active &= ~rows  # rows of running worlds wait, parked, for their world to end
+            if ended.any():
+                self._start_worlds(ended.nonzero().squeeze(1))
+        return self._observation()
+
+    def _step(self, tensordict: TensorDict) -> TensorDict:
+        action = tensordict["action"].clamp(-1.0, 1.0)
+        s = self.settings
+        b, a, t = self.scene[self.row_world], self.agent, self.clock[self.row_world]
+        conditional = self.surface if self.model.conditional else None
+        with torch.no_grad():
+            delta = self.model(self.history, action, conditional)
+        state = cv.apply_body_delta(self.state, delta)
+        fault = ~torch.isfinite(state).all(-1) | (state[:, cv.VX:cv.VY + 1].abs() > s.max_speed).any(-1) \
+            | (state[:, cv.YAW_RATE].abs() > s.max_yaw_rate)
+        state = torch.where(fault[:, None], self.state, state)  # keep NaN out of observations and values
+        delta = torch.where(fault[:, None], torch.zeros_like(delta), delta)
+
+        t1 = t + 1
+        waypoint = self.bank.traj[b, a, t1]
+        s_proj, cross_track = self._projection(b, a, t1, state[:, :2])
+        speed0 = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
+        speed1 = torch.linalg.vector_norm(state[:, cv.VX:cv.VY + 1], dim=-1)
+        accel = (speed1 - speed0) / self.dt
+        errors = step_errors(state, waypoint, cross_track, accel, self.prev_accel, action, self.prev_action, self.dt)
+        collided = self._collisions(state, t1)
+        off_road = self._off_road(state, b, a)
+        diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error)
+        goal = self.bank.traj[b, a, self.bank.steps[b] - 1, :2]
+        reached = segment_reaches(self.state[:, :2], state[:, :2], goal, s.goal_radius)
+        failed = (collided | off_road | diverged | fault) & self.active
+        terminated = (failed | reached) & self.active
+
+        credit = torch.minimum(s_proj, self.bank.path_s[b, a, t1] + s.progress_slack)
+        progress = (credit - self.best_s).clamp_min(0.0) / self._reference_length(b, a)
+        self.best_s = torch.maximum(self.best_s, credit)
+        reward = tracking_reward(progress, errors, failed, s.reward) * self.active
+
+        self._accumulate(errors, reward)
+        self.clock += 1
+        live = self.active & ~terminated
+        no_live = torch.zeros(self.settings.worlds, device=self.device).index_add_(0, self.row_world, live.float()) == 0
+        self.world_done = (self.clock >= self.bank.steps[self.scene] - 1) | no_live
+        truncated = self.world_done[self.row_world] & ~terminated
+        outcome = {"success": reached & ~failed, "collision": collided, "off_road": off_road & ~collided,
+                   "diverged": diverged & ~collided & ~off_road, "fault": fault,
+                   "timeout": truncated}
+        self._record_finished(terminated | (truncated & self.active), outcome, state, b, a, t1)
+
+        self.history = torch.cat([self.history[:, 1:], torch.cat([delta, state[:, cv.VX:], action], -1)[:, None]], 1)
+        self.state, self.prev_action, self.prev_accel = state, action, accel
+        self.surface = self.schedule.advance(self.surface, t1.float() * self.dt, self.dt, self.generator)
+        out = self._observation()
+        out.update({"reward": reward[:, None], "terminated": terminated[:, None], "truncated": truncated[:, None],
+                    "done": (terminated | truncated)[:, None]})
+        return out
+
+    # --- worlds ----------------------------------------------------------------------------------
+    def _start_worlds(self, worlds: torch.Tensor) -> None:
+        """Put new scenes into ``worlds`` and their controlled vehicles at the first control step."""
+        bank, s = self.bank, self.settings
+        scenes = self._pick_scenes(len(worlds))
+        self.scene[worlds], self.clock[worlds] = scenes, s.first_step
+        self.world_done[worlds] = False
+        # Up to M controlled agents per world: at random when training, the first M when evaluating.
+        score = torch.rand(len(worlds), bank.max_agents, generator=self.generator, device=self.device)
+        if s.sequential:
+            score = -torch.arange(bank.max_agents, device=self.device, dtype=torch.float32).expand_as(score).clone()
+        score = score.masked_fill(~bank.controlled[scenes] | ~self._fresh[:, None], -math.inf)
+        m = min(self.m, bank.max_agents)
+        top, agents = score.topk(m, dim=1)
+        rows = (worlds[:, None] * self.m + torch.arange(m, device=self.device)).reshape(-1)
+        padding = (worlds[:, None] * self.m + torch.arange(m, self.m, device=self.device)).reshape(-1)
+        self.agent[rows], self.holds[rows] = agents.reshape(-1), torch.isfinite(top).reshape(-1)
+        self.agent[padding], self.holds[padding] = 0, False
+        self.active[rows], self.active[padding] = self.holds[rows], False
+        every = (worlds[:, None] * self.m + torch.arange(self.m, device=self.device)).reshape(-1)
+        self._seed_rows(every)
+
+    def _pick_scenes(self, count: int) -> torch.Tensor:
+        """Scene per new world; sets ``_fresh``: False for worlds left idle once a sequential pass is over."""
+        if not self.settings.sequential:
+            self._fresh = torch.ones(count, dtype=torch.bool, device=self.device)
+            return torch.randint(self.bank.scenes, (count,), generator=self.generator, device=self.device)
+        picks = torch.arange(self.next_scene, self.next_scene + count, device=self.device)
+        self.next_scene += count
+        self._fresh = picks < self.bank.scenes
+        return picks.clamp_max(self.bank.scenes - 1)
+
+    @property
+    def exhausted(self) -> bool:
+        """Sequential mode: every scene has been handed out and every vehicle episode has ended."""
+        return self.next_scene >= self.bank.scenes and not bool(self.active.any())
+
+    def _seed_rows(self, rows: torch.Tensor) -> None:
+        """State at the first control step and the model history from the log before it."""
+        b, a, t0 = self.scene[self.row_world[rows]], self.agent[rows], self.settings.first_step
+        steps = (t0 - self.horizon + 1 + torch.arange(self.horizon, device=self.device)).clamp(1, None)
+        log = self.log_states(b[:, None].expand(-1, self.horizon), a[:, None].expand(-1, self.horizon),
+                              steps[None].expand(len(rows), -1))
+        prev = self.log_states(b[:, None].expand(-1, self.horizon), a[:, None].expand(-1, self.horizon),
+                               (steps - 1)[None].expand(len(rows), -1))
+        deltas = cv.body_delta(prev, log)
+        steer = self._steer_from_yaw_rate(log[..., cv.VX], log[..., cv.YAW_RATE])
+        # The commands that produced the log are unknown: no throttle, the steering its turn rate implies.
+        actions = torch.stack([torch.zeros_like(steer), steer], -1)
+        self.history[rows] = torch.cat([deltas, log[..., cv.VX:], actions], -1)
+        self.state[rows] = log[:, -1]
+        self.prev_action[rows] = actions[:, -1]
+        self.prev_accel[rows] = 0.0
+        self.best_s[rows] = self.bank.path_s[b, a, t0]
+        self.surface[rows] = self.schedule.initial(torch.full((len(rows),), t0 * self.dt,
+                                                                      device=self.device), self.generator)
+        for v in self.sums.values():
+            v[rows] = 0.0
+
+    def log_states(self, b: torch.Tensor, a: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """conventions.STATE ``[..., 6]`` of logged vehicles at steps ``t``: the log's pose, its speed as
+        vx, no side slip, and the yaw rate of a central difference of the logged heading."""
+        ref = self.bank.traj[b, a, t]
+        last = self.bank.steps[b] - 1
+        before = self.bank.traj[b, a, (t - 1).clamp_min(0), 2]
+        after = self.bank.traj[b, a, torch.minimum(t + 1, last), 2]
+        span = (torch.minimum(t + 1, last) - (t - 1).clamp_min(0)).clamp_min(1).float() * self.dt
+        yaw_rate = cv.wrap_angle(after - before) / span
+        return torch.stack([ref[..., 0], ref[..., 1], ref[..., 2], ref[..., 3], torch.zeros_like(yaw_rate),
+                            yaw_rate], -1)
+
+    def _steer_from_yaw_rate(self, speed: torch.Tensor, yaw_rate: torch.Tensor) -> torch.Tensor:
+        veh = self.model.spec.vehicle
+        angle = torch.atan(yaw_rate * veh.wheelbase_m / speed.clamp_min(1.0))
+        return (angle / veh.max_steer_rad).clamp(-1.0, 1.0)
+
+    # --- measurements ----------------------------------------------------------------------------
+    def _projection(self, b: torch.Tensor, a: torch.Tensor, t: torch.Tensor,
+                    xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lo, hi = PROJECTION_WINDOW
+        window = (t[:, None] + torch.arange(lo, hi + 1, device=self.device)).clamp(0, None)
+        window = torch.minimum(window, (self.bank.steps[b] - 1)[:, None])
+        bb, aa = b[:, None].expand_as(window), a[:, None].expand_as(window)
+        return project_on_path(self.bank.traj[bb, aa, window, :2], self.bank.path_s[bb, aa, window], xy)
+
+    def _reference_length(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        total = self.bank.path_s[b, a, self.bank.steps[b] - 1] - self.bank.path_s[b, a, self.settings.first_step]
+        return total.clamp_min(1.0)
+
+    def _boxes(self, xy: torch.Tensor, yaw: torch.Tensor, size: torch.Tensor) -> tuple:
+        half = size * (0.5 * self.settings.box_scale)
+        return xy[..., 0], xy[..., 1], yaw.cos(), yaw.sin(), half[..., 0], half[..., 1]
+
+    def _collisions(self, state: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``[N]`` bool: each live row's box overlaps another vehicle of its world at step ``t``.
+
+        Others are the world's live controlled vehicles where the model put them, and the uncontrolled
+        ones where their logs are; parked vehicles have left the scene, as in GPUDrive.
+        """
+        w, m, bank, scene = self.settings.worlds, self.m, self.bank, self.scene
+        t_w = t.view(w, m)[:, 0]
+        index = t_w[:, None, None, None].expand(-1, bank.max_agents, 1, 4)
+        poses = bank.traj[scene].gather(2, index).squeeze(2).clone()  # [W, A, 4] logged at t
+        valid = bank.valid[scene].gather(2, index[..., 0]).squeeze(2)  # [W, A]
+        held = self._agent_mask(self.holds)
+        driven = self._agent_mask(self.active)
+        poses[self.row_world[self.active], self.agent[self.active], :3] = state[self.active, :3]
+        present = (valid & ~held) | driven
+        mine = self._boxes(state[:, :2].view(w, m, 1, 2), state[:, cv.YAW].view(w, m, 1),
+                           self._row_size().view(w, m, 1, 2))
+        others = self._boxes(poses[:, None, :, :2], poses[:, None, :, 2], bank.size[scene][:, None])
+        itself = torch.arange(bank.max_agents, device=self.device)[None, None] == self.agent.view(w, m, 1)
+        hit = boxes_overlap(mine, others) & present[:, None] & ~itself  # [W, M, A]
+        return hit.any(-1).view(-1) & self.active
+
+    def _agent_mask(self, rows: torch.Tensor) -> torch.Tensor:
+        """``[W, A]`` bool: agents held by the rows flagged in ``rows [N]``."""
+        mask = torch.zeros(self.settings.worlds, self.bank.max_agents, dtype=torch.bool, device=self.device)
+        mask[self.row_world[rows], self.agent[rows]] = True
+        return mask
+
+    def _row_size(self) -> torch.Tensor:
+        return self.bank.size[self.scene[self.row_world], self.agent]
+
+    def _off_road(self, state: torch.Tensor, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """``[N]`` bool: the row's box overlaps one of the road-edge segments near its log."""
+        walls = segment_boxes(self.bank.edges[b, a], self.settings.edge_half_thickness)  # each [N, S]
+        car = self._boxes(state[:, None, :2], state[:, None, cv.YAW], self._row_size()[:, None])
+        return boxes_overlap(car, walls).any(-1)
+
+    # --- episode statistics ----------------------------------------------------------------------
+    def _accumulate(self, errors, reward: torch.Tensor) -> None:  # noqa: ANN001
+        live = self.active.float()
+        for key in ("cross_track", "position", "heading", "speed"):
+            self.sums[key] += getattr(errors, key) * live
+        self.sums["steps"] += live
+        self.sums["reward"] += reward
+
+    def _record_finished(self, ended: torch.Tensor, outcome: dict[str, torch.Tensor], state: torch.Tensor,
+                         b: torch.Tensor, a: torch.Tensor, t: torch.Tensor) -> None:
+        ended = ended & self.active
+        if not ended.any():
+            return
+        steps = self.sums["steps"][ended].clamp_min(1.0)
+        final = torch.linalg.vector_norm(state[ended, :2] - self.bank.traj[b, a, t, :2][ended], dim=-1)
+        record = {f"{k}": self.sums[k][ended] / steps for k in ("cross_track", "position", "heading", "speed")}
+        record.update({k: v[ended].float() for k, v in outcome.items()})
+        record.update(final_displacement=final, steps=steps, reward=self.sums["reward"][ended],
+                      scene=self.scene[self.row_world][ended].float(), agent=self.agent[ended].float())
+        self.finished.append(record)
+
+    def pop_finished(self) -> dict[str, torch.Tensor]:
+        """Per-episode records since the last call (one entry per finished vehicle episode)."""
+        if not self.finished:
+            return {}
+        out = {k: torch.cat([r[k] for r in self.finished]) for k in self.finished[0]}
+        self.finished = []
+        return out
+
+    # --- observation -----------------------------------------------------------------------------
+    def _observation(self) -> TensorDict:
+        spec = self.obs_spec
+        b, a, t = self.scene[self.row_world], self.agent, self.clock[self.row_world]
+        steps = (t[:, None] + 1 + torch.arange(spec.waypoints, device=self.device))
+        steps = torch.minimum(steps, (self.bank.steps[b] - 1)[:, None])
+        reference = self.bank.traj[b[:, None].expand_as(steps), a[:, None].expand_as(steps), steps]
+        speed = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
+        ego = ego_features(spec, self.state[:, cv.VX:], self._row_size(), self.surface)
+        return TensorDict({"ego": ego, "waypoints": waypoint_features(self.state[:, :3], speed, reference),
+                           "active": self.active[:, None].clone()}, batch_size=self.batch_size, device=self.device)

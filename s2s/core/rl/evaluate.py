@@ -1,0 +1,37 @@
+"""Closed-loop evaluation inside the learned env: every scene once, the policy's deterministic action."""
+
+from __future__ import annotations
+
+import torch
+
+from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.policy.network import ActorCritic
+from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.env import LearnedDynamicsEnv, EnvSettings
+from s2s.core.rl.surface import SurfaceSchedule
+from s2s.core.tracking.observation import ObservationSpec
+
+MAX_WORLDS = 256
+
+
+def evaluate_in_env(net: ActorCritic, model: DynamicsModel, bank: SceneBank, settings: EnvSettings,
+                    observation: ObservationSpec, surface: SurfaceSchedule,
+                    device: torch.device) -> dict[str, torch.Tensor]:
+    """Drive every controllable vehicle of every scene once; per-episode records (see ``env.pop_finished``).
+
+    All controllable vehicles of a scene are driven together (one world per scene), so they can collide
+    with each other as well as with the logged traffic.
+    """
+    settings = settings.replace(worlds=min(bank.scenes, MAX_WORLDS), agents_per_world=bank.max_controlled,
+                                sequential=True)
+    env = LearnedDynamicsEnv(model, bank, settings, observation, surface, device=device)
+    net = net.to(device).eval()
+    td = env.reset()
+    limit = (bank.scenes // settings.worlds + 2) * int(bank.steps.max())
+    with torch.no_grad():
+        for _ in range(limit):
+            if env.exhausted:
+                break
+            td["action"] = net.act(td["ego"], td["waypoints"])
+            _, td = env.step_and_maybe_reset(td)
+    return env.pop_finished()

@@ -1,0 +1,182 @@
+"""PPO over the learned-dynamics env with torchrl's pieces: a collector, GAE and ClipPPOLoss.
+
+One iteration collects ``rollout_steps`` steps of every env row, computes advantages over the whole
+``[N, T]`` batch, keeps the rows that drove a vehicle (``active``), and runs ``epochs`` passes of shuffled
+minibatches. The observation statistics inside the policy are updated after each update, so the next
+rollout and the next update see the same normalisation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from s2s.core.config import Config, option
+from s2s.core.policy.network import ActorCritic
+from s2s.core.rl.env import OUTCOMES, LearnedDynamicsEnv
+
+OBS_KEYS = ["ego", "waypoints"]
+
+
+@dataclass(frozen=True)
+class PPOSettings(Config):
+    """PPO hyper-parameters."""
+
+    rollout_steps: int = option(32, "Steps of every env row per iteration (batch = rows × this).", ge=1)
+    epochs: int = option(4, "Passes over each batch.", ge=1)
+    minibatch: int = option(8192, "Samples per gradient step.", ge=1)
+    lr: float = option(3e-4, "Adam learning rate.", gt=0)
+    gamma: float = option(0.99, "Discount.", gt=0, le=1)
+    lmbda: float = option(0.95, "GAE λ.", ge=0, le=1)
+    clip: float = option(0.2, "PPO ratio clip ε.", gt=0)
+    entropy_coeff: float = option(1e-3, "Entropy bonus weight.", ge=0)
+    critic_coeff: float = option(0.5, "Value loss weight.", ge=0)
+    max_grad_norm: float = option(0.5, "Gradient-norm clip.", gt=0)
+    checkpoint_every: int = option(10, "Write a resumable checkpoint every this many iterations.", ge=1)
+
+
+@dataclass
+class TrainingState:
+    """What a checkpoint restores: weights, optimiser, counters, the curve and the random streams."""
+
+    iteration: int = 0
+    frames: int = 0
+    agent_steps: int = 0
+    wall_s: float = 0.0
+    curve: list[dict] = field(default_factory=list)
+
+
+class _ActorPart(nn.Module):
+    def __init__(self, net: ActorCritic):
+        super().__init__()
+        self.net = net
+
+    def forward(self, ego: torch.Tensor, waypoints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale, _ = self.net(ego, waypoints)
+        return loc, scale
+
+
+class _CriticPart(nn.Module):
+    def __init__(self, net: ActorCritic):
+        super().__init__()
+        self.net = net
+
+    def forward(self, ego: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
+        return self.net(ego, waypoints)[2]
+
+
+def torchrl_modules(net: ActorCritic, env: LearnedDynamicsEnv) -> tuple[ProbabilisticActor, ValueOperator]:
+    """The policy as torchrl's actor (TanhNormal over [-1, 1]²) and critic; both share ``net``."""
+    actor = ProbabilisticActor(
+        TensorDictModule(_ActorPart(net), in_keys=OBS_KEYS, out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=env.action_spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=True)
+    return actor, ValueOperator(_CriticPart(net), in_keys=OBS_KEYS)
+
+
+def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, total_steps: int,
+              state: TrainingState, optimizer: torch.optim.Optimizer,
+              save_checkpoint: Callable[[TrainingState], None] | None = None,
+              on_iteration: Callable[[dict], None] | None = None) -> TrainingState:
+    """Run PPO until ``state.frames`` reaches ``total_steps``; returns the final state.
+
+    ``frames`` counts env rows stepped (what a collector counts); ``agent_steps`` only the rows that drove
+    a vehicle, the honest count of experience.
+    """
+    actor, critic = torchrl_modules(net, env)
+    batch = env.rows * settings.rollout_steps
+    remaining = max(total_steps - state.frames, 0)
+    if remaining == 0:
+        return state
+    collector = Collector(env, actor, frames_per_batch=batch, total_frames=-(-remaining // batch) * batch,
+                          device=env.device, track_traj_ids=False, auto_register_policy_transforms=False)
+    gae = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=critic, shifted=True)
+    loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=settings.clip, entropy_coeff=settings.entropy_coeff,
+                          critic_coeff=settings.critic_coeff, normalize_advantage=True, functional=False)
+    try:
+        started = time.monotonic()
+        for data in collector:
+            collect_s = time.monotonic() - started
+            row = _update(data, gae, loss_fn, net, optimizer, settings)
+            state.iteration += 1
+            state.frames += data.numel()
+            state.agent_steps += row["agent_steps"]
+            iteration_s = time.monotonic() - started
+            state.wall_s += iteration_s
+            row.update(_episode_stats(env.pop_finished()), iteration=state.iteration, frames=state.frames,
+                       sps=data.numel() / iteration_s, collect_s=collect_s, update_s=iteration_s - collect_s,
+                       wall_s=state.wall_s)
+            state.curve.append(row)
+            if on_iteration:
+                on_iteration(row)
+            if save_checkpoint and state.iteration % settings.checkpoint_every == 0:
+                save_checkpoint(state)
+            collector.update_policy_weights_()
+            started = time.monotonic()
+    finally:
+        collector.shutdown()
+    return state
+
+
+def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: torch.optim.Optimizer,  # noqa: ANN001
+            settings: PPOSettings) -> dict:
+    with torch.no_grad():
+        gae(data)
+    flat = data.reshape(-1)
+    flat = flat[flat["active"].squeeze(-1)]
+    totals = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "entropy": 0.0}
+    batches = 0
+    for _ in range(settings.epochs):
+        for idx in torch.randperm(flat.shape[0], device=flat.device).split(settings.minibatch):
+            losses = loss_fn(flat[idx])
+            loss = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), settings.max_grad_norm)
+            optimizer.step()
+            for k in totals:
+                totals[k] += float(losses[k])
+            batches += 1
+    net.update_normalization(flat["ego"], flat["waypoints"])
+    row = {k: v / max(batches, 1) for k, v in totals.items()}
+    row["agent_steps"] = int(flat.shape[0])
+    row["mean_reward"] = float(flat["next", "reward"].mean()) if flat.shape[0] else 0.0
+    return row
+
+
+def _episode_stats(episodes: dict[str, torch.Tensor]) -> dict:
+    if not episodes:
+        return {"episodes": 0}
+    stats = {"episodes": int(episodes["success"].numel()), "return": float(episodes["reward"].mean()),
+             "cross_track_m": float(episodes["cross_track"].mean())}
+    stats.update({f"{k}_rate": float(episodes[k].mean()) for k in OUTCOMES})
+    return stats
+
+
+def save_training(path: Path, net: ActorCritic, optimizer: torch.optim.Optimizer, state: TrainingState,
+                  env: LearnedDynamicsEnv) -> None:
+    """Write a checkpoint atomically (a kill mid-write leaves the previous one intact)."""
+    tmp = path.with_suffix(".partial")
+    torch.save({"net": net.state_dict(), "optimizer": optimizer.state_dict(), "state": state.__dict__,
+                "env_generator": env.generator.get_state(), "torch_rng": torch.get_rng_state()}, tmp)
+    tmp.replace(path)
+
+
+def load_training(path: Path, net: ActorCritic, optimizer: torch.optim.Optimizer,
+                  env: LearnedDynamicsEnv) -> TrainingState:
+    data = torch.load(path, map_location="cpu", weights_only=False)
+    net.load_state_dict(data["net"])
+    optimizer.load_state_dict(data["optimizer"])
+    env.generator.set_state(data["env_generator"])
+    torch.set_rng_state(data["torch_rng"])
+    return TrainingState(**data["state"])

@@ -1,0 +1,135 @@
+"""``s2s evaluate``: closed-loop tracking of a policy inside the learned env on a fixed scene set.
+
+    s2s evaluate --policy policy-bicycle-asphalt-full --scenes mini-val
+    s2s evaluate --scenes turning                    # ice from t = 3 s on, the set's default
+    s2s evaluate --scenes turning --surface asphalt  # the same scenes without ice
+
+Published artifact (kind ``evaluation``, default name ``eval-<policy>-<scenes>``)::
+
+    episodes.parquet   one row per vehicle episode: scene, agent, outcome flags, mean errors, steps
+    evaluation.json    the summary below and what was evaluated
+
+Metrics (paper §Metrics): ``cte_m``, ``ade_m``, ``fde_m``, ``pte_m``, ``he_rad``, ``ste_mps``, and
+``success_pct`` / ``collision_pct`` / ``off_road_pct`` (+ diverged, fault, timeout): the share of a scene's
+controlled vehicles, averaged over scenes. PTE, HE and STE compare s_{t+1} with the first waypoint given
+at t (one-step delay). The waypoints are the log's next steps, so ADE (time-aligned displacement from the
+log, averaged over the episode) equals PTE here; FDE is the displacement at the episode's last step.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from s2s.core.config import Config, option
+from s2s.core.dynamics.models import load_model
+from s2s.core.errors import ConfigError, RegistryError, S2SError
+from s2s.core.policy.bundle import load_policy
+from s2s.core.registry import Registry, Version
+from s2s.core.registry.refs import check_name
+from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.env import OUTCOMES, EnvSettings
+from s2s.core.rl.evaluate import evaluate_in_env
+from s2s.core.rl.surface import MODES, SurfaceSchedule
+from s2s.core.runtime import check_device, resolve_device, seed_everything
+from s2s.core.scenes.sets import SETS
+from s2s.core.stages.scenes import load_scene_artifact, scene_set
+
+EPISODES_FILE, SUMMARY_FILE = "episodes.parquet", "evaluation.json"
+ERRORS = {"cte_m": "cross_track", "pte_m": "position", "ade_m": "position", "fde_m": "final_displacement",
+          "he_rad": "heading", "ste_mps": "speed"}
+
+
+@dataclass(frozen=True)
+class EvaluateConfig(Config):
+    """Which policy, on which scenes, under which surface."""
+
+    policy: str = option("", "Policy ref; empty = the newest policy.")
+    scenes: str = option("mini-val", "A named set (mini-val, turning, train) or a scenes ref.")
+    surface: str = option("", f"Surface schedule: {MODES}; empty = the set's default (turning: ice from 3 s).")
+    dynamics: str = option("", "Dynamics model ref; empty = the one the policy was trained in.")
+    name: str = option("", "Evaluation name; empty = eval-<policy>-<scenes>.")
+    seed: int = option(0, "Seed of any random surface schedule.", ge=0)
+    device: str = option("auto", "auto, cpu, cuda, cuda:N.")
+
+    def validate(self) -> None:
+        try:
+            check_device(self.device)
+            if self.name:
+                check_name(self.name)
+        except (S2SError, RegistryError) as err:
+            raise ConfigError(f"EvaluateConfig: {err}") from None
+        if self.surface:
+            try:
+                SurfaceSchedule(self.surface)
+            except ValueError as err:
+                raise ConfigError(f"EvaluateConfig.surface: {err}") from None
+
+
+def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> Version:
+    seed_everything(cfg.seed)
+    device = resolve_device(cfg.device)
+    policy_version = registry.get(cfg.policy, kind="policy") if cfg.policy else _newest_policy(registry)
+    policy = load_policy(policy_version.root, device)
+    dynamics = registry.get(cfg.dynamics or policy.info["dynamics"], kind="dynamics")
+    scenes = scene_set(registry, cfg.scenes) if cfg.scenes in SETS else registry.get(cfg.scenes, kind="scenes")
+    ice_from = scenes.metadata.get("ice_from_s")
+    surface = cfg.surface or (f"ice-from-{ice_from:g}s" if ice_from is not None else "asphalt")
+    bank = SceneBank.from_scenes(load_scene_artifact(scenes), device)
+    settings = EnvSettings.from_dict(policy.info.get("env", {}), source=f"policy {policy_version.ref}")
+    episodes = evaluate_in_env(policy.net, load_model(dynamics.root, device), bank, settings, policy.observation,
+                               SurfaceSchedule(surface), device)
+    if not episodes:
+        raise S2SError(f"scenes {scenes.ref}: no vehicle to control")
+    table = _episode_table(episodes, bank.names)
+    metrics = summarize(table)
+    name = cfg.name or f"eval-{policy_version.name}-{scenes.name.removeprefix('scenes-')}"
+    with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics, scenes],
+                          metrics=metrics) as out:
+        pq.write_table(table, out.path / EPISODES_FILE, compression="zstd")
+        (out.path / SUMMARY_FILE).write_text(json.dumps({
+            "policy": policy_version.ref, "dynamics": dynamics.ref, "scenes": scenes.ref, "surface": surface,
+            "metrics": metrics}, indent=1) + "\n")
+        out.metadata.update(backend="learned", policy=policy_version.ref, scenes=scenes.ref,
+                            set=scenes.metadata.get("set"), surface=surface, **_policy_traits(policy_version))
+    assert out.version is not None
+    return out.version
+
+
+def summarize(table: pa.Table) -> dict[str, float]:
+    """Paper metrics from the per-episode table: errors averaged over vehicles, rates over scenes."""
+    cols = {k: np.asarray(table.column(k)) for k in table.column_names if k != "scene_name"}
+    metrics = {key: float(cols[col].mean()) for key, col in ERRORS.items()}
+    scenes = cols["scene"].astype(int)
+    for outcome in OUTCOMES:
+        per_scene = np.bincount(scenes, weights=cols[outcome]) / np.maximum(np.bincount(scenes), 1)
+        metrics[f"{outcome}_pct"] = float(100 * per_scene[np.unique(scenes)].mean())
+    metrics.update(episodes=int(len(scenes)), scenes=int(len(np.unique(scenes))))
+    return metrics
+
+
+def _episode_table(episodes: dict[str, torch.Tensor], names: list[str]) -> pa.Table:
+    cols = {k: v.detach().cpu().numpy() for k, v in episodes.items()}
+    order = np.lexsort((cols["agent"], cols["scene"]))
+    table = {"scene": cols["scene"][order].astype(np.int32), "agent": cols["agent"][order].astype(np.int16),
+             "scene_name": [names[int(i)] for i in cols["scene"][order]]}
+    table.update({k: cols[k][order].astype(bool) for k in OUTCOMES})
+    table.update({k: cols[k][order].astype(np.float32) for k in
+                  ("cross_track", "position", "heading", "speed", "final_displacement", "steps", "reward")})
+    return pa.table(table)
+
+
+def _policy_traits(version: Version) -> dict:
+    return {k: version.metadata.get(k) for k in ("family", "surface_schedule", "obs", "oracle_label")}
+
+
+def _newest_policy(registry: Registry) -> Version:
+    newest = registry.newest("policy")
+    if newest is None:
+        raise S2SError(f"registry {registry.root} holds no policy; run `s2s train` first or pass --policy")
+    return registry.get(newest.ref, kind="policy")

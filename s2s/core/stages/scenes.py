@@ -1,0 +1,118 @@
+"""``s2s scenes``: generate, import and draw the driving scenes policies train and are evaluated on.
+
+    s2s scenes generate train --count 1000 --seed 0
+    s2s scenes generate mini-val                        # the fixed evaluation sets: mini-val, turning
+    s2s scenes import ~/womd-json/ --name womd-mini      # GPUDrive scenario JSON (e.g. converted WOMD)
+    s2s scenes show scenes-mini-val --out mini-val.png
+
+Published artifact (kind ``scenes``, default name ``scenes-<set>``)::
+
+    agents.parquet, edges.parquet, scenes.json   the scene set (docs/scenes.md)
+    preview.png                                  the first scenes, drawn
+
+Metadata: ``set`` (train, mini-val, turning or imported), ``count``, ``ice_from_s`` (the surface schedule an
+evaluation on this set uses by default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from s2s.core.config import Config, option
+from s2s.core.errors import ConfigError, RegistryError, S2SError
+from s2s.core.registry import Registry, Version
+from s2s.core.registry.refs import check_name
+from s2s.core.scenes.generator import FIRST_STEP
+from s2s.core.scenes.gpudrive import load_gpudrive_dir
+from s2s.core.scenes.io import read_scenes, write_scenes
+from s2s.core.scenes.render import render_scenes
+from s2s.core.scenes.scene import Scene, controllable
+from s2s.core.scenes.sets import SETS, generate_set
+
+PREVIEW_FILE = "preview.png"
+PREVIEW_SCENES = 12
+
+
+@dataclass(frozen=True)
+class ScenesConfig(Config):
+    """Which scenes to make."""
+
+    set: str = option("train", "Named set: train, mini-val or turning.", choices=tuple(SETS))
+    count: int = option(0, "Scenes to generate; 0 = the set's size (train 1000, mini-val 150, turning 200).",
+                        ge=0)
+    seed: int = option(0, "Seed of the train set (the evaluation sets have fixed seeds of their own).", ge=0)
+    steps: int = option(91, "Steps per scene at 10 Hz (WOMD: 91).", ge=FIRST_STEP + 11)
+    vehicles: int = option(6, "Vehicles placed per scene before overlapping logs are dropped.", ge=1, le=32)
+    name: str = option("", "Artifact name; empty means scenes-<set>.")
+
+    def validate(self) -> None:
+        _check_artifact_name("ScenesConfig", self.name)
+
+    @property
+    def artifact_name(self) -> str:
+        return self.name or f"scenes-{self.set}"
+
+
+@dataclass(frozen=True)
+class ImportConfig(Config):
+    """Scenes brought from GPUDrive's scenario JSON."""
+
+    paths: tuple[str, ...] = option((), "Scenario JSON files or folders of them.")
+    name: str = option("scenes-imported", "Artifact name.")
+    ice_from_s: float = option(-1.0, "Surface schedule evaluations on this set use by default: ice from this "
+                                     "scene time (s) on; negative = asphalt.")
+
+    def validate(self) -> None:
+        if not self.paths:
+            raise ConfigError("ImportConfig.paths: give at least one scenario JSON file or folder")
+        _check_artifact_name("ImportConfig", self.name)
+
+
+def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Version:
+    scenes = generate_set(cfg.set, cfg.count or None, cfg.seed, cfg.steps, cfg.vehicles)
+    return _publish(registry, cfg.artifact_name, scenes, cfg.to_dict(), cfg.set, SETS[cfg.set].ice_from_s)
+
+
+def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Version:
+    scenes = load_gpudrive_dir([Path(p) for p in cfg.paths])
+    # Imported logs start at their first step: control starts where the generator's scenes start it.
+    scenes = [sc.with_controlled(sc.controlled & controllable(sc, FIRST_STEP)) for sc in scenes]
+    if not any(sc.controlled.any() for sc in scenes):
+        raise S2SError(f"scenes {', '.join(cfg.paths)}: no vehicle is valid from step {FIRST_STEP} to the end "
+                       f"and moves at least 5 m; nothing to control")
+    ice = cfg.ice_from_s if cfg.ice_from_s >= 0 else None
+    return _publish(registry, cfg.name, scenes, cfg.to_dict(), "imported", ice)
+
+
+def scene_set(registry: Registry, set_name: str, count: int = 0, seed: int = 0) -> Version:
+    """The newest ``scenes`` artifact of a named set, generated and published first if there is none."""
+    newest = registry.newest("scenes", where=lambda v: v.metadata.get("set") == set_name)
+    if newest is not None:
+        return registry.get(newest.ref, kind="scenes")
+    return run(ScenesConfig(set=set_name, count=count, seed=seed), registry)
+
+
+def load_scene_artifact(version: Version) -> list[Scene]:
+    return read_scenes(version.root, source=version.ref)
+
+
+def _publish(registry: Registry, name: str, scenes: list[Scene], config: dict, set_name: str,
+             ice_from_s: float | None) -> Version:
+    metrics = {"scenes": len(scenes), "vehicles": int(sum(sc.agents for sc in scenes)),
+               "controlled": int(sum(sc.controlled.sum() for sc in scenes))}
+    with registry.publish(name, "scenes", config=config, metrics=metrics) as out:
+        write_scenes(out.path, scenes)
+        render_scenes(scenes[:PREVIEW_SCENES], out.path / PREVIEW_FILE, title=name)
+        out.metadata.update(set=set_name, count=len(scenes), ice_from_s=ice_from_s,
+                            steps=max(sc.steps for sc in scenes))
+    assert out.version is not None
+    return out.version
+
+
+def _check_artifact_name(owner: str, name: str) -> None:
+    if name:
+        try:
+            check_name(name)
+        except RegistryError as err:
+            raise ConfigError(f"{owner}.name: {err}") from None

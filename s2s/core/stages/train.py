@@ -1,0 +1,188 @@
+"""``s2s train``: PPO inside the batched learned-dynamics env, then a closed-loop evaluation on mini-val.
+
+    s2s train                                        # newest dynamics model, newest train scenes
+    s2s train --dynamics dyn-trans-c --surface-schedule mixed --oracle-label --steps 20000000
+    s2s train --resume                               # continue the killed run with the same config
+
+Published artifact (kind ``policy``, default name ``policy-<family>-<schedule>-<obs>[-oracle]``)::
+
+    policy.pt       state dict of the unwrapped ActorCritic (weights + observation normalisation)
+    policy.json     network sizes, observation layout, action layout, dt, dynamics ref, env rules
+    training.json   the training curve: one row per PPO iteration (SPS, return, outcome rates, losses)
+
+Metrics: steps, agent steps, wall time, SPS, the last iterations' success rate; the mini-val evaluation is
+published as its own ``evaluation`` artifact (``s2s evaluate``) whose parent is the policy.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import torch
+
+from s2s.core.config import Config, option
+from s2s.core.dynamics.models import load_model
+from s2s.core.errors import ConfigError, RegistryError, S2SError
+from s2s.core.policy.bundle import save_policy
+from s2s.core.policy.network import ActorCritic, PolicySpec
+from s2s.core.progress import Progress
+from s2s.core.registry import Registry, Version
+from s2s.core.registry.manifest import canonical_json
+from s2s.core.registry.refs import check_name
+from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
+from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, save_training, train_ppo
+from s2s.core.rl.surface import SurfaceSchedule
+from s2s.core.runtime import check_device, resolve_device, seed_everything
+from s2s.core.stages import evaluate
+from s2s.core.stages.scenes import load_scene_artifact, scene_set
+from s2s.core.tracking.observation import KINDS as OBS_KINDS, ObservationSpec
+
+CHECKPOINT_FILE = "checkpoint.pt"
+CURVE_TAIL = 5  # iterations averaged for the final success rate in the metrics
+
+
+@dataclass(frozen=True)
+class PolicySizes(Config):
+    """Widths of the actor–critic (paper §Policy Architecture)."""
+
+    d_model: int = option(32, "Waypoint-encoder width.", ge=4)
+    heads: int = option(2, "Attention heads in the waypoint encoder.", ge=1)
+    layers: int = option(1, "Transformer encoder layers.", ge=1)
+    ego_hidden: int = option(64, "Ego MLP width.", ge=4)
+    backbone: int = option(128, "Shared backbone width.", ge=4)
+
+
+@dataclass(frozen=True)
+class TrainConfig(Config):
+    """What to train, in which env, for how long."""
+
+    dynamics: str = option("", "Dynamics model ref; empty = the newest (surface-conditional for mixed).")
+    scenes: str = option("", "Training scenes ref; empty = the newest train set, generated if none exists.")
+    train_scenes: int = option(1000, "Scenes generated when no train set exists yet.", ge=1)
+    surface_schedule: str = option("asphalt", "Surface during training: asphalt, or mixed (random asphalt ↔ "
+                                              "ice switches; needs a conditional model).",
+                                   choices=("asphalt", "mixed"))
+    obs: str = option("full", "Ego observation: full (vx, vy, yaw rate) or speed.", choices=OBS_KINDS)
+    oracle_label: bool = option(False, "Give the policy the true surface label.")
+    waypoints: int = option(10, "Reference waypoints K in the observation.", ge=1)
+    steps: int = option(6_000_000, "Env row-steps to train for (a collector's frames).", ge=1)
+    ice_start: float = option(0.3, "Mixed schedule: chance an episode starts on ice.", ge=0, le=1)
+    mean_asphalt_s: float = option(4.0, "Mixed schedule: mean stay on asphalt, s.", gt=0)
+    mean_ice_s: float = option(3.0, "Mixed schedule: mean stay on ice, s.", gt=0)
+    evaluate: bool = option(True, "Evaluate on mini-val at the end and publish the evaluation.")
+    name: str = option("", "Policy name; empty = policy-<family>-<schedule>-<obs>[-oracle].")
+    env: EnvSettings = option(default_factory=EnvSettings, doc="Env size and rules.")
+    ppo: PPOSettings = option(default_factory=PPOSettings, doc="PPO hyper-parameters.")
+    policy: PolicySizes = option(default_factory=PolicySizes, doc="Network sizes.")
+    seed: int = option(0, "Seed of the env, the initialisation and PPO's sampling.", ge=0)
+    device: str = option("auto", "auto, cpu, cuda, cuda:N.")
+    threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
+
+    def validate(self) -> None:
+        try:
+            check_device(self.device)
+            if self.name:
+                check_name(self.name)
+        except (S2SError, RegistryError) as err:
+            raise ConfigError(f"TrainConfig: {err}") from None
+        if self.policy.d_model % self.policy.heads:
+            raise ConfigError(f"TrainConfig.policy.heads = {self.policy.heads}: must divide d_model "
+                              f"({self.policy.d_model})")
+
+    @property
+    def observation(self) -> ObservationSpec:
+        return ObservationSpec(self.obs, self.waypoints, self.oracle_label)
+
+    @property
+    def schedule(self) -> SurfaceSchedule:
+        return SurfaceSchedule(self.surface_schedule, self.ice_start, self.mean_asphalt_s, self.mean_ice_s)
+
+
+def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume: bool = False) -> Version:
+    seed_everything(cfg.seed)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    # 1. Inputs: the dynamics model and the training scenes.
+    dynamics = _dynamics(registry, cfg)
+    model = load_model(dynamics.root, device)
+    scenes = registry.get(cfg.scenes, kind="scenes") if cfg.scenes else \
+        scene_set(registry, "train", cfg.train_scenes, cfg.seed)
+    bank = SceneBank.from_scenes(load_scene_artifact(scenes), device)
+    # 2. The env, the network and — with --resume — the last checkpoint of this very run.
+    env = LearnedDynamicsEnv(model, bank, cfg.env, cfg.observation, cfg.schedule, device=device, seed=cfg.seed)
+    net = ActorCritic(PolicySpec(cfg.observation.ego_dim, cfg.waypoints, d_model=cfg.policy.d_model,
+                                 heads=cfg.policy.heads, layers=cfg.policy.layers,
+                                 ego_hidden=cfg.policy.ego_hidden, backbone=cfg.policy.backbone)).to(device)
+    optimizer = torch.optim.Adam(net.parameters(), lr=cfg.ppo.lr)
+    run_key = _run_key(cfg, dynamics, scenes)
+    checkpoint = registry.run_folder(run_key) / CHECKPOINT_FILE
+    state = load_training(checkpoint, net, optimizer, env) if resume and checkpoint.is_file() else TrainingState()
+    # 3. PPO.
+    progress = Progress(f"train {model.spec.family}", cfg.steps, "steps", enabled=show_progress)
+    progress.done = state.frames
+    with progress.running():
+        state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
+                          save_checkpoint=lambda s: save_training(checkpoint, net, optimizer, s, env),
+                          on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)))
+    # 4. The bundle, then its evaluation on mini-val.
+    version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt)
+    registry.finish_run(run_key)
+    if cfg.evaluate:
+        evaluate.run(evaluate.EvaluateConfig(policy=version.ref, scenes="mini-val", device=cfg.device,
+                                             seed=cfg.seed), registry, show_progress)
+    return version
+
+
+def _dynamics(registry: Registry, cfg: TrainConfig) -> Version:
+    if cfg.dynamics:
+        version = registry.get(cfg.dynamics, kind="dynamics")
+    else:
+        mixed = cfg.surface_schedule == "mixed"
+        newest = registry.newest("dynamics", where=lambda v: v.metadata.get("conditional") or not mixed)
+        if newest is None:
+            need = "surface-conditional dynamics model (trans-c, ddm-re-c)" if mixed else "dynamics model"
+            raise S2SError(f"registry {registry.root} holds no {need}; run `s2s distill` first or pass --dynamics")
+        version = registry.get(newest.ref, kind="dynamics")
+    if cfg.surface_schedule == "mixed" and not version.metadata.get("conditional"):
+        raise ConfigError(f"--surface-schedule mixed needs a surface-conditional dynamics model (trans-c, "
+                          f"ddm-re-c); {version.ref} is {version.metadata.get('family')}, which ignores the label")
+    return version
+
+
+def _run_key(cfg: TrainConfig, dynamics: Version, scenes: Version) -> str:
+    """Same config and inputs → same key, so ``--resume`` finds the checkpoint of the run it continues."""
+    import hashlib
+
+    identity = {"config": cfg.replace(device="auto", threads=0).to_dict(), "dynamics": dynamics.digest,
+                "scenes": scenes.digest}
+    return "train-" + hashlib.sha256(canonical_json(identity)).hexdigest()[:16]
+
+
+def _note(row: dict) -> str:
+    if not row.get("episodes"):
+        return ""
+    return f"return {row['return']:+.3f}  success {100 * row['success_rate']:.1f}%"
+
+
+def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: TrainingState, dynamics: Version,
+             scenes: Version, dt: float) -> Version:
+    family = dynamics.metadata.get("family", "model")
+    name = cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "")
+    tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
+    metrics = {"steps": state.frames, "agent_steps": state.agent_steps, "iterations": state.iteration,
+               "train_minutes": round(state.wall_s / 60, 2), "sps": state.frames / max(state.wall_s, 1e-9),
+               "agent_sps": state.agent_steps / max(state.wall_s, 1e-9),
+               "final_success_rate": sum(r["success_rate"] for r in tail) / len(tail) if tail else 0.0,
+               "final_return": sum(r["return"] for r in tail) / len(tail) if tail else 0.0}
+    with registry.publish(name, "policy", config=cfg.to_dict(), parents=[dynamics, scenes], metrics=metrics) as out:
+        save_policy(out.path, net, cfg.observation, dt, {
+            "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
+            "env": cfg.env.to_dict()})
+        (out.path / "training.json").write_text(json.dumps({"curve": state.curve}, indent=1) + "\n")
+        out.metadata.update(family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs,
+                            oracle_label=cfg.oracle_label, dynamics=dynamics.ref)
+    assert out.version is not None
+    return out.version
