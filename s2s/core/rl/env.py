@@ -28,7 +28,7 @@ from s2s.core.tracking.errors import RewardWeights, project_on_path, segment_rea
 from s2s.core.tracking.observation import ObservationSpec, ego_features, waypoint_features
 
 OUTCOMES = ("success", "collision", "off_road", "diverged", "fault", "timeout")
-PROJECTION_WINDOW = (-4, 8)  # log steps around the current one searched for the cross-track projection
+PROJECTION_WINDOW = (-4, 8)  # log steps around the car's progress searched for the projection
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ class LearnedDynamicsEnv(EnvBase):
 
         t1 = t + 1
         waypoint = self.bank.traj[b, a, t1]
-        s_proj, cross_track = self._projection(b, a, t1, state[:, :2])
+        s_proj, cross_track = self._projection(b, a, state[:, :2])
         speed0 = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
         speed1 = torch.linalg.vector_norm(state[:, cv.VX:cv.VY + 1], dim=-1)
         accel = (speed1 - speed0) / self.dt
@@ -150,6 +150,8 @@ class LearnedDynamicsEnv(EnvBase):
         terminated = (failed | reached) & self.active
 
         credit = torch.minimum(s_proj, self.bank.path_s[b, a, t1] + s.progress_slack)
+        # Reaching the goal completes the reference: the last goal-radius metres count as driven.
+        credit = torch.where(reached, self.bank.path_s[b, a, self.bank.steps[b] - 1], credit)
         progress = (credit - self.best_s).clamp_min(0.0) / self._reference_length(b, a)
         self.best_s = torch.maximum(self.best_s, credit)
         reward = tracking_reward(progress, errors, failed, s.reward) * self.active
@@ -250,13 +252,16 @@ class LearnedDynamicsEnv(EnvBase):
         return (angle / veh.max_steer_rad).clamp(-1.0, 1.0)
 
     # --- measurements ----------------------------------------------------------------------------
-    def _projection(self, b: torch.Tensor, a: torch.Tensor, t: torch.Tensor,
-                    xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _projection(self, b: torch.Tensor, a: torch.Tensor, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Arc length and cross-track error of ``xy`` on the row's logged path, searched around where the car
+        has got to along it (not where the clock is), so falling behind the log is not cross-track error."""
+        path_s = self.bank.path_s[b, a]
+        here = torch.searchsorted(path_s, self.best_s[:, None]).squeeze(1)
         lo, hi = PROJECTION_WINDOW
-        window = (t[:, None] + torch.arange(lo, hi + 1, device=self.device)).clamp(0, None)
+        window = (here[:, None] + torch.arange(lo, hi + 1, device=self.device)).clamp(0, None)
         window = torch.minimum(window, (self.bank.steps[b] - 1)[:, None])
         bb, aa = b[:, None].expand_as(window), a[:, None].expand_as(window)
-        return project_on_path(self.bank.traj[bb, aa, window, :2], self.bank.path_s[bb, aa, window], xy)
+        return project_on_path(self.bank.traj[bb, aa, window, :2], path_s.gather(1, window), xy)
 
     def _reference_length(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         total = self.bank.path_s[b, a, self.bank.steps[b] - 1] - self.bank.path_s[b, a, self.settings.first_step]

@@ -145,7 +145,7 @@ def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: t
             nn.utils.clip_grad_norm_(net.parameters(), settings.max_grad_norm)
             optimizer.step()
             for k in totals:
-                totals[k] += float(losses[k])
+                totals[k] += float(losses[k].detach())
             batches += 1
     net.update_normalization(flat["ego"], flat["waypoints"])
     row = {k: v / max(batches, 1) for k, v in totals.items()}

@@ -17,6 +17,7 @@ published as its own ``evaluation`` artifact (``s2s evaluate``) whose parent is 
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass
 
 import torch
@@ -119,7 +120,11 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.ppo.lr)
     run_key = _run_key(cfg, dynamics, scenes)
     checkpoint = registry.run_folder(run_key) / CHECKPOINT_FILE
-    state = load_training(checkpoint, net, optimizer, env) if resume and checkpoint.is_file() else TrainingState()
+    state = TrainingState()
+    if resume and checkpoint.is_file():
+        state = load_training(checkpoint, net, optimizer, env)
+        print(f"train: resuming from the checkpoint at iteration {state.iteration} ({state.frames:,} steps)",
+              file=sys.stderr, flush=True)
     # 3. PPO.
     progress = Progress(f"train {model.spec.family}", cfg.steps, "steps", enabled=show_progress)
     progress.done = state.frames

@@ -1,0 +1,47 @@
+"""Small dynamics models for env and train tests: exact and cheap, or published like a distilled one."""
+
+from __future__ import annotations
+
+import torch
+
+from s2s.core.dynamics.base import DynamicsModel, ModelSpec, current_velocity, delta_from_motion
+from s2s.core.dynamics.models import make_model, save_model
+from s2s.core.registry import Registry, Version
+
+
+class Kinematic(DynamicsModel):
+    """A point car: τ accelerates at 4 m/s² per unit, δ turns at ``speed·δ/4`` rad/s; no slip.
+
+    ``nan_rows`` makes those rows return NaN (a broken model), to test fault handling.
+    """
+
+    conditional = True  # accepts σ; on ice (1) the same command turns half as much
+
+    def __init__(self, nan_rows: list[int] | None = None):
+        super().__init__(ModelSpec("bicycle"))
+        self.nan_rows = nan_rows or []
+
+    def forward(self, history, action, surface=None):
+        vx, _, _ = current_velocity(history)
+        grip = 1.0 if surface is None else 1.0 - 0.5 * surface.float()
+        v1 = (vx + 4.0 * action[:, 0] * self.spec.dt).clamp_min(0.0)
+        w = 0.5 * (vx + v1) * action[:, 1] / 4.0 * grip
+        dyaw = w * self.spec.dt
+        dist = 0.5 * (vx + v1) * self.spec.dt
+        dx, dy = dist * torch.cos(dyaw / 2), dist * torch.sin(dyaw / 2)
+        delta = delta_from_motion(dx, dy, dyaw, v1 * torch.cos(torch.zeros_like(v1)), torch.zeros_like(v1), w,
+                                  history)
+        if self.nan_rows:
+            delta[self.nan_rows] = float("nan")
+        return delta
+
+
+def publish_model(registry: Registry, family: str = "bicycle", name: str | None = None) -> Version:
+    """An untrained model of ``family`` with unit statistics, published as kind ``dynamics``."""
+    torch.manual_seed(0)
+    model = make_model(ModelSpec(family, hidden=16, d_model=16, heads=2, layers=1))
+    conditional = model.conditional
+    with registry.publish(name or f"dyn-{family}", "dynamics", config={"model": family, "test": True}) as out:
+        save_model(model, out.path)
+        out.metadata.update(family=family, horizon=12, dt=0.1, conditional=conditional)
+    return out.version

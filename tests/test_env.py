@@ -1,0 +1,234 @@
+"""The batched learned-dynamics env: torchrl's contract, collision / off-road / divergence, resets,
+surface schedules, numerical faults."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+from torchrl.envs.utils import check_env_specs
+
+from s2s.core.geometry import boxes_overlap
+from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
+from s2s.core.rl.surface import SurfaceSchedule
+from s2s.core.scenes.scene import Scene
+from s2s.core.scenes.sets import generate_set
+from s2s.core.tracking.observation import ObservationSpec
+from tests.helpers.models import Kinematic
+
+CPU = torch.device("cpu")
+
+
+def straight_log(steps: int = 91, speed: float = 10.0, y: float = 0.0, x0: float = 0.0,
+                 accel_from: int | None = None) -> np.ndarray:
+    """``[T, 4]`` REFERENCE rows driving east along ``y``; optionally speeding up from a step on."""
+    v = np.full(steps, speed)
+    if accel_from is not None:
+        v[accel_from:] += 3.0 * np.arange(1, steps - accel_from + 1) * 0.1
+    x = x0 + np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.1)])
+    return np.stack([x, np.full(steps, y), np.zeros(steps), v], -1)
+
+
+def scene(logs: list[np.ndarray], controlled: list[bool], edges: np.ndarray | None = None, name: str = "s") -> Scene:
+    traj = np.stack(logs)
+    return Scene(name, traj, np.ones(traj.shape[:2], bool), np.tile([4.5, 2.0], (len(logs), 1)),
+                 np.array(controlled), np.zeros((0, 4)) if edges is None else edges)
+
+
+def make_env(scenes: list[Scene], model=None, **rules) -> LearnedDynamicsEnv:  # noqa: ANN001
+    bank = SceneBank.from_scenes(scenes, CPU)
+    rules = {"worlds": len(scenes), "agents_per_world": bank.max_controlled, "sequential": True, **rules}
+    obs = rules.pop("observation", ObservationSpec())
+    surface = rules.pop("surface", SurfaceSchedule())
+    return LearnedDynamicsEnv(model or Kinematic(), bank, EnvSettings(**rules), obs, surface)
+
+
+def drive(env: LearnedDynamicsEnv, action: tuple[float, float], steps: int) -> list:
+    """Step with a constant action; returns the step outputs."""
+    td = env.reset()
+    outs = []
+    for _ in range(steps):
+        td["action"] = torch.tensor(action).expand(env.rows, 2).clone()
+        out, td = env.step_and_maybe_reset(td)
+        outs.append(out["next"])
+    return outs
+
+
+def test_env_passes_torchrl_check_env_specs_on_generated_scenes() -> None:
+    env = make_env(generate_set("mini-val", 6), sequential=False)
+    check_env_specs(env)
+    oracle = make_env(generate_set("mini-val", 3), observation=ObservationSpec("speed", 10, True),
+                      surface=SurfaceSchedule("mixed"), sequential=False)
+    check_env_specs(oracle)
+    assert oracle.observation_spec["ego"].shape[-1] == 4  # speed, length, width, surface
+
+
+def test_following_the_log_exactly_reaches_the_goal_as_a_termination_without_penalty() -> None:
+    env = make_env([scene([straight_log()], [True])])
+    outs = drive(env, (0.0, 0.0), 80)
+    ended = next(i for i, o in enumerate(outs) if o["done"].any())
+    end = outs[ended]
+    assert bool(end["terminated"][0]) and not bool(end["truncated"][0])
+    assert float(end["reward"][0]) >= 0.0
+    record = env.pop_finished()
+    assert record["success"].tolist() == [1.0] and record["cross_track"][0] < 1e-3
+    assert sum(float(o["reward"][0]) for o in outs[:ended + 1]) == pytest.approx(1.0, abs=0.02)
+
+
+def test_a_car_that_falls_behind_its_log_is_truncated_at_the_scene_end() -> None:
+    env = make_env([scene([straight_log(accel_from=20)], [True])])
+    outs = drive(env, (0.0, 0.0), 80)
+    end = next(o for o in outs if o["done"].any())
+    assert bool(end["truncated"][0]) and not bool(end["terminated"][0])
+    assert env.pop_finished()["timeout"].tolist() == [1.0]
+
+
+def test_steering_into_a_road_edge_ends_off_road() -> None:
+    edge = np.array([[-50.0, 2.6, 1000.0, 2.6]])  # a wall 2.6 m left of the lane centre
+    env = make_env([scene([straight_log()], [True], edge)])
+    outs = drive(env, (0.0, 0.5), 40)
+    end = next(o for o in outs if o["done"].any())
+    assert bool(end["terminated"][0]) and float(end["reward"][0]) < -0.5
+    record = env.pop_finished()
+    assert record["off_road"].tolist() == [1.0] and record["diverged"].tolist() == [0.0]
+
+
+def test_driving_off_the_log_without_walls_diverges() -> None:
+    env = make_env([scene([straight_log()], [True])])
+    drive(env, (0.0, 0.5), 40)
+    assert env.pop_finished()["diverged"].tolist() == [1.0]
+
+
+def test_a_logged_car_parked_on_the_path_is_a_collision() -> None:
+    parked = straight_log(speed=0.0, x0=60.0)
+    env = make_env([scene([straight_log(), parked], [True, False])])
+    drive(env, (0.0, 0.0), 60)
+    record = env.pop_finished()
+    assert record["collision"].tolist() == [1.0]
+
+
+def test_controlled_cars_of_one_scene_move_together_and_see_each_other() -> None:
+    # Two controlled cars in adjacent lanes: steering the right one left makes them collide.
+    env = make_env([scene([straight_log(y=0.0), straight_log(y=3.5)], [True, True])])
+    td = env.reset()
+    for _ in range(30):
+        td["action"] = torch.tensor([[0.0, 0.3], [0.0, 0.0]])
+        out, td = env.step_and_maybe_reset(td)
+        if out["next", "done"].any():
+            break
+    record = env.pop_finished()
+    assert record["collision"].sum() >= 1.0
+
+
+def test_finished_rows_park_until_their_world_ends_while_others_drive_on() -> None:
+    scenes = [scene([straight_log()], [True], np.array([[-50.0, 2.6, 1000.0, 2.6]]), "wall"),
+              scene([straight_log()], [True], name="free")]
+    env = make_env(scenes, sequential=False)
+    td = env.reset()
+    env.scene[:] = torch.tensor([0, 1])  # deterministic: world 0 has the wall
+    env._seed_rows(torch.arange(2))
+    td = env._observation()
+    seen_parked = False
+    for _ in range(40):
+        td["action"] = torch.tensor([[0.0, 0.5], [0.0, 0.0]])
+        out, td = env.step_and_maybe_reset(td)
+        if not bool(td["active"][0]):
+            seen_parked = True
+            assert bool(td["active"][1]), "the other world kept driving"
+    assert seen_parked or env.pop_finished()["off_road"].sum() >= 1
+
+
+def test_a_model_that_returns_nan_terminates_those_rows_and_is_counted() -> None:
+    env = make_env([scene([straight_log()], [True]), scene([straight_log()], [True])], model=Kinematic(nan_rows=[0]))
+    outs = drive(env, (0.0, 0.0), 80)
+    assert all(torch.isfinite(o["ego"]).all() and torch.isfinite(o["waypoints"]).all() for o in outs)
+    assert all(torch.isfinite(o["reward"]).all() for o in outs)
+    record = env.pop_finished()
+    assert record["fault"].sum() == 1.0 and record["success"].sum() == 1.0
+
+
+def test_ice_from_three_seconds_switches_the_label_at_step_30() -> None:
+    env = make_env([scene([straight_log()], [True])], surface=SurfaceSchedule("ice-from-3s"),
+                   observation=ObservationSpec(oracle_label=True))
+    td = env.reset()
+    labels = []
+    for _ in range(25):
+        labels.append(float(td["ego"][0, -1]))
+        td["action"] = torch.zeros(1, 2)
+        _, td = env.step_and_maybe_reset(td)
+    # Control starts at step 10 (t = 1 s): labels 0 for steps 10–29, 1 from step 30.
+    assert labels[:20] == [0.0] * 20 and labels[20:] == [1.0] * 5
+
+
+def test_mixed_schedule_switches_both_ways_at_its_mean_rates() -> None:
+    schedule = SurfaceSchedule("mixed", ice_start=0.3, mean_asphalt_s=4.0, mean_ice_s=3.0)
+    gen = torch.Generator().manual_seed(0)
+    surface = schedule.initial(torch.zeros(20000), gen)
+    assert abs(float(surface.float().mean()) - 0.3) < 0.02
+    ice_share = []
+    for _ in range(200):
+        surface = schedule.advance(surface, torch.zeros(20000), 0.1, gen)
+        ice_share.append(float(surface.float().mean()))
+    assert abs(np.mean(ice_share[100:]) - 3.0 / 7.0) < 0.02  # stationary share mean_ice / (sum)
+
+
+@pytest.mark.parametrize(("gap", "overlap"), [(4.4, True), (4.6, False), (-4.4, True)])
+def test_boxes_along_a_line_overlap_exactly_when_they_touch(gap: float, overlap: bool) -> None:
+    a = (torch.tensor(0.0), torch.tensor(0.0), torch.tensor(1.0), torch.tensor(0.0), 2.25, 1.0)
+    b = (torch.tensor(gap), torch.tensor(0.0), torch.tensor(1.0), torch.tensor(0.0), 2.25, 1.0)
+    assert bool(boxes_overlap(a, b)) is overlap
+
+
+def test_a_rotated_box_is_tested_on_its_own_axes() -> None:
+    c, s = math.cos(math.pi / 4), math.sin(math.pi / 4)
+    a = (np.array(0.0), 0.0, 1.0, 0.0, 1.0, 1.0)
+    assert boxes_overlap(a, (np.array(2.3), 0.0, c, s, 1.0, 1.0))  # corner reaches 1 + √2 ≈ 2.41
+    assert not boxes_overlap(a, (np.array(2.5), 0.0, c, s, 1.0, 1.0))
+
+
+def _corners(x: float, y: float, yaw: float, hl: float, hw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]])
+    return local @ np.array([[c, s], [-s, c]]) + [x, y]
+
+
+def _brute_overlap(a: tuple, b: tuple) -> bool:
+    """Convex polygons overlap iff no edge normal of either separates them (checked on the corners)."""
+    pa, pb = _corners(*a), _corners(*b)
+    for poly in (pa, pb):
+        for i in range(4):
+            edge = poly[(i + 1) % 4] - poly[i]
+            normal = np.array([-edge[1], edge[0]])
+            if (pa @ normal).max() < (pb @ normal).min() - 1e-9 or (pb @ normal).max() < (pa @ normal).min() - 1e-9:
+                return False
+    return True
+
+
+box = st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-math.pi, math.pi), st.floats(0.2, 4),
+                st.floats(0.2, 2))
+
+
+@settings(max_examples=300, deadline=None)
+@given(box, box)
+def test_separating_axis_test_agrees_with_a_polygon_check(a: tuple, b: tuple) -> None:
+    as_args = lambda q: (np.array(q[0]), q[1], math.cos(q[2]), math.sin(q[2]), q[3], q[4])  # noqa: E731
+    expected = _brute_overlap(a, b)
+    got = bool(boxes_overlap(as_args(a), as_args(b)))
+    if got != expected:  # only a touching pair may differ by rounding
+        assert abs(_gap(a, b)) < 1e-6
+    assert bool(boxes_overlap(as_args(b), as_args(a))) == got
+
+
+def _gap(a: tuple, b: tuple) -> float:
+    pa, pb = _corners(*a), _corners(*b)
+    gaps = []
+    for poly in (pa, pb):
+        for i in range(4):
+            edge = poly[(i + 1) % 4] - poly[i]
+            n = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
+            gaps.append(max((pb @ n).min() - (pa @ n).max(), (pa @ n).min() - (pb @ n).max()))
+    return max(gaps)
