@@ -79,12 +79,20 @@ def test_following_the_log_exactly_reaches_the_goal_as_a_termination_without_pen
     assert sum(float(o["reward"][0]) for o in outs[:ended + 1]) == pytest.approx(1.0, abs=0.02)
 
 
-def test_a_car_that_falls_behind_its_log_is_truncated_at_the_scene_end() -> None:
-    env = make_env([scene([straight_log(accel_from=20)], [True])])
+def test_a_car_slightly_behind_its_log_is_truncated_at_the_scene_end() -> None:
+    env = make_env([scene([straight_log(accel_from=70)], [True])])  # ends ~6 m behind, 0.4 s
     outs = drive(env, (0.0, 0.0), 80)
     end = next(o for o in outs if o["done"].any())
     assert bool(end["truncated"][0]) and not bool(end["terminated"][0])
     assert env.pop_finished()["timeout"].tolist() == [1.0]
+
+
+def test_a_car_that_stops_while_its_log_drives_on_diverges() -> None:
+    env = make_env([scene([straight_log()], [True])])
+    outs = drive(env, (-1.0, 0.0), 80)
+    ended = next(i for i, o in enumerate(outs) if o["done"].any())
+    assert bool(outs[ended]["terminated"][0]) and ended < 40  # 20 m (2 s at 10 m/s) behind after ~3.2 s
+    assert env.pop_finished()["diverged"].tolist() == [1.0]
 
 
 def test_steering_into_a_road_edge_ends_off_road() -> None:

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 LOG_STD_RANGE = (-5.0, 0.5)  # bounded pre-tanh scale: TanhNormal misbehaves when it saturates
-INITIAL_LOG_STD = -0.7  # σ ≈ 0.5 before tanh: exploratory without slamming the limits
+INITIAL_LOG_STD = -1.0  # σ ≈ 0.37 before tanh: exploratory without slamming the limits
 
 
 @dataclass(frozen=True)

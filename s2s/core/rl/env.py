@@ -48,6 +48,9 @@ class EnvSettings(Config):
                                      "(GPUDrive: 2.0).", gt=0)
     max_cross_track: float = option(4.0, "Diverged beyond this many metres from the reference path.", gt=0)
     max_heading_error: float = option(math.pi / 2, "Diverged beyond this heading error, rad.", gt=0)
+    max_lag_s: float = option(2.0, "Diverged when this many seconds (at the log's speed) behind the log ...",
+                              gt=0)
+    min_lag_m: float = option(10.0, "... and more than this many metres behind it (slow logs).", gt=0)
     progress_slack: float = option(1.0, "Metres ahead of the reference that still earn progress.", ge=0)
     max_speed: float = option(80.0, "Faster (m/s), or a non-finite state, is a numerical fault of the model.",
                               gt=0)
@@ -143,7 +146,9 @@ class LearnedDynamicsEnv(EnvBase):
         errors = step_errors(state, waypoint, cross_track, accel, self.prev_accel, action, self.prev_action, self.dt)
         collided = self._collisions(state, t1)
         off_road = self._off_road(state, b, a)
-        diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error)
+        lag = self.bank.path_s[b, a, t1] - torch.maximum(self.best_s, s_proj)
+        too_far_behind = lag > torch.clamp_min(s.max_lag_s * waypoint[:, 3], s.min_lag_m)
+        diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error) | too_far_behind
         goal = self.bank.traj[b, a, self.bank.steps[b] - 1, :2]
         reached = segment_reaches(self.state[:, :2], state[:, :2], goal, s.goal_radius)
         failed = (collided | off_road | diverged | fault) & self.active

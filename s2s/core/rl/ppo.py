@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
@@ -26,6 +26,7 @@ from s2s.core.policy.network import ActorCritic
 from s2s.core.rl.env import OUTCOMES, LearnedDynamicsEnv
 
 OBS_KEYS = ["ego", "waypoints"]
+HIDDEN = "hidden"
 
 
 @dataclass(frozen=True)
@@ -34,8 +35,10 @@ class PPOSettings(Config):
 
     rollout_steps: int = option(32, "Steps of every env row per iteration (batch = rows × this).", ge=1)
     epochs: int = option(4, "Passes over each batch.", ge=1)
-    minibatch: int = option(8192, "Samples per gradient step.", ge=1)
-    lr: float = option(3e-4, "Adam learning rate.", gt=0)
+    minibatch: int = option(4096, "Samples per gradient step.", ge=1)
+    lr: float = option(1e-3, "Adam learning rate (the start value with the adaptive schedule).", gt=0)
+    desired_kl: float = option(0.01, "Adaptive learning rate: ×1/1.5 when a minibatch's approximate KL exceeds "
+                                     "twice this, ×1.5 when it is under half; 0 keeps the rate fixed.", ge=0)
     gamma: float = option(0.99, "Discount.", gt=0, le=1)
     lmbda: float = option(0.95, "GAE λ.", ge=0, le=1)
     clip: float = option(0.2, "PPO ratio clip ε.", gt=0)
@@ -56,32 +59,46 @@ class TrainingState:
     curve: list[dict] = field(default_factory=list)
 
 
-class _ActorPart(nn.Module):
-    def __init__(self, net: ActorCritic):
-        super().__init__()
-        self.net = net
-
-    def forward(self, ego: torch.Tensor, waypoints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc, scale, _ = self.net(ego, waypoints)
-        return loc, scale
-
-
-class _CriticPart(nn.Module):
+class _Trunk(nn.Module):
     def __init__(self, net: ActorCritic):
         super().__init__()
         self.net = net
 
     def forward(self, ego: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
-        return self.net(ego, waypoints)[2]
+        return self.net.features(ego, waypoints)
 
 
-def torchrl_modules(net: ActorCritic, env: LearnedDynamicsEnv) -> tuple[ProbabilisticActor, ValueOperator]:
-    """The policy as torchrl's actor (TanhNormal over [-1, 1]²) and critic; both share ``net``."""
+class _ActorHead(_Trunk):
+    def forward(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale, _ = self.net.heads(hidden)
+        return loc, scale
+
+
+class _ValueHead(_Trunk):
+    def forward(self, hidden: torch.Tensor) -> torch.Tensor:
+        return self.net.critic(hidden)
+
+
+@dataclass(frozen=True)
+class PolicyModules:
+    """``net`` as torchrl modules. ``actor`` writes the shared trunk's output (``hidden``) on its way to the
+    TanhNormal over [-1, 1]²; ``value`` is the whole critic (GAE); ``value_head`` reads ``hidden`` — in
+    ClipPPOLoss the actor runs first on the same tensordict, so the trunk runs once per minibatch for
+    both losses, with the same gradients as running it twice."""
+
+    actor: ProbabilisticActor
+    value: TensorDictSequential
+    value_head: ValueOperator
+
+
+def torchrl_modules(net: ActorCritic, env: LearnedDynamicsEnv) -> PolicyModules:
+    trunk = TensorDictModule(_Trunk(net), in_keys=OBS_KEYS, out_keys=[HIDDEN])
     actor = ProbabilisticActor(
-        TensorDictModule(_ActorPart(net), in_keys=OBS_KEYS, out_keys=["loc", "scale"]),
+        TensorDictSequential(trunk, TensorDictModule(_ActorHead(net), in_keys=[HIDDEN], out_keys=["loc", "scale"])),
         in_keys=["loc", "scale"], spec=env.action_spec, distribution_class=TanhNormal,
         distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=True)
-    return actor, ValueOperator(_CriticPart(net), in_keys=OBS_KEYS)
+    value_head = ValueOperator(_ValueHead(net), in_keys=[HIDDEN])
+    return PolicyModules(actor, TensorDictSequential(trunk, value_head), value_head)
 
 
 def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, total_steps: int,
@@ -93,16 +110,15 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
     ``frames`` counts env rows stepped (what a collector counts); ``agent_steps`` only the rows that drove
     a vehicle, the honest count of experience.
     """
-    actor, critic = torchrl_modules(net, env)
+    modules = torchrl_modules(net, env)
     batch = env.rows * settings.rollout_steps
     remaining = max(total_steps - state.frames, 0)
     if remaining == 0:
         return state
-    collector = Collector(env, actor, frames_per_batch=batch, total_frames=-(-remaining // batch) * batch,
+    collector = Collector(env, modules.actor, frames_per_batch=batch, total_frames=-(-remaining // batch) * batch,
                           device=env.device, track_traj_ids=False, auto_register_policy_transforms=False)
-    gae = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=critic, shifted=True)
-    loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=settings.clip, entropy_coeff=settings.entropy_coeff,
-                          critic_coeff=settings.critic_coeff, normalize_advantage=True, functional=False)
+    gae = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=modules.value, shifted=True)
+    loss_fn = ppo_loss(modules, settings)
     try:
         started = time.monotonic()
         for data in collector:
@@ -128,12 +144,20 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
     return state
 
 
+def ppo_loss(modules: PolicyModules, settings: PPOSettings) -> ClipPPOLoss:
+    return ClipPPOLoss(modules.actor, modules.value_head, clip_epsilon=settings.clip,
+                       entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff,
+                       normalize_advantage=True, functional=False)
+
+
 def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: torch.optim.Optimizer,  # noqa: ANN001
             settings: PPOSettings) -> dict:
     with torch.no_grad():
         gae(data)
     flat = data.reshape(-1)
-    flat = flat[flat["active"].squeeze(-1)]
+    # Parked and padding rows drove nothing. The trunk output stored at collection time is stale: drop it,
+    # so the loss can only use the one its own actor pass computes.
+    flat = flat[flat["active"].squeeze(-1)].exclude(HIDDEN, ("next", HIDDEN))
     totals = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "entropy": 0.0}
     batches = 0
     for _ in range(settings.epochs):
@@ -144,14 +168,27 @@ def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: t
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), settings.max_grad_norm)
             optimizer.step()
+            _adapt_learning_rate(optimizer, float(losses["kl_approx"]), settings.desired_kl)
             for k in totals:
                 totals[k] += float(losses[k].detach())
             batches += 1
     net.update_normalization(flat["ego"], flat["waypoints"])
     row = {k: v / max(batches, 1) for k, v in totals.items()}
+    row["lr"] = optimizer.param_groups[0]["lr"]
     row["agent_steps"] = int(flat.shape[0])
     row["mean_reward"] = float(flat["next", "reward"].mean()) if flat.shape[0] else 0.0
     return row
+
+
+def _adapt_learning_rate(optimizer: torch.optim.Optimizer, kl: float, desired: float) -> None:
+    """rsl_rl's KL-adaptive step size: keeps each update near the desired policy change."""
+    if desired <= 0:
+        return
+    for group in optimizer.param_groups:
+        if kl > 2.0 * desired:
+            group["lr"] = max(group["lr"] / 1.5, 1e-5)
+        elif 0.0 < kl < 0.5 * desired:
+            group["lr"] = min(group["lr"] * 1.5, 1e-2)
 
 
 def _episode_stats(episodes: dict[str, torch.Tensor]) -> dict:

@@ -3,7 +3,7 @@
 Kinds (weights in :data:`KINDS`):
     intersection  two crossing two-way roads; vehicles go straight or turn left / right, some stop first
     curvy         a two-lane rural road of straights and curves (radius 25–400 m), oncoming traffic
-    highway       a 2–4 lane one-way road with gentle curves at 20–40 m/s, lane changes
+    highway       a 2–4 lane one-way road with gentle curves at 20–38 m/s, lane changes
     uturn         a four-lane road on which the first vehicle makes a U-turn
 
 Every vehicle's log is driven by :mod:`s2s.core.scenes.motion` along its route; vehicles whose logs would
@@ -210,7 +210,7 @@ def _highway(rng: np.random.Generator, vehicles: int) -> Built:
             offset = offset + (centres[j] - centres[i]) * _smoothstep((base.s - s_change) / span)
             if k == 0:
                 tags.append("lane-change")
-        cruise = rng.uniform(20.0, 40.0)
+        cruise = rng.uniform(20.0, 38.0)  # up to the Putnam reference lap's top speed
         routes.append((base.offset(offset), _drive(rng, rng.uniform(0.0, 250.0), cruise)))
     return roads, routes, tuple(tags)
 

@@ -1,5 +1,5 @@
 """Human-like longitudinal motion along a path: speed limited by curvature, smooth accelerations within
-±4 m/s², optional stops with a dwell, sampled at the scene rate."""
+±4 m/s² (power-limited at speed), optional stops with a dwell, sampled at the scene rate."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 from s2s.core.scenes.roads import Path
 
 MAX_ACCEL, MAX_DECEL = 3.5, 4.0  # m/s²
+POWER_PER_MASS = 50.0  # W/kg: above ~14 m/s a car's acceleration is power-limited, a ≤ P / (m·v)
 MAX_JERK = 6.0  # m/s³
 RESPONSE_S = 1.2  # time constant of the speed controller
 
@@ -52,7 +53,7 @@ def drive_along(path: Path, drive: Drive, steps: int, dt: float) -> tuple[np.nda
         if waiting and v < 0.2 and drive.stop_s is not None and s > drive.stop_s - 4.0:
             stopped_for += dt
         target = np.interp(s + v * dt, path.s, caps[waiting])
-        wanted = np.clip((target - v) / RESPONSE_S, -MAX_DECEL, MAX_ACCEL)
+        wanted = np.clip((target - v) / RESPONSE_S, -MAX_DECEL, min(MAX_ACCEL, POWER_PER_MASS / max(v, 1.0)))
         if target < v - 0.5:  # braking for a cap ahead may use the full deceleration at once
             wanted = np.clip((target - v) / (2 * dt), -MAX_DECEL, 0.0)
         a = float(np.clip(wanted, a - MAX_JERK * dt, a + MAX_JERK * dt))

@@ -1,0 +1,40 @@
+"""PPO plumbing: the shared-trunk loss computes exactly what the two-pass loss computes."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from s2s.core.policy.network import ActorCritic, PolicySpec
+from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
+from s2s.core.rl.ppo import HIDDEN, PPOSettings, ppo_loss, torchrl_modules
+from s2s.core.scenes.sets import generate_set
+from tests.helpers.models import Kinematic
+
+
+def test_shared_trunk_loss_has_the_gradients_of_running_the_trunk_twice() -> None:
+    torch.manual_seed(0)
+    bank = SceneBank.from_scenes(generate_set("mini-val", 4), torch.device("cpu"))
+    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=4, agents_per_world=4))
+    net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
+    modules = torchrl_modules(net, env)
+    with torch.no_grad():
+        data = env.rollout(8, modules.actor, break_when_any_done=False)
+        GAE(gamma=0.99, lmbda=0.95, value_network=modules.value, shifted=True)(data)
+    batch = data.reshape(-1).exclude(HIDDEN, ("next", HIDDEN))
+    settings = PPOSettings()
+    grads = []
+    for loss_fn in (ppo_loss(modules, settings),
+                    ClipPPOLoss(modules.actor, modules.value, clip_epsilon=settings.clip,
+                                entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff,
+                                normalize_advantage=True, functional=False)):
+        net.zero_grad()
+        torch.manual_seed(1)  # the entropy estimate samples
+        losses = loss_fn(batch.clone())
+        (losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]).backward()
+        grads.append(np.concatenate([p.grad.flatten().numpy() for p in net.parameters() if p.grad is not None]))
+    assert grads[0].shape == grads[1].shape and np.abs(grads[0]).max() > 0
+    np.testing.assert_allclose(grads[0], grads[1], rtol=1e-5, atol=1e-7)
