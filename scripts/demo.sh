@@ -16,8 +16,15 @@ s2s registry show pybullet-mixed
 step "s2s distill: DDM + surface-conditioned residual, briefly trained on that dataset"
 s2s distill --model ddm-re-c --set epochs=8 --set batch_size=128 --set warmup_steps=50
 
+step "s2s train: a short PPO run in the batched learned-dynamics env, then its mini-val evaluation"
+s2s train --steps 65536 --set train_scenes=200 --set env.worlds=64
+
+step "s2s evaluate: the same policy on the turning scenes, ice from t = 3 s"
+s2s evaluate --scenes turning
+s2s scenes show scenes-turning
+
 step "stages still to come"
-for stage in train deploy report; do
+for stage in deploy report; do
     if out=$(s2s "$stage" 2>&1); then echo "$stage: ran"; else echo "$stage: ${out##*error: }"; fi
 done
 

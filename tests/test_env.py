@@ -67,16 +67,17 @@ def test_env_passes_torchrl_check_env_specs_on_generated_scenes() -> None:
     assert oracle.observation_spec["ego"].shape[-1] == 4  # speed, length, width, surface
 
 
-def test_following_the_log_exactly_reaches_the_goal_as_a_termination_without_penalty() -> None:
+def test_following_the_log_exactly_reaches_the_goal_as_a_rewarded_termination() -> None:
     env = make_env([scene([straight_log()], [True])])
     outs = drive(env, (0.0, 0.0), 80)
     ended = next(i for i, o in enumerate(outs) if o["done"].any())
     end = outs[ended]
     assert bool(end["terminated"][0]) and not bool(end["truncated"][0])
-    assert float(end["reward"][0]) >= 0.0
+    assert float(end["reward"][0]) >= 1.0  # the goal bonus
     record = env.pop_finished()
     assert record["success"].tolist() == [1.0] and record["cross_track"][0] < 1e-3
-    assert sum(float(o["reward"][0]) for o in outs[:ended + 1]) == pytest.approx(1.0, abs=0.02)
+    # The whole reference's progress (1) plus the goal bonus (1), errors all zero.
+    assert sum(float(o["reward"][0]) for o in outs[:ended + 1]) == pytest.approx(2.0, abs=0.02)
 
 
 def test_a_car_slightly_behind_its_log_is_truncated_at_the_scene_end() -> None:

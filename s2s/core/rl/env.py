@@ -159,7 +159,7 @@ class LearnedDynamicsEnv(EnvBase):
         credit = torch.where(reached, self.bank.path_s[b, a, self.bank.steps[b] - 1], credit)
         progress = (credit - self.best_s).clamp_min(0.0) / self._reference_length(b, a)
         self.best_s = torch.maximum(self.best_s, credit)
-        reward = tracking_reward(progress, errors, failed, s.reward) * self.active
+        reward = tracking_reward(progress, errors, failed, reached, s.reward) * self.active
 
         self._accumulate(errors, reward)
         self.clock += 1

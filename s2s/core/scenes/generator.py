@@ -230,7 +230,7 @@ def _uturn(rng: np.random.Generator, vehicles: int) -> Built:
     exit_base = build_path(turn.xy[-1, 0], turn.xy[-1, 1], heading + math.pi, [(150.0, 0.0)])
     shift = (lateral_after - 1.5 * lane) * _smoothstep((exit_base.s - 5.0) / 25.0)
     ego = join(turn, exit_base.offset(shift))
-    routes = [(ego, _drive(rng, rng.uniform(40.0, 90.0), rng.uniform(5.0, 10.0)))]
+    routes = [(ego, _drive(rng, rng.uniform(80.0, 110.0), rng.uniform(5.0, 10.0)))]  # turns 10–40 m ahead
     forward, oncoming = road.offset(-lane * 1.5), road.offset(lane * 0.5).reversed()
     for _ in range(vehicles - 1):
         path = forward if rng.random() < 0.5 else oncoming

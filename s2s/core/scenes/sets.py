@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s2s.core.scenes.generator import KINDS, TURNING_KINDS, generate_scene
+from s2s.core.scenes.generator import FIRST_STEP, KINDS, TURNING_KINDS, generate_scene
 from s2s.core.scenes.scene import Scene, SceneError
 
 MAX_ATTEMPTS = 20
@@ -26,13 +26,15 @@ class SceneSet:
     count: int
     ego_only: bool = False  # control only vehicle 0 (Waymo E2E-style scenes) instead of every movable one
     ice_from_s: float | None = None  # the surface schedule its evaluation uses by default
+    min_turn_deg: float = 0.0  # vehicle 0 must turn at least this much while controlled (turning scenes)
     seed: int | None = None  # fixed for evaluation sets; None = the caller's seed
 
 
 SETS = {
     "train": SceneSet(stream=0, kinds=KINDS, count=1000),
     "mini-val": SceneSet(stream=1, kinds=KINDS, count=150, seed=0),
-    "turning": SceneSet(stream=2, kinds=TURNING_KINDS, count=200, ego_only=True, ice_from_s=3.0, seed=0),
+    "turning": SceneSet(stream=2, kinds=TURNING_KINDS, count=200, ego_only=True, ice_from_s=3.0, seed=0,
+                        min_turn_deg=60.0),
 }
 
 
@@ -52,7 +54,13 @@ def generate_set(name: str, count: int | None = None, seed: int = 0, steps: int 
             scene = generate_scene(rng, kind, f"{name}-{seed}-{i:05d}", steps, vehicles=vehicles)
             if spec.ego_only:
                 scene = scene.with_controlled(scene.controlled & (np.arange(scene.agents) == 0))
-            if scene.controlled.any():
+            if scene.controlled.any() and _turn_deg(scene) >= spec.min_turn_deg:
                 break
         scenes.append(scene)
     return scenes
+
+
+def _turn_deg(scene: Scene) -> float:
+    """Heading change (degrees) of vehicle 0 between the first control step and the scene's end."""
+    heading = np.unwrap(scene.traj[0, FIRST_STEP:, 2])
+    return float(np.degrees(abs(heading[-1] - heading[0])))

@@ -1,10 +1,11 @@
 """Tracking errors against a reference and the paper's multiplicative progress reward (§Reward):
 
-    r_t = ΔP_t · Π_i exp(−β_i · e_{t,i}) − penalty · 1[failure]
+    r_t = ΔP_t · Π_i exp(−β_i · e_{t,i}) − penalty · 1[failure] + bonus · 1[goal reached]
 
 with ``e`` = cross-track, heading, speed, jerk and action-rate errors of s_{t+1} against the first waypoint
 given at t, and ΔP_t the new progress along the reference as a fraction of its length (an episode that
-tracks the whole reference collects at most 1).
+tracks the whole reference collects at most 1). The goal bonus is GPUDrive's goal reward, added to the
+paper's form so that arriving matters more than trailing safely.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ class RewardWeights(Config):
     jerk: float = option(0.02, "β of the longitudinal jerk, s³/m.", ge=0)
     action_rate: float = option(0.5, "β of the command change |Δτ| + |Δδ| between steps.", ge=0)
     failure: float = option(1.0, "Penalty on collision, off-road, divergence or a numerical fault.", ge=0)
+    goal: float = option(1.0, "Bonus on reaching the goal (GPUDrive's goal reward): without it a car that trails "
+                              "its log by a few metres earns almost the whole progress and never arrives.", ge=0)
 
 
 def project_on_path(path_xy: torch.Tensor, path_s: torch.Tensor,
@@ -85,10 +88,12 @@ def step_errors(state: torch.Tensor, waypoint: torch.Tensor, cross_track: torch.
     )
 
 
-def tracking_reward(progress: torch.Tensor, errors: StepErrors, failed: torch.Tensor,
+def tracking_reward(progress: torch.Tensor, errors: StepErrors, failed: torch.Tensor, reached: torch.Tensor,
                     weights: RewardWeights) -> torch.Tensor:
-    """``[N]`` reward from progress ``[N]`` (fraction of the reference), the step's errors and ``failed [N]``."""
+    """``[N]`` reward from progress ``[N]`` (fraction of the reference), the step's errors, ``failed [N]``
+    and ``reached [N]`` (the goal, without failing)."""
     exponent = (weights.cross_track * errors.cross_track + weights.heading * errors.heading
                 + weights.speed * errors.speed + weights.jerk * errors.jerk
                 + weights.action_rate * errors.action_rate)
-    return progress * torch.exp(-exponent) - weights.failure * failed.to(progress.dtype)
+    return progress * torch.exp(-exponent) - weights.failure * failed.to(progress.dtype) \
+        + weights.goal * (reached & ~failed).to(progress.dtype)

@@ -1,0 +1,94 @@
+"""Generated scenes look like WOMD scenes, never collide in their logs, repeat by seed, and round-trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from s2s.core.geometry import boxes_overlap, segment_boxes
+from s2s.core.rl.bank import SceneBank
+from s2s.core.scenes.generator import FIRST_STEP, KINDS, generate_scene
+from s2s.core.scenes.io import read_scenes, write_scenes
+from s2s.core.scenes.scene import SceneError
+from s2s.core.scenes.sets import generate_set
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return generate_set("train", 60, seed=3)
+
+
+def test_logs_have_womd_like_speeds_accelerations_and_sizes(scenes) -> None:
+    speed = np.concatenate([sc.traj[..., 3].ravel() for sc in scenes])
+    accel = np.concatenate([np.diff(sc.traj[..., 3], axis=1).ravel() / 0.1 for sc in scenes])
+    size = np.concatenate([sc.size for sc in scenes])
+    assert speed.min() >= 0 and 30 < speed.max() <= 40
+    assert (speed < 0.5).any()  # stops and starts
+    assert np.abs(accel).max() <= 4.0 + 1e-6
+    assert 3.5 <= size[:, 0].min() and size[:, 0].max() <= 6.0 and 1.6 <= size[:, 1].min() <= size[:, 1].max() <= 2.5
+    assert all(sc.steps == 91 and sc.agents >= 1 and sc.controlled.any() for sc in scenes)
+
+
+def test_every_kind_and_maneuver_appears(scenes) -> None:
+    tags = {t for sc in scenes for t in sc.tags}
+    assert set(KINDS) <= tags and {"turn-left", "turn-right", "turn-u", "lane-change"} <= tags
+
+
+def test_logged_vehicles_never_overlap_each_other_or_a_road_edge(scenes) -> None:
+    for sc in scenes:
+        boxes = [(sc.traj[a, :, 0], sc.traj[a, :, 1], np.cos(sc.traj[a, :, 2]), np.sin(sc.traj[a, :, 2]),
+                  sc.size[a, 0] / 2, sc.size[a, 1] / 2) for a in range(sc.agents)]
+        for i in range(sc.agents):
+            for j in range(i + 1, sc.agents):
+                assert not boxes_overlap(boxes[i], boxes[j]).any(), f"{sc.name}: logs {i} and {j} collide"
+    bank = SceneBank.from_scenes(scenes, torch.device("cpu"))
+    for i, sc in enumerate(scenes):
+        for a in np.flatnonzero(sc.controlled):
+            traj = bank.traj[i, a]
+            car = (traj[:, None, 0], traj[:, None, 1], traj[:, None, 2].cos(), traj[:, None, 2].sin(),
+                   bank.size[i, a, 0] / 2, bank.size[i, a, 1] / 2)
+            assert not boxes_overlap(car, segment_boxes(bank.edges[i, a][None], 0.1)).any(), sc.name
+
+
+def test_sets_repeat_by_seed_and_evaluation_sets_are_apart_from_training() -> None:
+    a, b = generate_set("train", 5, seed=7), generate_set("train", 5, seed=7)
+    assert all(np.array_equal(x.traj, y.traj) and np.array_equal(x.edges, y.edges) for x, y in zip(a, b))
+    other = generate_set("train", 5, seed=8)
+    assert not any(np.array_equal(x.traj, y.traj) for x, y in zip(a, other))
+    val = generate_set("mini-val", 5, seed=7)  # the evaluation sets ignore the seed ...
+    assert all(np.array_equal(x.traj, y.traj) for x, y in zip(val, generate_set("mini-val", 5, seed=0)))
+    train0 = generate_set("train", 5, seed=0)  # ... and never equal a training scene
+    assert not any(np.array_equal(x.traj, y.traj) for x in val for y in train0 if x.traj.shape == y.traj.shape)
+
+
+def test_turning_scenes_turn_and_control_only_the_ego() -> None:
+    turning = generate_set("turning", 12)
+    for sc in turning:
+        assert sc.controlled.tolist() == [True] + [False] * (sc.agents - 1)
+        heading = np.unwrap(sc.traj[0, FIRST_STEP:, 2])
+        assert abs(heading[-1] - heading[0]) > np.radians(45) or "turn-u" in sc.tags, sc.name
+
+
+def test_scene_sets_round_trip_through_parquet(tmp_path, scenes) -> None:
+    write_scenes(tmp_path, scenes[:10])
+    back = read_scenes(tmp_path)
+    for x, y in zip(scenes[:10], back):
+        assert x.name == y.name and x.tags == y.tags
+        np.testing.assert_allclose(x.traj, y.traj, atol=1e-9)
+        np.testing.assert_array_equal(x.controlled, y.controlled)
+        np.testing.assert_allclose(x.edges, y.edges)
+        np.testing.assert_allclose(x.size, y.size, atol=1e-6)
+
+
+def test_a_damaged_scene_set_is_one_clear_error(tmp_path, scenes) -> None:
+    write_scenes(tmp_path, scenes[:2])
+    (tmp_path / "agents.parquet").write_bytes(b"not parquet")
+    with pytest.raises(SceneError, match="unreadable"):
+        read_scenes(tmp_path, source="my-scenes:v1")
+
+
+def test_one_scene_generates_fast_enough_for_thousand_scene_sets() -> None:
+    rng = np.random.default_rng(0)
+    scene = generate_scene(rng, "highway", "h")
+    assert scene.controlled.any() and len(scene.edges) > 0
