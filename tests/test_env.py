@@ -67,12 +67,13 @@ def test_env_passes_torchrl_check_env_specs_on_generated_scenes() -> None:
     assert oracle.observation_spec["ego"].shape[-1] == 4  # speed, length, width, surface
 
 
-def test_following_the_log_exactly_reaches_the_goal_as_a_rewarded_termination() -> None:
+def test_following_the_log_exactly_succeeds_when_the_scene_ends() -> None:
     env = make_env([scene([straight_log()], [True])])
     outs = drive(env, (0.0, 0.0), 80)
     ended = next(i for i, o in enumerate(outs) if o["done"].any())
     end = outs[ended]
-    assert bool(end["terminated"][0]) and not bool(end["truncated"][0])
+    assert ended == 79  # steps 10 → 90: the whole scene
+    assert bool(end["truncated"][0]) and not bool(end["terminated"][0])
     assert float(end["reward"][0]) >= 1.0  # the goal bonus
     record = env.pop_finished()
     assert record["success"].tolist() == [1.0] and record["cross_track"][0] < 1e-3

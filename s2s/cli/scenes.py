@@ -59,7 +59,7 @@ def show(
 ) -> None:
     """Summarise a scene set; with --out, draw up to 12 of its scenes."""
     from s2s.core.scenes.render import render_scenes
-    from s2s.core.stages.scenes import load_scene_artifact
+    from s2s.core.scenes.artifact import load_scene_artifact
 
     s = state(ctx, json_flag)
     version = s.registry().get(ref, kind="scenes")

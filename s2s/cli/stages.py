@@ -42,17 +42,22 @@ def _pending(stage: str, issue: int):
 
 def run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dict[str, Any],
               describe: Callable[[Version], str], *, entry: str = "run", run_kwargs: dict[str, Any] | None = None,
-              **common: Any) -> None:
+              then: Callable[[Any, Any, Version], tuple[dict, str]] | None = None, **common: Any) -> None:
     """What every built stage command does once its options are parsed: resolve the config, print it or
-    run the stage (its function ``entry``), and report the published artifact. The stage module is
-    imported only here, so the CLI starts fast."""
+    run the stage (its function ``entry``), and report the published artifact. ``then(state, cfg, version)``
+    runs a follow-up stage and returns its summary and line. The stage module is imported only here, so
+    the CLI starts fast."""
     stage = importlib.import_module(f"s2s.core.stages.{stage_name}")
     s = stage_state(ctx, **common)
     cfg = resolve_config(s, getattr(stage, config_class), flags)
     if s.print_config:
         return print_config(s, cfg)
     version = getattr(stage, entry)(cfg, s.registry(), show_progress=not s.json, **(run_kwargs or {}))
-    emit(s, version.summary() | {"metrics": version.metrics}, lambda: console().print(describe(version)))
+    summary, lines = version.summary() | {"metrics": version.metrics}, [describe(version)]
+    if then is not None:
+        extra, line = then(s, cfg, version)
+        summary, lines = summary | extra, [*lines, line]
+    emit(s, summary, lambda: [console().print(line) for line in lines])
 
 
 def collect(
@@ -116,8 +121,19 @@ def train(
               lambda v: (f"published {v.ref}: {v.metrics['steps']:,} steps in {v.metrics['train_minutes']} min "
                          f"({v.metrics['sps']:,.0f} SPS), success {100 * v.metrics['final_success_rate']:.1f}% "
                          f"in the last iterations"),
-              run_kwargs={"resume": resume}, json_flag=json_flag, config=config, sets=sets,
+              run_kwargs={"resume": resume}, then=_evaluate_trained, json_flag=json_flag, config=config, sets=sets,
               print_config=print_config_flag, seed=seed, device=device)
+
+
+def _evaluate_trained(s, cfg, policy: Version) -> tuple[dict, str]:  # noqa: ANN001
+    """After `s2s train`: `s2s evaluate` on mini-val (unless `--set evaluate=false`)."""
+    if not cfg.evaluate:
+        return {}, "evaluation skipped (evaluate = false)"
+    from s2s.core.stages import evaluate as stage
+
+    version = stage.run(stage.EvaluateConfig(policy=policy.ref, scenes="mini-val", seed=cfg.seed, device=cfg.device),
+                        s.registry(), show_progress=not s.json)
+    return {"evaluation": version.summary() | {"metrics": version.metrics}}, describe_evaluation(version)
 
 
 def evaluate(

@@ -2,9 +2,10 @@
 
 ``N = worlds × agents_per_world`` rows. Each world plays one scene; its rows are that scene's controlled
 vehicles, stepped together by one batched model forward, while every other vehicle replays its log.
-A row whose vehicle fails (collision, off-road, divergence, a numerical fault) or reaches its goal is
-*terminated* and parked until its world ends; a world ends when its scene runs out of steps (its live
-rows are *truncated*) or when no live row is left, and then every row of it restarts on a new scene. The
+A row whose vehicle fails (collision, off-road, divergence, a numerical fault) is *terminated* and parked
+until its world ends; a world ends when its scene runs out of steps (its live rows are *truncated*, and
+those within the goal radius of their log's last point succeed) or when no live row is left, and then
+every row of it restarts on a new scene. The
 ``active`` entry of the observation marks rows that drive a vehicle: parked and padding rows are not.
 """
 
@@ -44,8 +45,8 @@ class EnvSettings(Config):
                                    "GPUDrive.", gt=0, le=1)
     edge_half_thickness: float = option(0.1, "Road edges are walls this many metres to each side (GPUDrive: "
                                              "0.1).", ge=0)
-    goal_radius: float = option(2.0, "Goal reached within this many metres of the log's last point "
-                                     "(GPUDrive: 2.0).", gt=0)
+    goal_radius: float = option(2.0, "Success: on the scene's last step the car passes within this many "
+                                     "metres of the log's last point (GPUDrive's goal radius: 2.0).", gt=0)
     max_cross_track: float = option(4.0, "Diverged beyond this many metres from the reference path.", gt=0)
     max_heading_error: float = option(math.pi / 2, "Diverged beyond this heading error, rad.", gt=0)
     max_lag_s: float = option(2.0, "Diverged when this many seconds (at the log's speed) behind the log ...",
@@ -149,10 +150,14 @@ class LearnedDynamicsEnv(EnvBase):
         lag = self.bank.path_s[b, a, t1] - torch.maximum(self.best_s, s_proj)
         too_far_behind = lag > torch.clamp_min(s.max_lag_s * waypoint[:, 3], s.min_lag_m)
         diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error) | too_far_behind
-        goal = self.bank.traj[b, a, self.bank.steps[b] - 1, :2]
-        reached = segment_reaches(self.state[:, :2], state[:, :2], goal, s.goal_radius)
+        # Success is judged when the scene ends, against where the log ends: a goal that ended the episode
+        # on first reach would pay a car for racing ahead of its log (the bonus comes sooner, less discounted).
+        last = self.bank.steps[b] - 1
+        at_end = t1 >= last
+        reached = at_end & segment_reaches(self.state[:, :2], state[:, :2], self.bank.traj[b, a, last, :2],
+                                           s.goal_radius) & self.active
         failed = (collided | off_road | diverged | fault) & self.active
-        terminated = (failed | reached) & self.active
+        terminated = failed
 
         credit = torch.minimum(s_proj, self.bank.path_s[b, a, t1] + s.progress_slack)
         # Reaching the goal completes the reference: the last goal-radius metres count as driven.

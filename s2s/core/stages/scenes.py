@@ -23,15 +23,11 @@ from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError, RegistryError, S2SError
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
+from s2s.core.scenes.artifact import generated_set, publish_scenes
 from s2s.core.scenes.generator import FIRST_STEP
 from s2s.core.scenes.gpudrive import load_gpudrive_dir
-from s2s.core.scenes.io import read_scenes, write_scenes
-from s2s.core.scenes.render import render_scenes
-from s2s.core.scenes.scene import Scene, controllable
-from s2s.core.scenes.sets import SETS, generate_set
-
-PREVIEW_FILE = "preview.png"
-PREVIEW_SCENES = 12
+from s2s.core.scenes.scene import controllable
+from s2s.core.scenes.sets import SETS
 
 
 @dataclass(frozen=True)
@@ -70,8 +66,8 @@ class ImportConfig(Config):
 
 
 def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Version:
-    scenes = generate_set(cfg.set, cfg.count or None, cfg.seed, cfg.steps, cfg.vehicles)
-    return _publish(registry, cfg.artifact_name, scenes, cfg.to_dict(), cfg.set, SETS[cfg.set].ice_from_s)
+    return generated_set(registry, cfg.set, cfg.count, cfg.seed, cfg.steps, cfg.vehicles, cfg.artifact_name,
+                         cfg.to_dict())
 
 
 def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Version:
@@ -82,32 +78,7 @@ def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True
         raise S2SError(f"scenes {', '.join(cfg.paths)}: no vehicle is valid from step {FIRST_STEP} to the end "
                        f"and moves at least 5 m; nothing to control")
     ice = cfg.ice_from_s if cfg.ice_from_s >= 0 else None
-    return _publish(registry, cfg.name, scenes, cfg.to_dict(), "imported", ice)
-
-
-def scene_set(registry: Registry, set_name: str, count: int = 0, seed: int = 0) -> Version:
-    """The newest ``scenes`` artifact of a named set, generated and published first if there is none."""
-    newest = registry.newest("scenes", where=lambda v: v.metadata.get("set") == set_name)
-    if newest is not None:
-        return registry.get(newest.ref, kind="scenes")
-    return run(ScenesConfig(set=set_name, count=count, seed=seed), registry)
-
-
-def load_scene_artifact(version: Version) -> list[Scene]:
-    return read_scenes(version.root, source=version.ref)
-
-
-def _publish(registry: Registry, name: str, scenes: list[Scene], config: dict, set_name: str,
-             ice_from_s: float | None) -> Version:
-    metrics = {"scenes": len(scenes), "vehicles": int(sum(sc.agents for sc in scenes)),
-               "controlled": int(sum(sc.controlled.sum() for sc in scenes))}
-    with registry.publish(name, "scenes", config=config, metrics=metrics) as out:
-        write_scenes(out.path, scenes)
-        render_scenes(scenes[:PREVIEW_SCENES], out.path / PREVIEW_FILE, title=name)
-        out.metadata.update(set=set_name, count=len(scenes), ice_from_s=ice_from_s,
-                            steps=max(sc.steps for sc in scenes))
-    assert out.version is not None
-    return out.version
+    return publish_scenes(registry, cfg.name, scenes, cfg.to_dict(), "imported", ice)
 
 
 def _check_artifact_name(owner: str, name: str) -> None:

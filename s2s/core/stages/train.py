@@ -10,8 +10,9 @@ Published artifact (kind ``policy``, default name ``policy-<family>-<schedule>-<
     policy.json     network sizes, observation layout, action layout, dt, dynamics ref, env rules
     training.json   the training curve: one row per PPO iteration (SPS, return, outcome rates, losses)
 
-Metrics: steps, agent steps, wall time, SPS, the last iterations' success rate; the mini-val evaluation is
-published as its own ``evaluation`` artifact (``s2s evaluate``) whose parent is the policy.
+Metrics: steps, agent steps, wall time, SPS, the last iterations' success rate. The CLI command then runs
+``s2s evaluate`` on mini-val, an ``evaluation`` artifact whose parent is the policy (stages meet only
+through artifacts).
 """
 
 from __future__ import annotations
@@ -36,8 +37,7 @@ from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
 from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, save_training, train_ppo
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.runtime import check_device, resolve_device, seed_everything
-from s2s.core.stages import evaluate
-from s2s.core.stages.scenes import load_scene_artifact, scene_set
+from s2s.core.scenes.artifact import load_scene_artifact, scene_set
 from s2s.core.tracking.observation import KINDS as OBS_KINDS, ObservationSpec
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -72,7 +72,7 @@ class TrainConfig(Config):
     ice_start: float = option(0.3, "Mixed schedule: chance an episode starts on ice.", ge=0, le=1)
     mean_asphalt_s: float = option(4.0, "Mixed schedule: mean stay on asphalt, s.", gt=0)
     mean_ice_s: float = option(3.0, "Mixed schedule: mean stay on ice, s.", gt=0)
-    evaluate: bool = option(True, "Evaluate on mini-val at the end and publish the evaluation.")
+    evaluate: bool = option(True, "`s2s train` then evaluates the policy on mini-val (`s2s evaluate`).")
     name: str = option("", "Policy name; empty = policy-<family>-<schedule>-<obs>[-oracle].")
     env: EnvSettings = option(default_factory=EnvSettings, doc="Env size and rules.")
     ppo: PPOSettings = option(default_factory=PPOSettings, doc="PPO hyper-parameters.")
@@ -132,12 +132,9 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
         state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
                           save_checkpoint=lambda s: save_training(checkpoint, net, optimizer, s, env),
                           on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)))
-    # 4. The bundle, then its evaluation on mini-val.
+    # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
     version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt)
     registry.finish_run(run_key)
-    if cfg.evaluate:
-        evaluate.run(evaluate.EvaluateConfig(policy=version.ref, scenes="mini-val", device=cfg.device,
-                                             seed=cfg.seed), registry, show_progress)
     return version
 
 
