@@ -17,6 +17,7 @@ from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.scenes.scene import Scene
 from s2s.core.scenes.sets import generate_set
+from s2s.core.tracking.errors import RewardWeights
 from s2s.core.tracking.observation import ObservationSpec
 from tests.helpers.models import Kinematic
 
@@ -74,11 +75,16 @@ def test_following_the_log_exactly_succeeds_when_the_scene_ends() -> None:
     end = outs[ended]
     assert ended == 79  # steps 10 → 90: the whole scene
     assert bool(end["truncated"][0]) and not bool(end["terminated"][0])
-    assert float(end["reward"][0]) >= 1.0  # the goal bonus
     record = env.pop_finished()
     assert record["success"].tolist() == [1.0] and record["cross_track"][0] < 1e-3
-    # The whole reference's progress (1) plus the goal bonus (1), errors all zero.
-    assert sum(float(o["reward"][0]) for o in outs[:ended + 1]) == pytest.approx(2.0, abs=0.02)
+    # The whole reference's progress, every error zero: a return of exactly 1.
+    assert sum(float(o["reward"][0]) for o in outs[:ended + 1]) == pytest.approx(1.0, abs=0.01)
+
+
+def test_the_optional_goal_bonus_is_paid_on_success() -> None:
+    env = make_env([scene([straight_log()], [True])], reward=RewardWeights(goal=1.0))
+    outs = drive(env, (0.0, 0.0), 80)
+    assert sum(float(o["reward"][0]) for o in outs) == pytest.approx(2.0, abs=0.01)
 
 
 def test_a_car_slightly_behind_its_log_is_truncated_at_the_scene_end() -> None:

@@ -156,8 +156,7 @@ class LearnedDynamicsEnv(EnvBase):
         at_end = t1 >= last
         reached = at_end & segment_reaches(self.state[:, :2], state[:, :2], self.bank.traj[b, a, last, :2],
                                            s.goal_radius) & self.active
-        failed = (collided | off_road | diverged | fault) & self.active
-        terminated = failed
+        terminated = failed = (collided | off_road | diverged | fault) & self.active
 
         credit = torch.minimum(s_proj, self.bank.path_s[b, a, t1] + s.progress_slack)
         # Reaching the goal completes the reference: the last goal-radius metres count as driven.
@@ -174,7 +173,7 @@ class LearnedDynamicsEnv(EnvBase):
         truncated = self.world_done[self.row_world] & ~terminated
         outcome = {"success": reached & ~failed, "collision": collided, "off_road": off_road & ~collided,
                    "diverged": diverged & ~collided & ~off_road, "fault": fault,
-                   "timeout": truncated}
+                   "timeout": truncated & ~reached}
         self._record_finished(terminated | (truncated & self.active), outcome, state, b, a, t1)
 
         self.history = torch.cat([self.history[:, 1:], torch.cat([delta, state[:, cv.VX:], action], -1)[:, None]], 1)

@@ -1,4 +1,4 @@
-"""Scenes from GPUDrive / Waymax scenario JSON (format in ``shared/reference/gpudrive.md`` §1).
+"""Scenes from GPUDrive / Waymax scenario JSON (GPUDrive's ``process_waymo_files.py`` format; docs/scenes.md).
 
 One file holds one scene: per object 91 steps (10 Hz) of ``position`` ``{x, y[, z]}`` (m, WOMD global frame),
 ``heading`` (rad), ``velocity`` ``{x, y}`` (m/s), ``valid``, plus ``length``/``width`` (m) and ``type``; per road

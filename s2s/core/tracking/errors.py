@@ -2,10 +2,11 @@
 
     r_t = ΔP_t · Π_i exp(−β_i · e_{t,i}) − penalty · 1[failure] + bonus · 1[goal reached]
 
-with ``e`` = cross-track, heading, speed, jerk and action-rate errors of s_{t+1} against the first waypoint
-given at t, and ΔP_t the new progress along the reference as a fraction of its length (an episode that
-tracks the whole reference collects at most 1). The goal bonus is GPUDrive's goal reward, added to the
-paper's form so that arriving matters more than trailing safely.
+with ``e`` = cross-track, position, heading, speed, jerk and action-rate errors of s_{t+1} against the first
+waypoint given at t, and ΔP_t the new progress along the reference as a fraction of its length (an episode that
+tracks the whole reference collects at most 1). The position term is not among the paper's listed terms
+("including …"): without it, PPO learned to trail its log by a few metres — nearly all the progress, no
+risk, and it never arrives. The goal bonus (GPUDrive's goal reward) is off by default.
 """
 
 from __future__ import annotations
@@ -23,13 +24,15 @@ class RewardWeights(Config):
     """β of each soft error (units make each product dimensionless) and the failure penalty."""
 
     cross_track: float = option(1.0, "β of the cross-track error, 1/m.", ge=0)
+    position: float = option(0.3, "β of the position error to the waypoint (PTE, along-track lag or lead), 1/m.",
+                             ge=0)
     heading: float = option(2.0, "β of the heading error, 1/rad.", ge=0)
     speed: float = option(0.3, "β of the speed error, s/m.", ge=0)
     jerk: float = option(0.02, "β of the longitudinal jerk, s³/m.", ge=0)
     action_rate: float = option(0.5, "β of the command change |Δτ| + |Δδ| between steps.", ge=0)
     failure: float = option(1.0, "Penalty on collision, off-road, divergence or a numerical fault.", ge=0)
-    goal: float = option(1.0, "Bonus on reaching the goal (GPUDrive's goal reward): without it a car that trails "
-                              "its log by a few metres earns almost the whole progress and never arrives.", ge=0)
+    goal: float = option(0.0, "Bonus on ending within the goal radius of the log's last point (GPUDrive's goal "
+                              "reward; the paper's reward has none).", ge=0)
 
 
 def project_on_path(path_xy: torch.Tensor, path_s: torch.Tensor,
@@ -92,7 +95,8 @@ def tracking_reward(progress: torch.Tensor, errors: StepErrors, failed: torch.Te
                     weights: RewardWeights) -> torch.Tensor:
     """``[N]`` reward from progress ``[N]`` (fraction of the reference), the step's errors, ``failed [N]``
     and ``reached [N]`` (the goal, without failing)."""
-    exponent = (weights.cross_track * errors.cross_track + weights.heading * errors.heading
+    exponent = (weights.cross_track * errors.cross_track + weights.position * errors.position
+                + weights.heading * errors.heading
                 + weights.speed * errors.speed + weights.jerk * errors.jerk
                 + weights.action_rate * errors.action_rate)
     return progress * torch.exp(-exponent) - weights.failure * failed.to(progress.dtype) \
