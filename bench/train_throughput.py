@@ -85,17 +85,18 @@ def rollout(family: str, bank: SceneBank, rows: int, batches: int) -> dict:
             "gflops": round(sps * (flops["model_flops"] + flops["policy_flops"]) / 1e9, 2)}
 
 
-def ppo(family: str, bank: SceneBank, rows: int, iterations: int) -> dict:
+def ppo(family: str, bank: SceneBank, rows: int, iterations: int, share_trunk: bool) -> dict:
     env = make_env(family, bank, rows)
     net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
-    settings = PPOSettings()
+    settings = PPOSettings(share_trunk=share_trunk)
     optimizer = torch.optim.Adam(net.parameters(), lr=settings.lr)
     frames = rows * settings.rollout_steps
     state = train_ppo(env, net, settings, frames * (iterations + 1), TrainingState(), optimizer)
     timed = state.curve[1:]  # the first iteration warms up
     wall = sum(r["collect_s"] + r["update_s"] for r in timed)
     update_flops = _update_flops(env, net, settings)
-    return {"what": "ppo", "family": family, "rows": rows, "sps": round(frames * len(timed) / wall),
+    return {"what": "ppo", "family": family, "rows": rows, "share_trunk": share_trunk,
+            "sps": round(frames * len(timed) / wall),
             "agent_sps": round(sum(r["agent_steps"] for r in timed) / wall),
             "collect_share": round(sum(r["collect_s"] for r in timed) / wall, 3),
             "update_flops_per_step": update_flops,
@@ -126,6 +127,8 @@ def main() -> None:
     parser.add_argument("--ppo-rows", type=int, default=1024)
     parser.add_argument("--ppo-iterations", type=int, default=4, help="timed PPO iterations")
     parser.add_argument("--ppo-families", nargs="+", default=["bicycle", "trans"])
+    parser.add_argument("--trunk", choices=["shared", "twice", "both"], default="both",
+                        help="run the policy trunk once per minibatch (shared), per loss (twice), or compare")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     bank = SceneBank.from_scenes(generate_set("train", 200), torch.device("cpu"))
@@ -136,9 +139,11 @@ def main() -> None:
         for rows in args.sizes:
             line = rollout(family, bank, rows, args.batches)
             _print({**line, "peak_share": round(line["gflops"] / peak, 4)}, args.out)
+    trunks = {"shared": [True], "twice": [False], "both": [False, True]}[args.trunk]
     for family in args.ppo_families:
-        line = ppo(family, bank, args.ppo_rows, args.ppo_iterations)
-        _print({**line, "update_peak_share": round(line["update_gflops"] / peak, 4)}, args.out)
+        for share in trunks:
+            line = ppo(family, bank, args.ppo_rows, args.ppo_iterations, share)
+            _print({**line, "update_peak_share": round(line["update_gflops"] / peak, 4)}, args.out)
 
 
 def _print(line: dict, out: str | None) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from s2s.core.policy.network import ActorCritic, PolicySpec
@@ -27,10 +26,7 @@ def test_shared_trunk_loss_has_the_gradients_of_running_the_trunk_twice() -> Non
     batch = data.reshape(-1).exclude(HIDDEN, ("next", HIDDEN))
     settings = PPOSettings()
     grads = []
-    for loss_fn in (ppo_loss(modules, settings),
-                    ClipPPOLoss(modules.actor, modules.value, clip_epsilon=settings.clip,
-                                entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff,
-                                normalize_advantage=True, functional=False)):
+    for loss_fn in (ppo_loss(modules, settings), ppo_loss(modules, settings.replace(share_trunk=False))):
         net.zero_grad()
         torch.manual_seed(1)  # the entropy estimate samples
         losses = loss_fn(batch.clone())

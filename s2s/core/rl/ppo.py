@@ -46,6 +46,8 @@ class PPOSettings(Config):
     critic_coeff: float = option(0.5, "Value loss weight.", ge=0)
     max_grad_norm: float = option(0.5, "Gradient-norm clip.", gt=0)
     checkpoint_every: int = option(10, "Write a resumable checkpoint every this many iterations.", ge=1)
+    share_trunk: bool = option(True, "Run the shared trunk once per minibatch for both losses (same gradients "
+                                     "as running it for each; false only to measure the difference).")
 
 
 @dataclass
@@ -104,8 +106,9 @@ def torchrl_modules(net: ActorCritic, env: LearnedDynamicsEnv) -> PolicyModules:
 def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, total_steps: int,
               state: TrainingState, optimizer: torch.optim.Optimizer,
               save_checkpoint: Callable[[TrainingState], None] | None = None,
-              on_iteration: Callable[[dict], None] | None = None) -> TrainingState:
-    """Run PPO until ``state.frames`` reaches ``total_steps``; returns the final state.
+              on_iteration: Callable[[dict], None] | None = None, max_seconds: float = 0.0) -> TrainingState:
+    """Run PPO until ``state.frames`` reaches ``total_steps`` (or, if ``max_seconds`` > 0, its training time
+    reaches that); returns the final state.
 
     ``frames`` counts env rows stepped (what a collector counts); ``agent_steps`` only the rows that drove
     a vehicle, the honest count of experience.
@@ -137,6 +140,8 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
                 on_iteration(row)
             if save_checkpoint and state.iteration % settings.checkpoint_every == 0:
                 save_checkpoint(state)
+            if max_seconds and state.wall_s >= max_seconds:
+                break
             collector.update_policy_weights_()
             started = time.monotonic()
     finally:
@@ -145,7 +150,8 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
 
 
 def ppo_loss(modules: PolicyModules, settings: PPOSettings) -> ClipPPOLoss:
-    return ClipPPOLoss(modules.actor, modules.value_head, clip_epsilon=settings.clip,
+    critic = modules.value_head if settings.share_trunk else modules.value
+    return ClipPPOLoss(modules.actor, critic, clip_epsilon=settings.clip,
                        entropy_coeff=settings.entropy_coeff, critic_coeff=settings.critic_coeff,
                        normalize_advantage=True, functional=False)
 

@@ -9,8 +9,10 @@ import numpy as np
 
 from s2s.core.scenes.roads import Path
 
-MAX_ACCEL, MAX_DECEL = 3.5, 4.0  # m/s²
-POWER_PER_MASS = 50.0  # W/kg: above ~14 m/s a car's acceleration is power-limited, a ≤ P / (m·v)
+# Everyday driving, well inside what the car can do (it reaches ~4.5 m/s² from rest, ~1.5 m/s² at 35 m/s):
+# a reference the car cannot keep up with teaches nothing.
+MAX_ACCEL, MAX_DECEL = 2.5, 4.0  # m/s²
+POWER_PER_MASS = 30.0  # W/kg: above 12 m/s acceleration is power-limited, a ≤ P / (m·v)
 MAX_JERK = 6.0  # m/s³
 RESPONSE_S = 1.2  # time constant of the speed controller
 

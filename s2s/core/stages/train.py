@@ -69,6 +69,7 @@ class TrainConfig(Config):
     oracle_label: bool = option(False, "Give the policy the true surface label.")
     waypoints: int = option(10, "Reference waypoints K in the observation.", ge=1)
     steps: int = option(6_000_000, "Env row-steps to train for (a collector's frames).", ge=1)
+    max_minutes: float = option(0.0, "Also stop once PPO has run this long (0 = no time limit).", ge=0)
     ice_start: float = option(0.3, "Mixed schedule: chance an episode starts on ice.", ge=0, le=1)
     mean_asphalt_s: float = option(4.0, "Mixed schedule: mean stay on asphalt, s.", gt=0)
     mean_ice_s: float = option(3.0, "Mixed schedule: mean stay on ice, s.", gt=0)
@@ -131,7 +132,8 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
     with progress.running():
         state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
                           save_checkpoint=lambda s: save_training(checkpoint, net, optimizer, s, env),
-                          on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)))
+                          on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)),
+                          max_seconds=60 * cfg.max_minutes)
     # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
     version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt)
     registry.finish_run(run_key)
