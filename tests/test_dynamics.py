@@ -210,3 +210,19 @@ def test_training_respects_its_time_budget_and_keeps_the_best_epoch() -> None:
                            max_minutes=1e-9, windows_per_epoch=0, validation_windows=100, grad_clip=1.0, seed=0)
     result = fit(model, windows, windows, settings, torch.device("cpu"))
     assert result.stopped == "time" and result.epochs_run == 1 and result.best_epoch == 1
+
+
+@pytest.mark.parametrize("conditional", [False, True])
+def test_query_only_last_layer_equals_the_full_encoder(conditional: bool) -> None:
+    from s2s.core.dynamics.transformer import HistoryEncoder
+
+    torch.manual_seed(0)
+    enc = HistoryEncoder(ModelSpec("trans"), 3, conditional).eval()
+    history, query = torch.randn(64, 12, 11), torch.randn(64, 3)
+    surface = torch.randint(0, 2, (64,)) if conditional else None
+    x = torch.cat([enc.tokens(history), enc.query(query).unsqueeze(1)], 1) + enc.position
+    if conditional:
+        x = x + enc.surface(surface).unsqueeze(1)
+    with torch.no_grad():
+        torch.testing.assert_close(enc(history, query, surface), enc.norm(enc.encoder(x)[:, -1]),
+                                   atol=1e-5, rtol=1e-5)

@@ -39,7 +39,23 @@ class HistoryEncoder(nn.Module):
             if surface is None:
                 raise ValueError("this model is surface-conditioned: pass surface [B] (0 asphalt, 1 ice)")
             x = x + self.surface(surface.long()).unsqueeze(1)
-        return self.norm(self.encoder(x)[:, -1])
+        for layer in self.encoder.layers[:-1]:
+            x = layer(x)
+        return self.norm(_query_only(self.encoder.layers[-1], x))
+
+
+def _query_only(layer: nn.TransformerEncoderLayer, x: torch.Tensor) -> torch.Tensor:
+    """The last (pre-norm) layer for the query token alone, ``[B, T, d]`` → ``[B, d]``.
+
+    Its attention still reads every token, but nothing downstream needs the other tokens' outputs, so their
+    projections and feed-forward pass are skipped: the same result with about H times less work in that
+    layer (the env calls the model once per step for thousands of cars).
+    """
+    h = layer.norm1(x)
+    attended, _ = layer.self_attn(h[:, -1:], h, h, need_weights=False)
+    y = x[:, -1:] + layer.dropout1(attended)
+    y = y + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(y))))))
+    return y[:, 0]
 
 
 class TransformerDynamics(DynamicsModel):
