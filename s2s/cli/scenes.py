@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from s2s.cli.common import ConfigOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, stage_state, state
+from s2s.cli.common import ConfigOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, state
 from s2s.cli.stages import run_stage
 from s2s.core.registry import Version
 
@@ -58,8 +58,8 @@ def show(
     json_flag: JsonOpt = False,
 ) -> None:
     """Summarise a scene set; with --out, draw up to 12 of its scenes."""
-    from s2s.core.scenes.render import render_scenes
     from s2s.core.scenes.artifact import load_scene_artifact
+    from s2s.core.scenes.render import render_scenes
 
     s = state(ctx, json_flag)
     version = s.registry().get(ref, kind="scenes")

@@ -29,8 +29,7 @@ class Kinematic(DynamicsModel):
         dyaw = w * self.spec.dt
         dist = 0.5 * (vx + v1) * self.spec.dt
         dx, dy = dist * torch.cos(dyaw / 2), dist * torch.sin(dyaw / 2)
-        delta = delta_from_motion(dx, dy, dyaw, v1 * torch.cos(torch.zeros_like(v1)), torch.zeros_like(v1), w,
-                                  history)
+        delta = delta_from_motion(dx, dy, dyaw, v1, torch.zeros_like(v1), w, history)
         if self.nan_rows:
             delta[self.nan_rows] = float("nan")
         return delta

@@ -7,7 +7,7 @@ import torch
 from s2s.core.dynamics.base import DynamicsModel
 from s2s.core.policy.network import ActorCritic
 from s2s.core.rl.bank import SceneBank
-from s2s.core.rl.env import LearnedDynamicsEnv, EnvSettings
+from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.tracking.observation import ObservationSpec
 

@@ -22,8 +22,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from s2s.core.config import Config, option
 from s2s.core import conventions as cv
+from s2s.core.config import Config, option
 from s2s.core.data.dataset import PARQUET_FILE, SCHEMA, SCHEMA_ID, schema_json, summarize, write_parquet
 from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig

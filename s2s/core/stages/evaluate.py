@@ -37,8 +37,8 @@ from s2s.core.rl.env import OUTCOMES, EnvSettings
 from s2s.core.rl.evaluate import evaluate_in_env
 from s2s.core.rl.surface import MODES, SurfaceSchedule
 from s2s.core.runtime import check_device, resolve_device, seed_everything
-from s2s.core.scenes.sets import SETS
 from s2s.core.scenes.artifact import load_scene_artifact, scene_set
+from s2s.core.scenes.sets import SETS
 
 EPISODES_FILE, SUMMARY_FILE = "episodes.parquet", "evaluation.json"
 ERRORS = {"cte_m": "cross_track", "pte_m": "position", "ade_m": "position", "fde_m": "final_displacement",
