@@ -21,6 +21,7 @@ The resolved config is stored in every artifact (:meth:`Config.to_dict`) and pri
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 import json
 import math
 import tomllib
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
-from s2s.core.errors import ConfigError
+from s2s.core.errors import ConfigError, S2SError
 
 C = TypeVar("C", bound="Config")
 _MISSING = dataclasses.MISSING
@@ -86,6 +87,16 @@ class Config:
 
     def replace(self: C, **changes: Any) -> C:
         return dataclasses.replace(self, **changes)
+
+    def check_with(self, **checks: Callable[[Any], object]) -> None:
+        """Validate fields with checks defined elsewhere (device strings, artifact names, …): the first that
+        raises an :class:`S2SError` or ``ValueError`` becomes a ConfigError naming the field and its value."""
+        for name, check in checks.items():
+            value = getattr(self, name)
+            try:
+                check(value)
+            except (S2SError, ValueError) as err:
+                raise ConfigError(f"{type(self).__name__}.{name} = {value!r}: {err}") from None
 
 
 def load_config(

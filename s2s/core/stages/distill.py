@@ -69,10 +69,7 @@ class DistillConfig(Config):
     threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
 
     def validate(self) -> None:
-        try:
-            check_device(self.device)
-        except S2SError as err:
-            raise ConfigError(f"DistillConfig.device: {err}") from None
+        self.check_with(device=check_device)
         if self.d_model % self.heads:
             raise ConfigError(f"DistillConfig.heads = {self.heads}: must divide d_model ({self.d_model})")
 

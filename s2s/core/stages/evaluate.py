@@ -28,7 +28,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.errors import ConfigError, RegistryError, S2SError
+from s2s.core.errors import S2SError
 from s2s.core.policy.bundle import load_policy
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
@@ -58,17 +58,8 @@ class EvaluateConfig(Config):
     device: str = option("auto", "auto, cpu, cuda, cuda:N.")
 
     def validate(self) -> None:
-        try:
-            check_device(self.device)
-            if self.name:
-                check_name(self.name)
-        except (S2SError, RegistryError) as err:
-            raise ConfigError(f"EvaluateConfig: {err}") from None
-        if self.surface:
-            try:
-                SurfaceSchedule(self.surface)
-            except ValueError as err:
-                raise ConfigError(f"EvaluateConfig.surface: {err}") from None
+        self.check_with(device=check_device, name=lambda v: v and check_name(v),
+                        surface=lambda v: v and SurfaceSchedule(v))
 
 
 def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> Version:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from s2s.core.config import Config, option
-from s2s.core.errors import ConfigError, RegistryError, S2SError
+from s2s.core.errors import ConfigError, S2SError
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.scenes.artifact import generated_set, publish_scenes
@@ -43,7 +43,7 @@ class ScenesConfig(Config):
     name: str = option("", "Artifact name; empty means scenes-<set>.")
 
     def validate(self) -> None:
-        _check_artifact_name("ScenesConfig", self.name)
+        self.check_with(name=lambda v: v and check_name(v))
 
     @property
     def artifact_name(self) -> str:
@@ -62,7 +62,7 @@ class ImportConfig(Config):
     def validate(self) -> None:
         if not self.paths:
             raise ConfigError("ImportConfig.paths: give at least one scenario JSON file or folder")
-        _check_artifact_name("ImportConfig", self.name)
+        self.check_with(name=check_name)
 
 
 def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Version:
@@ -79,11 +79,3 @@ def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True
                        f"and moves at least 5 m; nothing to control")
     ice = cfg.ice_from_s if cfg.ice_from_s >= 0 else None
     return publish_scenes(registry, cfg.name, scenes, cfg.to_dict(), "imported", ice)
-
-
-def _check_artifact_name(owner: str, name: str) -> None:
-    if name:
-        try:
-            check_name(name)
-        except RegistryError as err:
-            raise ConfigError(f"{owner}.name: {err}") from None

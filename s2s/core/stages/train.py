@@ -25,7 +25,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.errors import ConfigError, RegistryError, S2SError
+from s2s.core.errors import ConfigError, S2SError
 from s2s.core.policy.bundle import save_policy
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.progress import Progress
@@ -83,12 +83,7 @@ class TrainConfig(Config):
     threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
 
     def validate(self) -> None:
-        try:
-            check_device(self.device)
-            if self.name:
-                check_name(self.name)
-        except (S2SError, RegistryError) as err:
-            raise ConfigError(f"TrainConfig: {err}") from None
+        self.check_with(device=check_device, name=lambda v: v and check_name(v))
         if self.policy.d_model % self.policy.heads:
             raise ConfigError(f"TrainConfig.policy.heads = {self.policy.heads}: must divide d_model "
                               f"({self.policy.d_model})")
