@@ -22,6 +22,7 @@ from torchrl.envs import EnvBase
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.dynamics.physics import no_slip_steer
 from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.surface import SurfaceSchedule
@@ -256,9 +257,10 @@ class LearnedDynamicsEnv(EnvBase):
                             yaw_rate], -1)
 
     def _steer_from_yaw_rate(self, speed: torch.Tensor, yaw_rate: torch.Tensor) -> torch.Tensor:
+        """Normalised command of the no-slip road-wheel angle that turns at ``yaw_rate``."""
         veh = self.model.spec.vehicle
-        angle = torch.atan(yaw_rate * veh.wheelbase_m / speed.clamp_min(1.0))
-        return (angle / veh.max_steer_rad).clamp(-1.0, 1.0)
+        angle = no_slip_steer(speed, yaw_rate, veh.cg_to_rear_m, veh.wheelbase_m, veh.max_steer_rad)
+        return angle / veh.max_steer_rad
 
     # --- measurements ----------------------------------------------------------------------------
     def _projection(self, b: torch.Tensor, a: torch.Tensor, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
