@@ -57,16 +57,26 @@ def no_slip_steer(v: torch.Tensor, yaw_rate: torch.Tensor, l_r: float, wheelbase
 
 
 class KinematicBicycle(DynamicsModel):
-    """Kinematic single track (no slip) with two small MLPs: τ → longitudinal acceleration and δ → steering
-    rate. The road-wheel angle at t is the one that explains the current yaw rate without slip, so the
-    model's yaw rate continues from the measured one."""
+    """Kinematic single track (no slip) with learned actuation: an MLP maps (τ, v) to the longitudinal
+    acceleration, and the steering is a first-order actuator towards an effective road-wheel angle.
 
-    MAX_STEER_RATE = 2.0  # rad/s
+    The effective angle is the one a no-slip car would need to turn as the real car does: the command times
+    a learned gain of speed and throttle/brake (understeer, and the friction circle: under full braking the
+    PyBullet car's front tyres have no lateral grip left and it barely turns), saturated smoothly where the
+    lateral acceleration reaches a learned grip limit. It is monotonic in the command by construction: an
+    unconstrained MLP of (δ, angle, v) fitted to those brake-and-steer samples turned the car the *wrong
+    way* under large commands above 15 m/s, and PPO learned not to turn at speed. The angle at t is the one
+    that explains the current yaw rate."""
+
+    MAX_STEER_RATE = 2.0  # rad/s of effective angle
 
     def __init__(self, spec: ModelSpec):
         super().__init__(spec)
         self.accel = mlp([2, spec.hidden, spec.hidden, 1])  # (τ, v/20) → a / 10 m/s²
-        self.steer_rate = mlp([3, spec.hidden, spec.hidden, 1])  # (δ_cmd, δ/δ_max, v/20) → rate / max rate
+        self.steer_gain = mlp([2, spec.hidden, 1])  # (v/20, τ) → logit of the command's gain on the angle
+        # softplus⁻¹ of the initial grip limit (8 m/s²) and of the actuator's time constant⁻¹ (5 1/s)
+        self.grip_raw = nn.Parameter(torch.tensor(math.log(math.expm1(8.0))))
+        self.response_raw = nn.Parameter(torch.tensor(math.log(math.expm1(5.0))))
 
     def forward(self, history, action, surface=None):
         veh = self.spec.vehicle
@@ -75,10 +85,22 @@ class KinematicBicycle(DynamicsModel):
         tau, delta = action[:, 0], action[:, 1]
         accel = 10.0 * self.accel(torch.stack([tau, speed / 20.0], -1)).squeeze(-1)
         angle = no_slip_steer(speed, yaw_rate, veh.cg_to_rear_m, veh.wheelbase_m, veh.max_steer_rad)
-        features = torch.stack([delta, angle / veh.max_steer_rad, speed / 20.0], -1)
-        rate = self.MAX_STEER_RATE * torch.tanh(self.steer_rate(features).squeeze(-1))
+        target = self.effective_angle(delta, tau, speed)
+        response = nn.functional.softplus(self.response_raw)
+        rate = self.MAX_STEER_RATE * torch.tanh(response * (target - angle) / self.MAX_STEER_RATE)
         motion = kinematic_step(speed, angle, accel, veh.cg_to_rear_m, veh.wheelbase_m, self.spec.dt, rate)
         return delta_from_motion(*motion, history=history)
+
+    def effective_angle(self, delta: torch.Tensor, tau: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        """``[B]`` road-wheel angle (rad) the car settles at under steering ``delta [B]`` and throttle/brake
+        ``tau [B]`` (both −1…1) at ``speed [B]`` (m/s): gain · δ · δ_max, smoothly capped where
+        v²·tan(angle)/L reaches the grip limit."""
+        veh = self.spec.vehicle
+        gain = torch.sigmoid(self.steer_gain(torch.stack([speed / 20.0, tau], -1)).squeeze(-1))
+        linear = gain * delta * veh.max_steer_rad
+        grip = nn.functional.softplus(self.grip_raw)
+        cap = torch.atan(grip * veh.wheelbase_m / speed.clamp_min(1.0) ** 2).clamp_max(veh.max_steer_rad)
+        return cap * torch.tanh(linear / cap)
 
 
 # Physics Guard: each parameter is min + sigmoid(·)·(max − min).  (name, min, max)
