@@ -144,6 +144,16 @@ class Registry:
         rows = self._rows(_SELECT + " WHERE a.kind = ? ORDER BY v.created DESC, v.id DESC", (kind,))
         return next((v for v in self._versions(rows) if where is None or where(v)), None)
 
+    def input(self, ref: str, kind: str, missing: str, where: Callable[[Version], bool] | None = None) -> Version:
+        """A stage's input: ``ref`` resolved and verified, or, when ``ref`` is empty, the newest version of
+        ``kind`` that ``where`` accepts; ``missing`` tells the user what to do when there is none."""
+        if ref:
+            return self.get(ref, kind=kind)
+        newest = self.newest(kind, where)
+        if newest is None:
+            raise RefError(f"registry {self.root} holds no {missing}")
+        return self.get(newest.ref, kind=kind)
+
     def by_digest(self, digest: str) -> Version | None:
         rows = self._rows(_SELECT + " WHERE v.digest = ?", (digest,))
         return self._versions(rows)[0] if rows else None

@@ -90,7 +90,7 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # 1. The dataset, as windows split by episode.
-    dataset = registry.get(cfg.dataset, kind="dataset") if cfg.dataset else _newest_dataset(registry)
+    dataset = registry.input(cfg.dataset, "dataset", "dataset; run `s2s collect` first or pass --dataset")
     steps = Steps.from_table(read_parquet(dataset.path(PARQUET_FILE), source=dataset.ref))
     dt = 1.0 / dataset.metadata.get("control_hz", 10)
     windows = Windows.build(steps, cfg.horizon)  # every transition, up to the last step of each episode
@@ -127,13 +127,6 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                             subset=cfg.training_subset, dataset=dataset.ref)
     assert out.version is not None
     return out.version
-
-
-def _newest_dataset(registry: Registry) -> Version:
-    newest = registry.newest("dataset")
-    if newest is None:
-        raise S2SError(f"registry {registry.root} holds no dataset; run `s2s collect` first or pass --dataset")
-    return registry.get(newest.ref, kind="dataset")
 
 
 def _subset_mask(windows: Windows, subset: str) -> np.ndarray:

@@ -65,7 +65,7 @@ class EvaluateConfig(Config):
 def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> Version:
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
-    policy_version = registry.get(cfg.policy, kind="policy") if cfg.policy else _newest_policy(registry)
+    policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
     policy = load_policy(policy_version.root, device)
     dynamics = registry.get(cfg.dynamics or policy.info["dynamics"], kind="dynamics")
     scenes = scene_set(registry, cfg.scenes) if cfg.scenes in SETS else registry.get(cfg.scenes, kind="scenes")
@@ -117,10 +117,3 @@ def _episode_table(episodes: dict[str, torch.Tensor], names: list[str]) -> pa.Ta
 
 def _policy_traits(version: Version) -> dict:
     return {k: version.metadata.get(k) for k in ("family", "surface_schedule", "obs", "oracle_label")}
-
-
-def _newest_policy(registry: Registry) -> Version:
-    newest = registry.newest("policy")
-    if newest is None:
-        raise S2SError(f"registry {registry.root} holds no policy; run `s2s train` first or pass --policy")
-    return registry.get(newest.ref, kind="policy")

@@ -136,15 +136,10 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
 
 
 def _dynamics(registry: Registry, cfg: TrainConfig) -> Version:
-    if cfg.dynamics:
-        version = registry.get(cfg.dynamics, kind="dynamics")
-    else:
-        mixed = cfg.surface_schedule == "mixed"
-        newest = registry.newest("dynamics", where=lambda v: v.metadata.get("conditional") or not mixed)
-        if newest is None:
-            need = "surface-conditional dynamics model (trans-c, ddm-re-c)" if mixed else "dynamics model"
-            raise S2SError(f"registry {registry.root} holds no {need}; run `s2s distill` first or pass --dynamics")
-        version = registry.get(newest.ref, kind="dynamics")
+    mixed = cfg.surface_schedule == "mixed"
+    need = "surface-conditional dynamics model (trans-c, ddm-re-c)" if mixed else "dynamics model"
+    version = registry.input(cfg.dynamics, "dynamics", f"{need}; run `s2s distill` first or pass --dynamics",
+                             where=lambda v: v.metadata.get("conditional") or not mixed)
     if cfg.surface_schedule == "mixed" and not version.metadata.get("conditional"):
         raise ConfigError(f"--surface-schedule mixed needs a surface-conditional dynamics model (trans-c, "
                           f"ddm-re-c); {version.ref} is {version.metadata.get('family')}, which ignores the label")
