@@ -21,7 +21,6 @@ from s2s.core.registry import Version
 
 # Stage → (one-line help, the issue that builds it).
 PENDING = {
-    "deploy": ("Run a policy zero-shot in the high-fidelity simulator on a track.", 6),
     "report": ("Build the paper's tables and figures from stored results.", 7),
 }
 
@@ -162,10 +161,39 @@ def describe_evaluation(v: Version) -> str:
             f"STE {m['ste_mps']:.2f} m/s over {m['episodes']} vehicles in {m['scenes']} scenes")
 
 
+def deploy(
+    ctx: typer.Context,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
+    track: Annotated[Optional[str], typer.Option(
+        "--track", help="putnam, or a track file (.json, .csv).")] = None,
+    ice_patches: Annotated[Optional[int], typer.Option("--ice-patches", help="Ice patches on the lap (0: none).")] = None,
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Runs from seeded start perturbations.")] = None,
+    speed_scale: Annotated[Optional[float], typer.Option(
+        "--speed-scale", help="Multiplies the reference speed profile.")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Run a policy zero-shot in the high-fidelity simulator on a track."""
+    run_stage(ctx, "deploy", "DeployConfig",
+              {"policy": policy, "track": track, "ice_patches": ice_patches, "runs": runs, "speed_scale": speed_scale,
+               "name": name},
+              describe_deployment, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
+              seed=seed, device=device)
+
+
+def describe_deployment(v: Version) -> str:
+    m = v.metrics
+    return (f"published {v.ref}: {m['laps_completed']}/{m['runs']} laps, distance {m['distance_pct']:.1f}%, "
+            f"CTE {m['cte_m']:.2f} ± {m['cte_m_std']:.2f} m, PTE {m['pte_m']:.2f} m, HE {m['he_rad']:.3f} rad, "
+            f"STE {m['ste_mps']:.2f} m/s, Steer D1 {m['steer_d1']:.3f}, latency {m['latency_ms']:.2f} ms")
+
+
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect)
     app.command("distill")(distill)
     app.command("train")(train)
     app.command("evaluate")(evaluate)
+    app.command("deploy")(deploy)
     for stage, (_, issue) in PENDING.items():
         app.command(stage, context_settings=_PASS_THROUGH)(_pending(stage, issue))

@@ -6,6 +6,9 @@ import torch
 
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec, current_velocity, delta_from_motion
 from s2s.core.dynamics.models import make_model, save_model
+from s2s.core.policy.bundle import save_policy
+from s2s.core.policy.network import ActorCritic, PolicySpec
+from s2s.core.tracking.observation import ObservationSpec
 from s2s.core.registry import Registry, Version
 
 
@@ -43,4 +46,16 @@ def publish_model(registry: Registry, family: str = "bicycle", name: str | None 
     with registry.publish(name or f"dyn-{family}", "dynamics", config={"model": family, "test": True}) as out:
         save_model(model, out.path)
         out.metadata.update(family=family, horizon=12, dt=0.1, conditional=conditional)
+    return out.version
+
+
+def publish_policy(registry: Registry, dynamics: Version, name: str = "policy-test") -> Version:
+    """An untrained policy bundle (full observation) on ``dynamics``, published as kind ``policy``."""
+    torch.manual_seed(0)
+    observation = ObservationSpec()
+    net = ActorCritic(PolicySpec(observation.ego_dim))
+    with registry.publish(name, "policy", config={"test": True}, parents=[dynamics]) as out:
+        save_policy(out.path, net, observation, 0.1, {"dynamics": dynamics.ref, "family": "bicycle",
+                                                      "surface_schedule": "asphalt"})
+        out.metadata.update(family="bicycle", surface_schedule="asphalt", obs="full", oracle_label=False)
     return out.version

@@ -106,6 +106,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }
 TOPICS = {"/vehicle/state": "s2s.VehicleState", "/vehicle/pose": "foxglove.PoseInFrame",
           "/tf": "foxglove.FrameTransform", "/surface": "foxglove.SceneUpdate", "/episode": "s2s.Episode"}
+ICE_BLUE = (0.3, 0.6, 1.0, 1.0)
 
 
 # What a damaged file raises inside the mcap reader (CRC mismatches are ValueErrors; zstd has its own).
@@ -119,7 +120,9 @@ class LogError(S2SError):
 class RawLogWriter:
     """Writes one MCAP log; use as a context manager so a clean exit finishes and renames it."""
 
-    def __init__(self, path: Path, metadata: dict[str, str]):
+    def __init__(self, path: Path, metadata: dict[str, str], extra_topics: dict[str, tuple[str, dict]] | None = None):
+        """``extra_topics``: ``{topic: (schema name, JSON schema)}`` beyond :data:`TOPICS` (a stage's own
+        messages, or more ``foxglove.SceneUpdate`` drawings)."""
         self.path = path
         self.partial = path.with_name(path.name + PARTIAL_SUFFIX)
         self._file = open(self.partial, "wb")
@@ -127,9 +130,12 @@ class RawLogWriter:
                               index_types=IndexType.ALL, enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile="", library="s2s")
         self._channels = {}
-        for topic, schema in TOPICS.items():
-            schema_id = self._writer.register_schema(schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode())
-            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+        topics = {topic: (name, SCHEMAS[name]) for topic, name in TOPICS.items()} | (extra_topics or {})
+        schema_ids: dict[str, int] = {}
+        for topic, (name, schema) in topics.items():
+            if name not in schema_ids:
+                schema_ids[name] = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            self._channels[topic] = self._writer.register_channel(topic, "json", schema_ids[name])
         self._sequence = 0
         self._writer.add_metadata("s2s", metadata)
 
@@ -156,18 +162,28 @@ class RawLogWriter:
                                     "translation": position, "rotation": rotation})
 
     def write_surface(self, time_ns: int, patches: list[dict[str, Any]]) -> None:
+        """The surface map's patches (``SurfaceMap.to_json()["patches"]``) as closed blue outlines."""
+        self.write_lines("/surface", time_ns, [(f"patch-{i}", p["polygon"], True, ICE_BLUE, {"surface": p["surface"]})
+                                               for i, p in enumerate(patches)])
+
+    def write_lines(self, topic: str, time_ns: int,
+                    lines: list[tuple[str, Any, bool, tuple[float, float, float, float], dict[str, str]]],
+                    thickness: float = 0.5) -> None:
+        """A ``foxglove.SceneUpdate`` of polylines in frame ``world``: ``(id, [[x, y], …], closed, rgba,
+        metadata)`` each (a closed one is drawn as a loop)."""
         stamp = {"sec": time_ns // 1_000_000_000, "nsec": time_ns % 1_000_000_000}
         entities = [{
-            "timestamp": stamp, "frame_id": "world", "id": f"patch-{i}", "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": False, "metadata": [{"key": "surface", "value": p["surface"]}],
-            "lines": [{"type": 1, "pose": {"position": {"x": 0, "y": 0, "z": 0},
-                                           "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-                       "thickness": 0.5, "scale_invariant": False,
-                       "points": [{"x": x, "y": y, "z": 0.02} for x, y in p["polygon"]],
-                       "color": {"r": 0.3, "g": 0.6, "b": 1.0, "a": 1.0}, "colors": [], "indices": []}],
+            "timestamp": stamp, "frame_id": "world", "id": name, "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False, "metadata": [{"key": k, "value": str(v)} for k, v in meta.items()],
+            # foxglove LineType: 0 LINE_STRIP, 1 LINE_LOOP
+            "lines": [{"type": 1 if closed else 0, "pose": {"position": {"x": 0, "y": 0, "z": 0},
+                                                             "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                       "thickness": thickness, "scale_invariant": False,
+                       "points": [{"x": float(x), "y": float(y), "z": 0.02} for x, y in points],
+                       "color": dict(zip("rgba", rgba)), "colors": [], "indices": []}],
             **{k: [] for k in ("arrows", "cubes", "spheres", "cylinders", "triangles", "texts", "models")},
-        } for i, p in enumerate(patches)]
-        self.write("/surface", time_ns, {"deletions": [], "entities": entities})
+        } for name, points, closed, rgba, meta in lines]
+        self.write(topic, time_ns, {"deletions": [], "entities": entities})
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS (called at episode ends): what a kill can lose stays

@@ -159,8 +159,7 @@ class PyBulletCar(Simulator):
             vcx_w, vcy_w = lin[0] - r * ang[1], lin[1] + r * ang[0]
             v_cx, v_cy = vcx_w * hx + vcy_w * hy, -vcx_w * hy + vcy_w * hx
             cx, cy = pos[0], pos[1]
-            kind = self.surface_map.surface_at(cx, cy)
-            coeffs = self.surface_map.coefficients(kind)
+            kind, coeffs = self.surface_map.grip_at(cx, cy)
             resist = brake * self._brake_share[i] + p.rolling_resistance * fz[i] * r
             w = advance_wheel(self._omega[i], drive * self._drive_share[i], resist, v_cx, v_cy, fz[i], coeffs,
                               r, p.spin_inertia_kgm2, self._mass_share[i], self._dt)

@@ -35,10 +35,15 @@ class SurfaceTypes(Config):
 
 @dataclass(frozen=True)
 class Patch:
-    """A region of one surface: ``polygon`` ``[M, 2]`` world x, y in metres."""
+    """A region of one surface: ``polygon`` ``[M, 2]`` world x, y in metres.
+
+    ``coefficients`` overrides the surface type's tyre coefficients inside this patch (a transition zone
+    of partial grip at a patch's entry, say); the label stays ``surface``.
+    """
 
     polygon: np.ndarray
     surface: int = cv.ICE
+    coefficients: SurfaceType | None = None
     bbox: tuple[float, float, float, float] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -49,9 +54,10 @@ class Patch:
         object.__setattr__(self, "bbox", (poly[:, 0].min(), poly[:, 1].min(), poly[:, 0].max(), poly[:, 1].max()))
 
     @classmethod
-    def span(cls, centre: np.ndarray, s0: float, s1: float, d0: float, d1: float, surface: int = cv.ICE) -> Patch:
+    def span(cls, centre: np.ndarray, s0: float, s1: float, d0: float, d1: float, surface: int = cv.ICE,
+             coefficients: SurfaceType | None = None) -> Patch:
         """A band along a centre-line ``[N, 2]``: arc length ``s0..s1``, lateral offset ``d0..d1`` (m)."""
-        return cls(span_polygon(np.asarray(centre, dtype=np.float64), s0, s1, d0, d1), surface)
+        return cls(span_polygon(np.asarray(centre, dtype=np.float64), s0, s1, d0, d1), surface, coefficients)
 
     def contains(self, x: float, y: float) -> bool:
         x0, y0, x1, y1 = self.bbox
@@ -83,13 +89,18 @@ class SurfaceMap:
 
     def surface_at(self, x: float, y: float) -> int:
         """Surface id at world ``(x, y)`` (m); where patches overlap, the later one wins."""
+        return self.grip_at(x, y)[0]
+
+    def grip_at(self, x: float, y: float) -> tuple[int, SurfaceType]:
+        """Surface id and tyre coefficients at world ``(x, y)`` (m); where patches overlap, the later wins."""
         candidates = self._grid.get((math.floor(x / self.CELL_M), math.floor(y / self.CELL_M)), [])
         if self._huge:
             candidates = sorted(candidates + self._huge)
         for index in reversed(candidates):
-            if self.patches[index].contains(x, y):
-                return self.patches[index].surface
-        return self.base
+            patch = self.patches[index]
+            if patch.contains(x, y):
+                return patch.surface, patch.coefficients or self._coefficients[patch.surface]
+        return self.base, self._coefficients[self.base]
 
     def coefficients(self, surface: int) -> SurfaceType:
         return self._coefficients[surface]
@@ -99,6 +110,7 @@ class SurfaceMap:
         return {
             "base": cv.SURFACES[self.base],
             "types": self.types.to_dict(),
-            "patches": [{"surface": cv.SURFACES[p.surface], "polygon": p.polygon.round(3).tolist()}
+            "patches": [{"surface": cv.SURFACES[p.surface], "polygon": p.polygon.round(3).tolist(),
+                         **({"coefficients": p.coefficients.to_dict()} if p.coefficients else {})}
                         for p in self.patches],
         }

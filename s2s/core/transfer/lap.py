@@ -1,0 +1,175 @@
+"""One deployment run: a policy bundle drives the high-fidelity car round a track until it completes the lap
+or loses control.
+
+Every control period (the policy's dt, 10 Hz; the simulator integrates its physics steps, 200 Hz, in
+between) the loop projects the car onto the centre-line, builds the observation with the *same* functions
+and the policy's own normalisation as the learned env (:mod:`s2s.core.tracking.observation`), and applies the
+policy's deterministic action. Errors compare the state after the step, s_{t+1}, with the first waypoint
+given at t (paper §Metrics, one-step delay).
+
+Loss of control (docs/deploy.md):
+    off-track  the car's centre of gravity is beyond a track edge (more than half the car off the road)
+    spin       the car points more than ``spin_heading_deg`` away from the track's direction, or its body
+               slides sideways at more than ``spin_sideslip_deg`` (above 5 m/s)
+    timeout    the lap is not done after ``time_factor`` × the reference lap time (stalled, or crawling)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from s2s.core import conventions as cv
+from s2s.core.config import Config, option
+from s2s.core.policy.bundle import Policy
+from s2s.core.sim.interface import Simulator, VehicleState
+from s2s.core.track.track import Track
+from s2s.core.tracking.observation import ego_features, waypoint_features
+from s2s.core.transfer.reference import LapReference
+
+OUTCOMES = ("lap", "off-track", "spin", "timeout")
+
+
+@dataclass(frozen=True)
+class LapLimits(Config):
+    """When a run counts as having lost control."""
+
+    spin_heading_deg: float = option(90.0, "Spin: heading off the track's direction by more than this.", gt=0,
+                                     le=180)
+    spin_sideslip_deg: float = option(45.0, "Spin: body sideslip |atan2(vy, vx)| above this, at > 5 m/s.", gt=0,
+                                      le=90)
+    time_factor: float = option(2.5, "Timeout after this many reference lap times.", gt=1)
+
+
+@dataclass(frozen=True)
+class StartPerturbation(Config):
+    """Seeded start of each run: uniform draws in ± these ranges around the start line on the reference."""
+
+    along_m: float = option(10.0, "Start up to this far past the line (m, uniform in [0, along_m]).", ge=0)
+    lateral_m: float = option(0.5, "Lateral offset from the centre-line, ± (m).", ge=0)
+    heading_rad: float = option(0.03, "Heading error, ± (rad).", ge=0)
+    speed_fraction: float = option(0.1, "Start speed = reference × (1 − U(0, this)).", ge=0, lt=1)
+
+
+@dataclass(frozen=True)
+class Start:
+    s: float
+    d: float
+    heading: float
+    speed: float
+
+
+def draw_start(reference: LapReference, cfg: StartPerturbation, rng: np.random.Generator) -> Start:
+    s = float(rng.uniform(0.0, cfg.along_m)) if cfg.along_m else 0.0
+    return Start(s, float(rng.uniform(-cfg.lateral_m, cfg.lateral_m)),
+                 float(rng.uniform(-cfg.heading_rad, cfg.heading_rad)),
+                 float(reference.speed(s) * (1.0 - rng.uniform(0.0, cfg.speed_fraction))))
+
+
+@dataclass
+class LapResult:
+    """The run's outcome and its per-control-step trace (columns of equal length)."""
+
+    outcome: str
+    progress_m: float
+    duration_s: float
+    trace: dict[str, list] = field(default_factory=dict)
+
+
+StepHook = Callable[[list[VehicleState], dict], None]
+
+
+def run_lap(sim: Simulator, policy: Policy, reference: LapReference, start: Start, limits: LapLimits,
+            on_step: StepHook | None = None) -> LapResult:
+    """Drive one lap from ``start``; ``on_step(physics_states, row)`` sees every control step (for logs)."""
+    track, spec = reference.track, policy.observation
+    x, y = track.position(start.s) + start.d * _left(track.heading(start.s))
+    state = sim.reset(float(x), float(y), float(track.heading(start.s) + start.heading), start.speed)
+    size = torch.tensor([[sim.params.body_length_m, sim.params.body_width_m]], dtype=torch.float32)
+    s_unwrapped, prev_delta = start.s, None
+    max_time = limits.time_factor * reference.lap_time
+    trace: dict[str, list] = {}
+    outcome = "timeout"
+    while state.t < max_time:
+        ref = reference.waypoints(s_unwrapped, spec.waypoints, policy.dt)
+        began = time.perf_counter()
+        action = _act(policy, state, ref, size)
+        latency_ms = 1e3 * (time.perf_counter() - began)
+        before = state
+        state = sim.step(float(action[0]), float(action[1]))
+        s_new, d = track.project(np.array([state.x, state.y]), near_s=s_unwrapped)
+        s_unwrapped = _advance(track, s_unwrapped, s_new)
+        row = _row(before, state, action, ref[0], s_unwrapped, d, latency_ms,
+                   math.nan if prev_delta is None else abs(float(action[1]) - prev_delta))
+        prev_delta = float(action[1])
+        for key, value in row.items():
+            trace.setdefault(key, []).append(value)
+        if on_step is not None:
+            on_step(sim.substeps, row)
+        lost = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits)
+        if lost:
+            outcome = lost
+            break
+        if s_unwrapped - start.s >= lap_length(track, start):
+            outcome = "lap"
+            break
+    progress = float(np.clip(s_unwrapped - start.s, 0.0, lap_length(track, start)))
+    return LapResult(outcome, progress, state.t, trace)
+
+
+def lap_length(track: Track, start: Start) -> float:
+    """What a run must drive (m): the lap of a closed track, or from the start to the end of an open one."""
+    return track.length if track.closed else track.length - start.s
+
+
+def _advance(track: Track, s_unwrapped: float, s_new: float) -> float:
+    """Unwrapped arc length after moving to the projection ``s_new`` (m); a closed track's line crossing
+    is a small step, not a jump of one lap."""
+    step = s_new - float(track.wrap(s_unwrapped))
+    if track.closed:
+        step = (step + track.length / 2) % track.length - track.length / 2
+    return s_unwrapped + step
+
+
+def _act(policy: Policy, state: VehicleState, ref: np.ndarray, size: torch.Tensor) -> np.ndarray:
+    """The policy's deterministic action ``[2]`` (τ, δ) for the car ``state`` and the waypoints ``ref [K, 4]``."""
+    velocity = torch.tensor([[state.vx, state.vy, state.yaw_rate]], dtype=torch.float32)
+    surface = torch.tensor([state.surface], dtype=torch.float32)
+    ego = ego_features(policy.observation, velocity, size, surface if policy.observation.oracle_label else None)
+    pose = torch.tensor([[state.x, state.y, state.yaw]], dtype=torch.float32)
+    speed = torch.tensor([state.speed], dtype=torch.float32)
+    waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
+    return policy.net.act(ego, waypoints)[0].numpy()
+
+
+def _row(before: VehicleState, after: VehicleState, action: np.ndarray, target: np.ndarray, s: float, d: float,
+         latency_ms: float, steer_change: float) -> dict:
+    return {
+        "t": before.t, "s_m": s, "d_m": d, "x": after.x, "y": after.y, "yaw": after.yaw, "vx": after.vx,
+        "vy": after.vy, "yaw_rate": after.yaw_rate, "speed": after.speed, "tau": float(action[0]),
+        "delta": float(action[1]), "surface": int(after.surface), "mu": float(np.mean(after.wheels.mu)),
+        "ref_x": float(target[0]), "ref_y": float(target[1]), "ref_yaw": float(target[2]),
+        "ref_speed": float(target[3]), "cte_m": abs(d),
+        "pte_m": float(math.hypot(after.x - target[0], after.y - target[1])),
+        "he_rad": abs(float(cv.wrap_angle(after.yaw - target[2]))), "ste_mps": abs(after.speed - float(target[3])),
+        "steer_d1": steer_change, "latency_ms": latency_ms,
+    }
+
+
+def _lost_control(state: VehicleState, track_heading: float, off_track: bool, limits: LapLimits) -> str | None:
+    if off_track:
+        return "off-track"
+    heading_error = abs(float(cv.wrap_angle(state.yaw - track_heading)))
+    sideslip = abs(math.atan2(state.vy, abs(state.vx))) if state.speed > 5.0 else 0.0
+    if heading_error > math.radians(limits.spin_heading_deg) or sideslip > math.radians(limits.spin_sideslip_deg):
+        return "spin"
+    return None
+
+
+def _left(yaw: float) -> np.ndarray:
+    return np.array([-math.sin(yaw), math.cos(yaw)])

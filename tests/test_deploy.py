@@ -1,0 +1,171 @@
+"""``s2s deploy``: the lap loop on the PyBullet car, ice on the surface map, and the published evaluation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from torch import nn
+
+from s2s.core import conventions as cv
+from s2s.core.data.mcap_log import read_log
+from s2s.core.policy.bundle import Policy
+from s2s.core.sim import PyBulletCar, SurfaceTypes
+from s2s.core.track.ice import IcePatchConfig, ice_sites
+from s2s.core.track.io import save_track
+from s2s.core.track.speed import SpeedProfileConfig, speed_profile
+from s2s.core.tracking.observation import ObservationSpec
+from s2s.core.transfer.ice import ice_surface_map
+from s2s.core.transfer.lap import LapLimits, Start, run_lap
+from s2s.core.transfer.reference import LapReference
+from tests.helpers.models import publish_model, publish_policy
+from tests.test_track import oval
+
+
+class Pursuit(nn.Module):
+    """Pure pursuit on the policy's own observation: steer towards the waypoint 0.5 s ahead, match its speed.
+
+    It completes a lap only if the observation is what it claims (waypoints in the ego body frame)."""
+
+    def act(self, ego: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
+        dx, dy = waypoints[:, 4, 0], waypoints[:, 4, 1]
+        curvature = 2 * dy / (dx**2 + dy**2).clamp_min(1.0)
+        steer = torch.atan(2.7 * curvature) / 0.6
+        throttle = 0.3 * waypoints[:, 0, 3]
+        return torch.stack([throttle, steer], -1).clamp(-1, 1)
+
+
+class FullLock(nn.Module):
+    def act(self, ego: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
+        return torch.tensor([[0.5, 1.0]]).expand(len(ego), 2)
+
+
+def _policy(net: nn.Module) -> Policy:
+    return Policy(net, ObservationSpec(), 0.1, {})
+
+
+def _reference() -> LapReference:
+    track = oval()
+    return LapReference(track, speed_profile(track, SpeedProfileConfig()))
+
+
+def test_a_pursuit_controller_fed_the_policy_observation_completes_the_lap() -> None:
+    reference = _reference()
+    sim = PyBulletCar()
+    try:
+        result = run_lap(sim, _policy(Pursuit()), reference, Start(0.0, 0.0, 0.0, 12.0), LapLimits())
+    finally:
+        sim.close()
+    assert result.outcome == "lap" and result.progress_m == pytest.approx(reference.track.length)
+    cte = np.array(result.trace["cte_m"])
+    assert cte.mean() < 0.5 and cte.max() < 2.0
+    assert abs(result.duration_s - reference.lap_time) < 0.25 * reference.lap_time
+
+
+def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:
+    reference = _reference()
+    sim = PyBulletCar()
+    try:
+        result = run_lap(sim, _policy(FullLock()), reference, Start(0.0, 0.0, 0.0, 14.0), LapLimits())
+    finally:
+        sim.close()
+    assert result.outcome in ("spin", "off-track")
+    assert result.progress_m < 0.2 * reference.track.length
+
+
+def test_ice_patches_lower_grip_with_graded_entry_and_exit_zones() -> None:
+    track, cfg = oval(straight=200.0), IcePatchConfig(length_m=20.0, zone_m=9.0, zone_steps=3)
+    site = ice_sites(track, 1, cfg)[0]
+    surface = ice_surface_map(track, [site], cfg, SurfaceTypes())
+    at = lambda s: surface.grip_at(*track.position(s))  # noqa: E731
+    label, grip = at((site.s0 + site.s1) / 2)
+    assert label == cv.ICE and grip.mu == pytest.approx(0.15)
+    zone = [at(site.s0 - cfg.zone_m + 1.5 + 3.0 * k)[1].mu for k in range(3)]
+    assert zone == pytest.approx([0.7875, 0.575, 0.3625])  # asphalt 1.0 → ice 0.15 in three steps
+    assert at(site.s1 + cfg.zone_m + 5.0) == (cv.ASPHALT, SurfaceTypes().asphalt)
+
+
+@pytest.fixture(scope="module")
+def deployed(tmp_path_factory):
+    """An (untrained) policy deployed twice round the oval with one ice patch, through the CLI."""
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+    from s2s.core.registry import Registry
+
+    root = tmp_path_factory.mktemp("deploy")
+    reg = Registry(root / "registry")
+    policy = publish_policy(reg, publish_model(reg, "bicycle"))
+    save_track(oval(), root / "oval.json")
+    result = CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", "--policy", policy.ref,
+                                      "--track", str(root / "oval.json"), "--ice-patches", "1", "--runs", "2"],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    return reg, json.loads(result.stdout), root, policy.ref
+
+
+def test_deploy_publishes_every_metric_with_its_spread(deployed) -> None:
+    reg, summary, *_ = deployed
+    version = reg.get(summary["ref"], kind="evaluation")
+    assert {f.path for f in version.files} == {"deployment.json", "runs.parquet", "trace.parquet", "track.json",
+                                                "deploy.mcap", "paths.png"}
+    for metric in ("cte_m", "pte_m", "he_rad", "ste_mps", "steer_d1", "latency_ms", "distance_pct"):
+        assert np.isfinite(version.metrics[metric]) and f"{metric}_std" in version.metrics
+    assert version.metrics["runs"] == 2 and version.metadata["ice_patches"] == 1
+    assert version.metadata["backend"] == "pybullet" and version.metadata["track"] == "oval"
+    runs = pq.read_table(version.path("runs.parquet")).to_pylist()
+    trace = pq.read_table(version.path("trace.parquet"))
+    assert [r["run"] for r in runs] == [0, 1] and runs[0]["start_s_m"] != runs[1]["start_s_m"]
+    assert trace.num_rows == sum(1 for _ in trace.column("run")) and set(trace.column("run").to_pylist()) == {0, 1}
+    assert version.path("paths.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_deploy_log_opens_with_the_track_the_ice_and_every_step(deployed) -> None:
+    reg, summary, *_ = deployed
+    version = reg.get(summary["ref"])
+    topics: dict[str, int] = {}
+    for topic, _, _ in read_log(version.path("deploy.mcap")):
+        topics[topic] = topics.get(topic, 0) + 1
+    steps = pq.read_table(version.path("trace.parquet")).num_rows
+    assert topics["/deploy/step"] == steps and topics["/vehicle/state"] == 20 * steps
+    assert topics["/track"] == 1 and topics["/surface"] == 1 and topics["/episode"] == 4
+
+
+def test_deploy_is_repeatable_for_a_seed(deployed) -> None:
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    reg, summary, root, policy = deployed
+    again = CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", "--policy",
+                                     policy, "--track", str(root / "oval.json"),
+                                     "--ice-patches", "1", "--runs", "2", "--name", "again"], catch_exceptions=False)
+    assert again.exit_code == 0
+    first = pq.read_table(reg.get(summary["ref"]).path("trace.parquet")).drop(["latency_ms"])
+    second = pq.read_table(reg.get("again").path("trace.parquet")).drop(["latency_ms"])
+    assert first.equals(second)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--track", "missing.json"], "no such file"),
+    (["--ice-patches", "5"], "at most 4"),
+    (["--policy", "nope"], "nope"),
+    (["--runs", "0"], "runs"),
+])
+def test_bad_deploy_input_is_one_line_and_publishes_nothing(deployed, args: list[str], message: str) -> None:
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    reg, summary, root, policy = deployed
+    before = len(reg.list())
+    base = ["--policy", policy, "--track", str(root / "oval.json")]
+    result = CliRunner().invoke(app, ["--registry", str(reg.root), "deploy", *base, *args])
+    assert result.exit_code != 0 and message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    assert len(reg.list()) == before
+
