@@ -23,8 +23,12 @@ step "s2s evaluate: the same policy on the turning scenes, ice from t = 3 s"
 s2s evaluate --scenes turning
 s2s scenes show scenes-turning
 
+step "s2s deploy: that policy zero-shot on the PyBullet car round Putnam Park, with 7 ice patches"
+s2s track show putnam --ice-patches 7
+s2s deploy --track putnam --ice-patches 7 --runs 2
+
 step "stages still to come"
-for stage in deploy report; do
+for stage in report; do
     if out=$(s2s "$stage" 2>&1); then echo "$stage: ran"; else echo "$stage: ${out##*error: }"; fi
 done
 

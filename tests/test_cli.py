@@ -37,7 +37,6 @@ def test_unknown_ref_is_one_line_on_stderr_without_traceback(tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize("argv", [
-    ("deploy", "--track", "putnam", "--ice-patches", "7"),
     ("report", "--table", "all"),
 ])
 def test_stages_not_built_yet_exit_2_with_one_line(cli, argv) -> None:

@@ -169,3 +169,17 @@ def test_bad_deploy_input_is_one_line_and_publishes_nothing(deployed, args: list
     assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
     assert len(reg.list()) == before
 
+
+
+def test_the_deploy_doc_names_every_trace_column_topic_and_metric(deployed) -> None:
+    from s2s.core.transfer.lap import TRACE_UNITS
+    from s2s.core.transfer.metrics import RUN_METRICS
+    from s2s.core.transfer.outputs import EXTRA_TOPICS
+    from tests.conftest import REPO
+
+    reg, summary, *_ = deployed
+    trace = pq.read_table(reg.get(summary["ref"]).path("trace.parquet"))
+    assert trace.column_names == ["run", "step", *TRACE_UNITS]
+    text = (REPO / "docs" / "deploy.md").read_text()
+    for name in [*TRACE_UNITS, *RUN_METRICS, *EXTRA_TOPICS]:
+        assert f"`{name}`" in text, f"docs/deploy.md does not describe {name}"

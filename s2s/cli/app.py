@@ -10,7 +10,7 @@ import typer
 from typer.core import TyperGroup
 
 import s2s
-from s2s.cli import logs, registry, scenes, stages
+from s2s.cli import logs, registry, scenes, stages, track
 from s2s.cli.common import DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt
 from s2s.core.errors import S2SError
 
@@ -36,6 +36,7 @@ app = typer.Typer(
 app.add_typer(registry.app, name="registry")
 app.add_typer(logs.app, name="logs")
 app.add_typer(scenes.app, name="scenes")
+app.add_typer(track.app, name="track")
 stages.register(app)
 
 

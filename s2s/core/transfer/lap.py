@@ -33,6 +33,14 @@ from s2s.core.tracking.observation import ego_features, waypoint_features
 from s2s.core.transfer.reference import LapReference
 
 OUTCOMES = ("lap", "off-track", "spin", "timeout")
+# The per-step trace: column → unit (docs/deploy.md). Pose and velocities are s_{t+1}, after the step;
+# ``t`` is when the step began; ``ref_*`` is the first waypoint given at t.
+TRACE_UNITS = {
+    "t": "s", "s_m": "m", "d_m": "m", "x": "m", "y": "m", "yaw": "rad", "vx": "m/s", "vy": "m/s",
+    "yaw_rate": "rad/s", "speed": "m/s", "tau": "1", "delta": "1", "surface": "id", "mu": "1",
+    "ref_x": "m", "ref_y": "m", "ref_yaw": "rad", "ref_speed": "m/s", "cte_m": "m", "pte_m": "m",
+    "he_rad": "rad", "ste_mps": "m/s", "steer_d1": "1", "latency_ms": "ms",
+}
 
 
 @dataclass(frozen=True)

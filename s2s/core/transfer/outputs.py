@@ -30,6 +30,8 @@ STEP_SCHEMA = {"title": "s2s.DeployStep", "type": "object",
                "description": "One control step of a deployment run (SI units; see docs/deploy.md).",
                "properties": {"run": {"type": "integer"}, "surface": {"type": "integer"}}}
 GAP_NS = 1_000_000_000
+EXTRA_TOPICS = {"/track": ("foxglove.SceneUpdate", SCHEMAS["foxglove.SceneUpdate"]),
+                "/deploy/step": ("s2s.DeployStep", STEP_SCHEMA)}
 
 
 def trace_table(results: list[LapResult]) -> pa.Table:
@@ -51,8 +53,7 @@ class DeployLog:
     """The deployment's MCAP file: open it, ``begin_run``/``step``/``end_run`` per run, ``finish``."""
 
     def __init__(self, path: Path, metadata: dict[str, str], track: Track, surface: SurfaceMap):
-        self._writer = RawLogWriter(path, metadata, {"/track": ("foxglove.SceneUpdate", SCHEMAS["foxglove.SceneUpdate"]),
-                                                     "/deploy/step": ("s2s.DeployStep", STEP_SCHEMA)})
+        self._writer = RawLogWriter(path, metadata, EXTRA_TOPICS)
         self._offset_ns = 0
         self._last_ns = 0
         self._run = 0

@@ -1,0 +1,87 @@
+"""``s2s track …``: inspect and draw tracks, and convert GPS polylines into track files."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from s2s.cli.common import JsonOpt, console, emit, state
+
+app = typer.Typer(help="Inspect, draw and convert race tracks.", no_args_is_help=True)
+
+
+@app.command()
+def show(
+    ctx: typer.Context,
+    track: Annotated[str, typer.Argument(help="putnam, or a track file (.json, .csv).")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write a PNG of the track here.")] = None,
+    ice_patches: Annotated[int, typer.Option("--ice-patches", help="Draw this many ice patches.")] = 0,
+    json_flag: JsonOpt = False,
+) -> None:
+    """Length, corners and the reference lap of a track; with --out, a drawing of it."""
+    from s2s.core.sim import SurfaceTypes
+    from s2s.core.track.ice import IcePatchConfig, ice_sites
+    from s2s.core.track.io import load_track
+    from s2s.core.track.speed import SpeedProfileConfig, lap_time, speed_profile
+    from s2s.core.transfer.ice import ice_surface_map
+    from s2s.core.transfer.outputs import plot_paths
+
+    s = state(ctx, json_flag)
+    loaded = load_track(track)
+    v = loaded.v_ref if loaded.v_ref is not None else speed_profile(loaded, SpeedProfileConfig())
+    turns = loaded.turns()
+    sites = ice_sites(loaded, ice_patches, IcePatchConfig())
+    if out is not None:
+        surface = ice_surface_map(loaded, sites, IcePatchConfig(), SurfaceTypes())
+        plot_paths(loaded, sites, surface, [], f"{loaded.name}: {loaded.length:.0f} m, {len(turns)} corners", out)
+    summary = {
+        "name": loaded.name, "length_m": round(loaded.length, 2), "closed": loaded.closed,
+        "direction": "clockwise" if loaded.clockwise else "counter-clockwise", "points": len(loaded.xy),
+        "corners": [{"n": k, "apex_m": round(t.apex_m, 1), "direction": t.direction,
+                     "angle_deg": round(math.degrees(t.angle_rad), 1),
+                     "min_radius_m": round(t.min_radius_m, 1)} for k, t in enumerate(turns, start=1)],
+        "reference_lap_s": round(lap_time(loaded, v), 2), "max_speed_mps": round(float(v.max()), 2),
+        "ice_sites": [{"s0_m": round(x.s0, 1), "s1_m": round(x.s1, 1), "corner": x.turn + 1, "kind": x.kind}
+                      for x in sites],
+        "png": str(out) if out else None,
+    }
+    emit(s, summary, lambda: console().print(
+        f"{loaded.name}: {loaded.length:.1f} m, {'closed' if loaded.closed else 'open'}, {summary['direction']}, "
+        f"{len(turns)} corners ({''.join(t.direction for t in turns)}); reference lap {summary['reference_lap_s']} s, "
+        f"top speed {summary['max_speed_mps']} m/s" + (f"; drawn to {out}" if out else "")))
+
+
+@app.command("import-zaggy")
+def import_zaggy(
+    ctx: typer.Context,
+    source: Annotated[Path, typer.Argument(help="A zaggyai/track_data JSON file (lat/lon in 1e-7 degrees).")],
+    out: Annotated[Path, typer.Option("--out", help="Track file to write (s2s.track/1 JSON).")],
+    name: Annotated[str, typer.Option("--name", help="Track name.")] = "",
+    drop: Annotated[Optional[list[str]], typer.Option(
+        "--drop", help="Leave out source points FIRST-LAST (inclusive, 0-based); repeatable.")] = None,
+    half_width: Annotated[float, typer.Option("--half-width", help="Assumed half-width each side, m.")] = 4.5,
+    json_flag: JsonOpt = False,
+) -> None:
+    """Convert a GPS polyline into a track file: local metres, smoothing spline, 1 m spacing."""
+    from dataclasses import replace
+
+    from s2s.core.errors import ConfigError
+    from s2s.core.track.io import save_track
+    from s2s.core.track.zaggy import PUTNAM, Layout, convert
+
+    s = state(ctx, json_flag)
+    ranges = []
+    for item in drop or []:
+        first, _, last = item.partition("-")
+        if not (first.isdigit() and last.isdigit()):
+            raise ConfigError(f"--drop {item!r}: use FIRST-LAST, e.g. 4-36")
+        ranges.append((int(first), int(last)))
+    layout = replace(Layout(name=name or source.stem.split(".")[0]), drop=tuple(ranges), half_width_m=half_width,
+                     knot_spacing_m=PUTNAM.knot_spacing_m, smoothing=PUTNAM.smoothing)
+    track = convert(source, layout)
+    save_track(track, out)
+    emit(s, {"name": track.name, "length_m": round(track.length, 2), "points": len(track.xy), "out": str(out)},
+         lambda: console().print(f"wrote {out}: {track.name}, {track.length:.1f} m, {len(track.xy)} points"))
