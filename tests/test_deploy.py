@@ -183,3 +183,18 @@ def test_the_deploy_doc_names_every_trace_column_topic_and_metric(deployed) -> N
     text = (REPO / "docs" / "deploy.md").read_text()
     for name in [*TRACE_UNITS, *RUN_METRICS, *EXTRA_TOPICS]:
         assert f"`{name}`" in text, f"docs/deploy.md does not describe {name}"
+
+
+def test_deploy_on_putnam_as_typed_uses_the_newest_policy(deployed) -> None:
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    reg, *_ = deployed
+    result = CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", "--track", "putnam",
+                                      "--ice-patches", "7", "--runs", "1"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    version = reg.get(json.loads(result.stdout)["ref"])
+    assert version.name == "deploy-policy-test-putnam-ice7" and version.metadata["ice_patches"] == 7
+    sites = json.loads(version.path("deployment.json").read_text())["ice_sites"]
+    assert len(sites) == 7

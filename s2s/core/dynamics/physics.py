@@ -16,7 +16,7 @@ SLIP_SPEED_FLOOR = 2.0  # m/s in the slip angles
 BLEND = (1.0, 4.0)  # m/s: kinematic below the first, dynamic above the second, linear between
 
 
-def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_r: float, wheelbase: float,
+def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_r: float | torch.Tensor, wheelbase: float,
                    dt: float, steer_rate: torch.Tensor | None = None,
                    substeps: int = KINEMATIC_SUBSTEPS) -> tuple[torch.Tensor, ...]:
     """Integrate the kinematic single track at the CG for ``dt`` from pose 0 (body frame at t).
@@ -45,7 +45,7 @@ def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_
     return x, y, yaw, v * torch.cos(beta), v * torch.sin(beta), v * torch.cos(beta) * torch.tan(steer) / wheelbase
 
 
-def no_slip_steer(v: torch.Tensor, yaw_rate: torch.Tensor, l_r: float, wheelbase: float,
+def no_slip_steer(v: torch.Tensor, yaw_rate: torch.Tensor, l_r: float | torch.Tensor, wheelbase: float,
                   limit: float) -> torch.Tensor:
     """The road-wheel angle (rad) under which the kinematic single track turns at ``yaw_rate``.
 
@@ -66,17 +66,28 @@ class KinematicBicycle(DynamicsModel):
     lateral acceleration reaches a learned grip limit. It is monotonic in the command by construction: an
     unconstrained MLP of (δ, angle, v) fitted to those brake-and-steer samples turned the car the *wrong
     way* under large commands above 15 m/s, and PPO learned not to turn at speed. The angle at t is the one
-    that explains the current yaw rate."""
+    that explains the current yaw rate.
+
+    The body sideslip is the kinematic one, ``tan β = (l/L)·tan δ``, with ``l`` learned as a function of speed
+    instead of fixed at the CG-to-rear-axle distance: a real car's sideslip turns from into the corner to
+    out of it as speed rises. With ``l`` fixed, the fit could only match the measured lateral velocity by
+    steering less, and settled at a tenth of the car's steady-state yaw response at 25 m/s."""
 
     MAX_STEER_RATE = 2.0  # rad/s of effective angle
+    # A guard, as DDM's: time constants of 33–500 ms. Unbounded, the fit froze the steering above 25 m/s
+    # (the data's fast, small corrections at speed say little about the response), which the car does not do.
+    RESPONSE_RANGE = (2.0, 30.0)  # 1/s
 
     def __init__(self, spec: ModelSpec):
         super().__init__(spec)
         self.accel = mlp([2, spec.hidden, spec.hidden, 1])  # (τ, v/20) → a / 10 m/s²
         self.steer_gain = mlp([2, spec.hidden, 1])  # (v/20, τ) → logit of the command's gain on the angle
-        # softplus⁻¹ of the initial grip limit (8 m/s²) and of the actuator's time constant⁻¹ (5 1/s)
-        self.grip_raw = nn.Parameter(torch.tensor(math.log(math.expm1(8.0))))
-        self.response_raw = nn.Parameter(torch.tensor(math.log(math.expm1(5.0))))
+        self.grip_raw = nn.Parameter(torch.tensor(math.log(math.expm1(8.0))))  # softplus⁻¹ of 8 m/s²
+        # v/20 → the yaw response's rate (1/s) inside RESPONSE_RANGE: the car's yaw lags its steering
+        self.response = mlp([1, spec.hidden, 1])
+        self.sideslip = mlp([1, spec.hidden, 1])  # v/20 → correction of l/L, the sideslip's lever ratio
+        nn.init.zeros_(self.sideslip[-1].weight)
+        nn.init.zeros_(self.sideslip[-1].bias)
 
     def forward(self, history, action, surface=None):
         veh = self.spec.vehicle
@@ -84,11 +95,16 @@ class KinematicBicycle(DynamicsModel):
         speed = torch.hypot(vx, vy)
         tau, delta = action[:, 0], action[:, 1]
         accel = 10.0 * self.accel(torch.stack([tau, speed / 20.0], -1)).squeeze(-1)
-        angle = no_slip_steer(speed, yaw_rate, veh.cg_to_rear_m, veh.wheelbase_m, veh.max_steer_rad)
+        lever = veh.wheelbase_m * (veh.cg_to_rear_m / veh.wheelbase_m
+                                   + self.sideslip((speed / 20.0)[:, None]).squeeze(-1))
+        angle = no_slip_steer(speed, yaw_rate, lever, veh.wheelbase_m, veh.max_steer_rad)
         target = self.effective_angle(delta, tau, speed)
-        response = nn.functional.softplus(self.response_raw)
-        rate = self.MAX_STEER_RATE * torch.tanh(response * (target - angle) / self.MAX_STEER_RATE)
-        motion = kinematic_step(speed, angle, accel, veh.cg_to_rear_m, veh.wheelbase_m, self.spec.dt, rate)
+        # Exact first-order step over dt (no overshoot however fast the response), then the rate limit.
+        low, high = self.RESPONSE_RANGE
+        response = low + (high - low) * torch.sigmoid(self.response((speed / 20.0)[:, None]).squeeze(-1))
+        settled = target + (angle - target) * torch.exp(-response * self.spec.dt)
+        rate = ((settled - angle) / self.spec.dt).clamp(-self.MAX_STEER_RATE, self.MAX_STEER_RATE)
+        motion = kinematic_step(speed, angle, accel, lever, veh.wheelbase_m, self.spec.dt, rate)
         return delta_from_motion(*motion, history=history)
 
     def effective_angle(self, delta: torch.Tensor, tau: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
