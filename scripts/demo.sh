@@ -27,10 +27,8 @@ step "s2s deploy: that policy zero-shot on the PyBullet car round Putnam Park, w
 s2s track show putnam --ice-patches 7
 s2s deploy --track putnam --ice-patches 7 --runs 2
 
-step "stages still to come"
-for stage in report; do
-    if out=$(s2s "$stage" 2>&1); then echo "$stage: ran"; else echo "$stage: ${out##*error: }"; fi
-done
+step "s2s report: every table of the paper from what the registry holds (— marks what is still to run)"
+s2s report --table all
 
 step "registry: what is stored, and whether it is intact"
 s2s registry list

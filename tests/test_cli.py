@@ -36,15 +36,6 @@ def test_unknown_ref_is_one_line_on_stderr_without_traceback(tmp_path: Path) -> 
     assert len(lines) == 1 and "nosuch:v9" in lines[0] and "Traceback" not in result.stderr
 
 
-@pytest.mark.parametrize("argv", [
-    ("report", "--table", "all"),
-])
-def test_stages_not_built_yet_exit_2_with_one_line(cli, argv) -> None:
-    result = cli(*argv)
-    assert result.exit_code == 2
-    assert result.stderr.strip().splitlines() == [f"s2s: error: s2s {argv[0]} is not built yet (issue #{ {'train': 5, 'deploy': 6, 'report': 7}[argv[0]]})"]
-
-
 def test_add_then_show_json_has_the_documented_keys(cli, tmp_path: Path) -> None:
     source = tmp_path / "notes.txt"
     source.write_text("hello")

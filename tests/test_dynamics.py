@@ -156,6 +156,9 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
     spec = json.loads(version.path("model.json").read_text())
     assert spec["family"] == family and spec["horizon"] == 12 and spec["dt"] == pytest.approx(0.1)
     assert json.loads(version.path("training.json").read_text())["curve"]
+    by_step = json.loads(version.path("open_loop.json").read_text())["asphalt"]
+    assert len(by_step["model"]) == 10 and by_step["model"][-1] == pytest.approx(m["fde10_m"])
+    assert sum(by_step["model"]) / 10 == pytest.approx(m["ade10_m"])
 
 
 def test_a_published_model_loads_without_its_dataset(small_registry: Registry) -> None:

@@ -1,8 +1,4 @@
-"""The five stage commands. Each parses its options and calls ``s2s.core.stages.<stage>.run``.
-
-A stage whose issue has not landed yet exits with code 2 and says so; its options are accepted as typed
-so that the documented chain (``s2s collect --sim pybullet --surface mixed`` …) parses already.
-"""
+"""The stage commands. Each parses its options and calls ``s2s.core.stages.<stage>.run``."""
 
 from __future__ import annotations
 
@@ -16,28 +12,7 @@ from s2s.cli.common import (
     ConfigOpt, DeviceOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, print_config, resolve_config,
     stage_state,
 )
-from s2s.core.errors import NotBuiltError
 from s2s.core.registry import Version
-
-# Stage → (one-line help, the issue that builds it).
-PENDING = {
-    "report": ("Build the paper's tables and figures from stored results.", 7),
-}
-
-_PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True}
-
-
-def _pending(stage: str, issue: int):
-    def command(ctx: typer.Context, config: ConfigOpt = None, sets: SetOpt = None,
-                print_config: PrintConfigOpt = False, seed: SeedOpt = None, device: DeviceOpt = None,
-                json_flag: JsonOpt = False) -> None:
-        stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config,
-                    seed=seed, device=device)
-        raise NotBuiltError(f"s2s {stage} is not built yet (issue #{issue})")
-
-    command.__doc__ = PENDING[stage][0]
-    return command
-
 
 def run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dict[str, Any],
               describe: Callable[[Version], str], *, entry: str = "run", run_kwargs: dict[str, Any] | None = None,
@@ -189,11 +164,29 @@ def describe_deployment(v: Version) -> str:
             f"STE {m['ste_mps']:.2f} m/s, Steer D1 {m['steer_d1']:.3f}, latency {m['latency_ms']:.2f} ms")
 
 
+def report(
+    ctx: typer.Context,
+    table: Annotated[Optional[str], typer.Option(
+        "--table", help="all, dynamics, closed-loop, ice-turning, tracking, ice-patch or label-ablation.")] = None,
+    fmt: Annotated[Optional[str], typer.Option("--format", help="md, csv or latex.")] = None,
+    out: Annotated[Optional[str], typer.Option("--out", help="Also copy tables and figures into this folder.")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Build the paper's tables and figures from stored results."""
+    from s2s.core.stages.report import printed
+
+    run_stage(ctx, "report", "ReportConfig", {"table": table, "format": fmt, "out": out},
+              lambda v: printed(v) + f"\npublished {v.ref}: {v.metrics['tables']} tables, {v.metrics['missing_rows']} "
+                                     f"rows still to fill, {v.metrics['figures']} figures ({v.root})",
+              json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
+              device=device)
+
+
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect)
     app.command("distill")(distill)
     app.command("train")(train)
     app.command("evaluate")(evaluate)
     app.command("deploy")(deploy)
-    for stage, (_, issue) in PENDING.items():
-        app.command(stage, context_settings=_PASS_THROUGH)(_pending(stage, issue))
+    app.command("report")(report)

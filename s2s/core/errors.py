@@ -29,12 +29,6 @@ class ConfigError(S2SError):
     exit_code = EXIT_USAGE
 
 
-class NotBuiltError(S2SError):
-    """A stage that has not been implemented yet."""
-
-    exit_code = EXIT_USAGE
-
-
 class RefError(S2SError):
     """A registry ref that is malformed, does not resolve, or resolves to the wrong kind."""
 

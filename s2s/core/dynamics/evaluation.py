@@ -40,7 +40,8 @@ def model_predictor(model) -> Predictor:  # noqa: ANN001
 @torch.no_grad()
 def open_loop(predict: Predictor, windows: Windows, horizon: int = 10, batch: int = 2048,
               device: torch.device = torch.device("cpu")) -> dict[str, float]:
-    """``ssde_m``, ``ade{horizon}_m``, ``fde{horizon}_m`` over the windows (positions in metres).
+    """``ssde_m``, ``ade{horizon}_m``, ``fde{horizon}_m`` over the windows (positions in metres), and
+    ``by_step_m``: the mean position error after 1 … ``horizon`` steps (a list).
 
     Each rollout starts from the logged state and history at the window's end t, feeds the logged actions
     a_t … a_{t+horizon-1}, and integrates the predicted deltas; errors compare predicted and logged
@@ -48,8 +49,8 @@ def open_loop(predict: Predictor, windows: Windows, horizon: int = 10, batch: in
     """
     if len(windows) == 0:
         return {"ssde_m": float("nan"), f"ade{horizon}_m": float("nan"), f"fde{horizon}_m": float("nan"),
-                "windows": 0}
-    ssde, ade, fde = [], [], []
+                "by_step_m": [float("nan")] * horizon, "windows": 0}
+    ssde, ade, fde, by_step = [], [], [], []
     steps = windows.steps
     for i in range(0, len(windows), batch):
         ends = windows.ends[i:i + batch]
@@ -70,9 +71,10 @@ def open_loop(predict: Predictor, windows: Windows, horizon: int = 10, batch: in
         ssde.append(err[:, 0])
         ade.append(err.mean(1))
         fde.append(err[:, -1])
+        by_step.append(err)
     cat = lambda xs: float(torch.cat(xs).mean())  # noqa: E731
     return {"ssde_m": cat(ssde), f"ade{horizon}_m": cat(ade), f"fde{horizon}_m": cat(fde),
-            "windows": int(len(windows))}
+            "by_step_m": torch.cat(by_step).mean(0).tolist(), "windows": int(len(windows))}
 
 
 def sample_windows(windows: Windows, cap: int, seed: int) -> Windows:

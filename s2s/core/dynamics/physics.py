@@ -83,6 +83,7 @@ class KinematicBicycle(DynamicsModel):
         self.accel = mlp([2, spec.hidden, spec.hidden, 1])  # (τ, v/20) → a / 10 m/s²
         self.steer_gain = mlp([2, spec.hidden, 1])  # (v/20, τ) → logit of the command's gain on the angle
         self.grip_raw = nn.Parameter(torch.tensor(math.log(math.expm1(8.0))))  # softplus⁻¹ of 8 m/s²
+        self.shape_raw = nn.Parameter(torch.tensor(0.0))  # → the saturation curve's shape C in (1, 1.9)
         # v/20 → the yaw response's rate (1/s) inside RESPONSE_RANGE: the car's yaw lags its steering
         self.response = mlp([1, spec.hidden, 1])
         self.sideslip = mlp([1, spec.hidden, 1])  # v/20 → correction of l/L, the sideslip's lever ratio
@@ -109,14 +110,21 @@ class KinematicBicycle(DynamicsModel):
 
     def effective_angle(self, delta: torch.Tensor, tau: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         """``[B]`` road-wheel angle (rad) the car settles at under steering ``delta [B]`` and throttle/brake
-        ``tau [B]`` (both −1…1) at ``speed [B]`` (m/s): gain · δ · δ_max, smoothly capped where
-        v²·tan(angle)/L reaches the grip limit."""
+        ``tau [B]`` (both −1…1) at ``speed [B]`` (m/s).
+
+        Small commands: gain · δ · δ_max. Large ones follow the magic formula's shape, cap · sin(C·atan(x/C))
+        of x = linear angle / cap: slope 1 at 0, a peak of ``cap`` (the angle at which v²·tan(angle)/L reaches
+        the grip limit), then *less* turning as the command grows, as a car's tyres past their peak slip give (the
+        PyBullet car at 32 m/s turns at 8 m/s² under δ = 0.05 and at 2 m/s² under δ = 0.5). A cap that merely
+        held the peak let PPO steer at full lock at speed, which spun the real car."""
         veh = self.spec.vehicle
         gain = torch.sigmoid(self.steer_gain(torch.stack([speed / 20.0, tau], -1)).squeeze(-1))
         linear = gain * delta * veh.max_steer_rad
         grip = nn.functional.softplus(self.grip_raw)
+        shape = 1.0 + 0.9 * torch.sigmoid(self.shape_raw)
         cap = torch.atan(grip * veh.wheelbase_m / speed.clamp_min(1.0) ** 2).clamp_max(veh.max_steer_rad)
-        return cap * torch.tanh(linear / cap)
+        # cap · sin(C·atan(x/C)): slope 1 at 0, height cap at x = C·tan(π/2C), then down to cap · sin(Cπ/2).
+        return cap * torch.sin(shape * torch.atan(linear / (cap * shape)))
 
 
 # Physics Guard: each parameter is min + sigmoid(·)·(max − min).  (name, min, max)

@@ -36,9 +36,12 @@ class PPOSettings(Config):
     rollout_steps: int = option(32, "Steps of every env row per iteration (batch = rows × this).", ge=1)
     epochs: int = option(4, "Passes over each batch.", ge=1)
     minibatch: int = option(4096, "Samples per gradient step.", ge=1)
-    lr: float = option(1e-3, "Adam learning rate (the start value with the adaptive schedule).", gt=0)
-    desired_kl: float = option(0.01, "Adaptive learning rate: ×1/1.5 when a minibatch's approximate KL exceeds "
-                                     "twice this, ×1.5 when it is under half; 0 keeps the rate fixed.", ge=0)
+    lr: float = option(1e-3, "Adam learning rate (the start value of any schedule).", gt=0)
+    lr_schedule: str = option("adaptive", "adaptive: rsl_rl's KL rule (see desired_kl); linear: down to 0 at the end "
+                                          "of the step or time budget, whichever comes first; constant.",
+                              choices=("adaptive", "linear", "constant"))
+    desired_kl: float = option(0.01, "Adaptive schedule: ×1/1.5 when a minibatch's approximate KL exceeds twice "
+                                     "this, ×1.5 when it is under half.", gt=0)
     gamma: float = option(0.99, "Discount.", gt=0, le=1)
     lmbda: float = option(0.95, "GAE λ.", ge=0, le=1)
     clip: float = option(0.2, "PPO ratio clip ε.", gt=0)
@@ -126,6 +129,8 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
         started = time.monotonic()
         for data in collector:
             collect_s = time.monotonic() - started
+            if settings.lr_schedule == "linear":
+                _set_learning_rate(optimizer, settings.lr * (1.0 - _budget_used(state, total_steps, max_seconds)))
             row = _update(data, gae, loss_fn, net, optimizer, settings)
             state.iteration += 1
             state.frames += data.numel()
@@ -174,7 +179,8 @@ def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: t
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), settings.max_grad_norm)
             optimizer.step()
-            _adapt_learning_rate(optimizer, float(losses["kl_approx"]), settings.desired_kl)
+            if settings.lr_schedule == "adaptive":
+                _adapt_learning_rate(optimizer, float(losses["kl_approx"]), settings.desired_kl)
             for k in totals:
                 totals[k] += float(losses[k].detach())
             batches += 1
@@ -186,10 +192,21 @@ def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: t
     return row
 
 
+def _budget_used(state: TrainingState, total_steps: int, max_seconds: float) -> float:
+    """Share of the training budget already spent (steps, or time when that runs out first), in [0, 1)."""
+    used = state.frames / max(total_steps, 1)
+    if max_seconds:
+        used = max(used, state.wall_s / max_seconds)
+    return min(used, 0.999)
+
+
+def _set_learning_rate(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+
+
 def _adapt_learning_rate(optimizer: torch.optim.Optimizer, kl: float, desired: float) -> None:
     """rsl_rl's KL-adaptive step size: keeps each update near the desired policy change."""
-    if desired <= 0:
-        return
     for group in optimizer.param_groups:
         if kl > 2.0 * desired:
             group["lr"] = max(group["lr"] / 1.5, 1e-5)

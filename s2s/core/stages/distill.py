@@ -8,6 +8,7 @@ Published artifact (kind ``dynamics``, default name ``dyn-<model>``)::
     model.pt        state dict of the unwrapped module (weights + normalisation buffers)
     model.json      the spec that rebuilds it: family, sizes, H, dt, vehicle constants, layouts
     training.json   the loss curve and why training stopped
+    open_loop.json  mean position error after each of the 10 rollout steps, model and constant velocity
 
 Metrics: ``ssde_m``, ``ade10_m``, ``fde10_m`` on held-out asphalt validation windows, the same for the
 constant-velocity baseline (``cv_*``), and per surface (``asphalt``/``ice``) for conditional models.
@@ -112,7 +113,7 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     with progress.running():
         result = fit(model, train, val, _fit_settings(cfg), device, on_epoch=lambda r: progress.advance(1))
     # 3. Open-loop evaluation on held-out asphalt windows, beside the constant-velocity baseline.
-    metrics = _evaluate(model, windows, val_eps, cfg, dt, device)
+    metrics, by_step = _evaluate(model, windows, val_eps, cfg, dt, device)
     metrics.update(best_val_loss=result.best_val_loss, epochs=result.epochs_run, train_windows=len(train),
                    train_minutes=round(result.wall_s / 60, 2))
     # 4. Publish weights, spec and curve.
@@ -123,6 +124,7 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
             "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
         }, indent=1) + "\n")
+        (out.path / "open_loop.json").write_text(json.dumps(by_step, indent=1) + "\n")
         out.metadata.update(family=cfg.model, horizon=cfg.horizon, dt=dt, conditional=model.conditional,
                             subset=cfg.training_subset, dataset=dataset.ref)
     assert out.version is not None
@@ -148,19 +150,23 @@ def _fit_settings(cfg: DistillConfig) -> FitSettings:
 
 
 def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,  # noqa: ANN001
-              device: torch.device) -> dict[str, float]:
+              device: torch.device) -> tuple[dict[str, float], dict[str, dict[str, list[float]]]]:
+    """Scalar open-loop metrics, and the mean error after each step of the rollout per surface
+    (``{surface: {"model": […], "constant_velocity": […]}}``, written as ``open_loop.json``)."""
     # The validation episodes also chose the best epoch, so these numbers lean slightly optimistic.
     windows = windows.with_rollout(ROLLOUT)
     held_out = windows.in_episodes(val_eps)
     surfaces = [("asphalt", cv.ASPHALT)] + ([("ice", cv.ICE)] if model.conditional else [])
     metrics: dict[str, float] = {}
+    by_step: dict[str, dict[str, list[float]]] = {}
     for name, sid in surfaces:
         subset = sample_windows(windows.subset(held_out & windows.on_surface(sid, rollout=ROLLOUT)),
                                 cfg.eval_windows, cfg.seed)
         ours = open_loop(model_predictor(model), subset, ROLLOUT, device=device)
         baseline = open_loop(constant_velocity(dt), subset, ROLLOUT, device=device)
         prefix = "" if name == "asphalt" else "ice_"
+        by_step[name] = {"model": ours.pop("by_step_m"), "constant_velocity": baseline.pop("by_step_m")}
         metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
         metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})
         metrics[f"{prefix}eval_windows"] = ours["windows"]
-    return metrics
+    return metrics, by_step

@@ -1,0 +1,110 @@
+"""The paper's tables, declared: for each row, which stored artifact fills it, and the command that makes it.
+
+A row is a set of metadata values an artifact must have (its *selector*); the newest artifact of the
+table's kind that matches fills the row. Columns name metrics. Nothing here reads the registry: that is
+:mod:`s2s.core.report.build`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+LABELS = {"bicycle": "Bicycle", "ddm": "DDM", "trans": "Trans", "trans-c": "Trans C", "ddm-re-c": "DDM + Re-C"}
+SCHEDULES = {"asphalt": "Asphalt", "mixed": "Asphalt + Ice"}
+
+
+@dataclass(frozen=True)
+class Column:
+    header: str
+    metric: str
+    digits: int = 2
+    scale: float = 1.0  # shown value = metric × scale (Steer D1 is shown ×10²)
+    spread: bool = False  # "mean ± std" from ``<metric>_std``
+
+
+@dataclass(frozen=True)
+class Row:
+    labels: tuple[str, ...]  # the row's leading cells (model, training env, …)
+    select: dict[str, object]  # metadata an artifact must carry
+    fill: str  # the command that publishes it
+
+
+@dataclass(frozen=True)
+class Table:
+    key: str
+    title: str
+    kind: str  # registry kind of the artifacts it reads
+    row_headers: tuple[str, ...]
+    columns: tuple[Column, ...]
+    rows: tuple[Row, ...]
+    base: dict[str, object] = field(default_factory=dict)  # selector shared by every row
+
+
+def _train(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
+    flags = [f"--dynamics dyn-{family}"] + ([f"--surface-schedule {schedule}"] if schedule != "asphalt" else []) \
+        + ([f"--obs {obs}"] if obs != "full" else []) + (["--oracle-label"] if oracle else [])
+    return "s2s train " + " ".join(flags)
+
+
+def _policy(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
+    return f"policy-{family}-{schedule}-{obs}" + ("-oracle" if oracle else "")
+
+
+def _traits(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> dict:
+    return {"family": family, "surface_schedule": schedule, "obs": obs, "oracle_label": oracle}
+
+
+def _deploy(family: str, patches: int, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
+    return f"s2s deploy --policy {_policy(family, schedule, obs, oracle)} --track putnam --ice-patches {patches} --runs 10"
+
+
+_CLOSED_LOOP = (Column("CTE (m)", "cte_m"), Column("ADE (m)", "ade_m"), Column("FDE (m)", "fde_m"),
+                Column("PTE (m)", "pte_m"), Column("HE (rad)", "he_rad"), Column("STE (m/s)", "ste_mps"))
+
+TABLES: tuple[Table, ...] = (
+    Table("dynamics", "Open-loop trajectory prediction errors of the dynamics models on the asphalt validation "
+          "set.", "dynamics", ("Model",),
+          (Column("SSDE (m)", "ssde_m", 3), Column("ADE@10 (m)", "ade10_m", 3), Column("FDE@10 (m)", "fde10_m", 3)),
+          tuple(Row((LABELS[f],), {"family": f}, f"s2s distill --model {f}") for f in ("bicycle", "ddm", "trans")),
+          {"subset": "asphalt"}),
+    Table("closed-loop", "Closed-loop policy performance in the learned env on mini-val under nominal asphalt, "
+          "policies trained and evaluated in the same dynamics backend, full-state observations.", "evaluation",
+          ("Model",),
+          (*_CLOSED_LOOP, Column("Success (%)", "success_pct"), Column("Collision (%)", "collision_pct"),
+           Column("Off-road (%)", "off_road_pct")),
+          tuple(Row((LABELS[f],), _traits(f), _train(f)) for f in ("bicycle", "ddm", "trans")),
+          {"backend": "learned", "set": "mini-val", "surface": "asphalt"}),
+    Table("ice-turning", "Closed-loop policy performance on the turning scenes under ice from t = 3 s, by "
+          "training environment.", "evaluation", ("Model", "Training Env"),
+          (*_CLOSED_LOOP, Column("Success (%)", "success_pct")),
+          tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s),
+                    f"{_train(f, s)}; s2s evaluate --policy {_policy(f, s)} --scenes turning")
+                for f in ("trans-c", "ddm-re-c") for s in ("asphalt", "mixed")),
+          {"backend": "learned", "set": "turning", "surface": "ice-from-3s"}),
+    Table("tracking", "Tracking, steering smoothness and inference latency on Putnam Park under nominal asphalt, "
+          "by observation; mean ± std over runs.", "evaluation", ("Model", "Obs"),
+          (Column("CTE (m)", "cte_m", spread=True), Column("PTE (m)", "pte_m", spread=True),
+           Column("HE (rad)", "he_rad", 3, spread=True), Column("STE (m/s)", "ste_mps", spread=True),
+           Column("Steer D1 (1e-2)", "steer_d1", 2, 100.0, True), Column("Inference (ms)", "latency_ms", spread=True),
+           Column("Laps", "laps_completed", 0)),
+          tuple(Row((LABELS[f], o.capitalize()), _traits(f, obs=o), f"{_train(f, obs=o)}; {_deploy(f, 0, obs=o)}")
+                for f in ("bicycle", "ddm", "trans") for o in ("speed", "full")),
+          {"backend": "pybullet", "track": "putnam", "ice_patches": 0, "speed_scale": 1.0}),
+    Table("ice-patch", "Tracking stability and distance travelled on Putnam Park with 7 ice patches; mean ± std "
+          "over runs.", "evaluation", ("Model", "Training Env"),
+          (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True)),
+          tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s), f"{_train(f, s)}; {_deploy(f, 7, s)}")
+                for f, s in (("ddm", "asphalt"), ("ddm-re-c", "asphalt"), ("ddm-re-c", "mixed"),
+                             ("trans-c", "asphalt"), ("trans-c", "mixed"))),
+          {"backend": "pybullet", "track": "putnam", "ice_patches": 7, "speed_scale": 1.0}),
+    Table("label-ablation", "Ground-truth surface labels in the observation, under the Putnam ice patches "
+          "(policies trained on asphalt + ice).", "evaluation", ("Model", "Label"),
+          (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True),
+           Column("Steer D1 (1e-2)", "steer_d1", 2, 100.0, True)),
+          tuple(Row((LABELS[f], "Yes" if oracle else "No"), _traits(f, "mixed", oracle=oracle),
+                    f"{_train(f, 'mixed', oracle=oracle)}; {_deploy(f, 7, 'mixed', oracle=oracle)}")
+                for f in ("ddm-re-c", "trans-c") for oracle in (True, False)),
+          {"backend": "pybullet", "track": "putnam", "ice_patches": 7, "speed_scale": 1.0}),
+)
+
+BY_KEY = {table.key: table for table in TABLES}

@@ -1,0 +1,83 @@
+"""``s2s report``: the paper's tables from stored artifacts, gaps marked with the command that fills them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from s2s.cli.app import app
+from s2s.core.registry import Registry
+from s2s.core.report.tables import TABLES
+from tests.helpers.models import publish_model, publish_policy
+
+DEPLOY_META = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "family": "bicycle", "obs": "full",
+               "surface_schedule": "asphalt", "oracle_label": False}
+
+
+def _report(reg: Registry, *args: str):
+    return CliRunner().invoke(app, ["--registry", str(reg.root), "report", *args])
+
+
+def _evaluation(reg: Registry, name: str, metadata: dict, metrics: dict):
+    with reg.publish(name, "evaluation", config={"test": True}, metrics=metrics, metadata=metadata) as out:
+        (out.path / "evaluation.json").write_text("{}")
+    return out.version
+
+
+def test_an_empty_registry_reports_every_table_with_the_commands_that_fill_it(registry: Registry) -> None:
+    result = _report(registry, "--table", "all")
+    assert result.exit_code == 0, result.output
+    for table in TABLES:
+        assert f"### {table.key}:" in result.stdout
+        for row in table.rows:
+            assert row.fill in result.stdout
+    assert "s2s distill --model bicycle" in result.stdout and "—" in result.stdout
+    version = registry.get("report")
+    assert version.kind == "report" and version.parents == () and version.metrics["missing_rows"] == sum(
+        len(t.rows) for t in TABLES)
+
+
+def test_cells_come_from_the_newest_matching_artifact_with_their_spread(registry: Registry) -> None:
+    _evaluation(registry, "deploy-a", {**DEPLOY_META, "ice_patches": 0}, {"cte_m": 0.5, "cte_m_std": 0.1})
+    newest = _evaluation(registry, "deploy-b", {**DEPLOY_META, "ice_patches": 0},
+                         {"cte_m": 0.091, "cte_m_std": 0.012, "steer_d1": 0.0179, "steer_d1_std": 0.0021,
+                          "laps_completed": 10})
+    _evaluation(registry, "deploy-ice", {**DEPLOY_META, "ice_patches": 7}, {"cte_m": 9.0})  # another table
+    result = _report(registry, "--table", "tracking")
+    assert result.exit_code == 0, result.output
+    row = next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Full |"))
+    assert "0.09 ± 0.01" in row and "1.79 ± 0.21" in row and "| 10 |" in row and "9.00" not in row
+    assert f"`{newest.ref}`" in result.stdout
+    report = registry.get("report")
+    assert [p.split("@")[0] for p in report.parents] == ["deploy-b"]
+
+
+@pytest.mark.parametrize(("fmt", "marker"), [("latex", r"\begin{tabular}"), ("csv", "Model,SSDE (m)")])
+def test_tables_come_in_latex_and_csv(registry: Registry, tmp_path: Path, fmt: str, marker: str) -> None:
+    result = _report(registry, "--table", "dynamics", "--format", fmt, "--out", str(tmp_path / "out"))
+    assert result.exit_code == 0, result.output
+    extension = {"latex": "tex", "csv": "csv"}[fmt]
+    assert marker in (tmp_path / "out" / "tables" / f"dynamics.{extension}").read_text()
+    assert (tmp_path / "out" / "report.md").exists()
+
+
+def test_deployments_on_putnam_are_drawn(registry: Registry) -> None:
+    policy = publish_policy(registry, publish_model(registry, "bicycle"))
+    deployed = CliRunner().invoke(app, ["--registry", str(registry.root), "deploy", "--policy", policy.ref,
+                                        "--track", "putnam", "--ice-patches", "7", "--runs", "1", "--set", "log=false"])
+    assert deployed.exit_code == 0, deployed.output
+    result = _report(registry, "--json")
+    assert result.exit_code == 0, result.output
+    version = registry.get(json.loads(result.stdout)["ref"])
+    files = {f.path for f in version.files}
+    assert {"figures/putnam-paths.png", "figures/distance-travelled.png"} <= files
+    assert any(p.startswith("deploy-policy-test-putnam-ice7@") for p in version.parents)
+
+
+def test_an_unknown_table_is_one_line(registry: Registry) -> None:
+    result = _report(registry, "--table", "nope")
+    assert result.exit_code == 2 and "--table 'nope'" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and registry.list() == []
