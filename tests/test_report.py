@@ -46,7 +46,7 @@ def test_cells_come_from_the_newest_matching_artifact_with_their_spread(registry
                          {"cte_m": 0.091, "cte_m_std": 0.012, "steer_d1": 0.0179, "steer_d1_std": 0.0021,
                           "laps_completed": 10})
     _evaluation(registry, "deploy-ice", {**DEPLOY_META, "ice_patches": 7}, {"cte_m": 9.0})  # another table
-    result = _report(registry, "--table", "tracking")
+    result = _report(registry, "--table", "tracking", "--set", "figures=false")
     assert result.exit_code == 0, result.output
     row = next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Full |"))
     assert "0.09 ± 0.01" in row and "1.79 ± 0.21" in row and "| 10 |" in row and "9.00" not in row

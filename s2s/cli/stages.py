@@ -31,7 +31,7 @@ def run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dic
     if then is not None:
         extra, line = then(s, cfg, version)
         summary, lines = summary | extra, [*lines, line]
-    emit(s, summary, lambda: [console().print(line) for line in lines])
+    emit(s, summary, lambda: [console().print(line, soft_wrap=True, markup=False) for line in lines])
 
 
 def collect(

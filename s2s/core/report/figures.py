@@ -45,7 +45,7 @@ def _policy_label(v: Version) -> str:
 
 
 def open_loop_by_horizon(registry: Registry, out: Path) -> list[Version]:
-    models = _newest_each(registry, "dynamics", lambda v: "open_loop.json" in {f.path for f in v.files},
+    models = _newest_each(registry, "dynamics", lambda v: _has(v, "open_loop.json"),
                           lambda v: (v.metadata.get("family"),))
     if not models:
         return []
@@ -66,7 +66,7 @@ def open_loop_by_horizon(registry: Registry, out: Path) -> list[Version]:
 
 
 def training_curves(registry: Registry, out: Path) -> list[Version]:
-    policies = _newest_each(registry, "policy", lambda v: "training.json" in {f.path for f in v.files},
+    policies = _newest_each(registry, "policy", lambda v: _has(v, "training.json"),
                             lambda v: (v.name,))
     if not policies:
         return []
@@ -84,16 +84,21 @@ def training_curves(registry: Registry, out: Path) -> list[Version]:
     return policies
 
 
-def _deployments(registry: Registry, patches: int) -> list[Version]:
+def _has(version: Version, *files: str) -> bool:
+    return set(files) <= {f.path for f in version.files}
+
+
+def _deployments(registry: Registry, patches: int, *files: str) -> list[Version]:
+    """The newest Putnam deployment with ``patches`` ice patches of each policy (holding ``files``)."""
     return _newest_each(registry, "evaluation",
                         lambda v: v.metadata.get("backend") == "pybullet" and v.metadata.get("track") == "putnam"
-                        and v.metadata.get("ice_patches") == patches,
+                        and v.metadata.get("ice_patches") == patches and _has(v, *files),
                         lambda v: (v.metadata.get("policy", "").split(":")[0],))
 
 
 def putnam_paths(registry: Registry, out: Path, patches: int = 7) -> list[Version]:
     """Each deployed policy's first run on Putnam with ``patches`` ice patches, over the track and patches."""
-    versions = _deployments(registry, patches)
+    versions = _deployments(registry, patches, "track.json", "trace.parquet", "deployment.json")
     if not versions:
         return []
     track = load_track(versions[0].path("track.json"))

@@ -10,13 +10,19 @@ import torch
 from s2s.core.scenes.scene import Scene
 
 FAR_M = 1e6  # padding segments sit here: never near a car
+# Steps each log is extended past its scene's end, at its last speed and heading: waypoints near the end look
+# ahead into them. Holding the last point instead showed the policy a reference that stops where the scene
+# stops, and PPO learned to brake into the end of every scene (and missed the goal by a few metres); a
+# planner's horizon, and the reference on a track, never ends that way.
+LOOKAHEAD_PAD = 20
 
 
 @dataclass
 class SceneBank:
     """``B`` scenes of at most ``A`` agents and ``T`` steps (padding is invalid / far away).
 
-    traj ``[B, A, T, 4]`` conventions.REFERENCE (float32, scene frame); valid ``[B, A, T]``; size
+    traj ``[B, A, T + LOOKAHEAD_PAD, 4]`` conventions.REFERENCE (float32, scene frame), each log extended past
+    its scene's end at constant velocity; valid ``[B, A, T + LOOKAHEAD_PAD]`` (false on the extension); size
     ``[B, A, 2]`` (m); controlled ``[B, A]``; steps ``[B]``; path_s ``[B, A, T]`` arc length of each log
     (m); edges ``[B, A, S, 4]``: for each agent the road-edge segments nearest its logged path.
     """
@@ -51,7 +57,8 @@ class SceneBank:
         dts = {sc.dt for sc in scenes}
         if len(dts) != 1:
             raise ValueError(f"scenes have different step lengths {sorted(dts)}; one env runs one rate")
-        b, a, t = len(scenes), max(sc.agents for sc in scenes), max(sc.steps for sc in scenes)
+        b, a = len(scenes), max(sc.agents for sc in scenes)
+        t = max(sc.steps for sc in scenes) + LOOKAHEAD_PAD
         traj = np.zeros((b, a, t, 4), np.float32)
         valid = np.zeros((b, a, t), bool)
         size = np.ones((b, a, 2), np.float32)
@@ -59,7 +66,7 @@ class SceneBank:
         edges = np.full((b, a, edges_per_agent, 4), FAR_M, np.float32)
         for i, sc in enumerate(scenes):
             traj[i, :sc.agents, :sc.steps] = sc.traj
-            traj[i, :sc.agents, sc.steps:] = sc.traj[:, -1:]  # hold the last point: waypoints past the end
+            traj[i, :sc.agents, sc.steps:] = _extend(sc.traj[:, -1], t - sc.steps, sc.dt)
             valid[i, :sc.agents, :sc.steps] = sc.valid
             size[i, :sc.agents] = sc.size
             controlled[i, :sc.agents] = sc.controlled
@@ -73,6 +80,15 @@ class SceneBank:
         return cls(as_t(traj), as_t(valid), as_t(size), as_t(controlled),
                    as_t(np.array([sc.steps for sc in scenes], np.int64)), as_t(path_s.astype(np.float32)),
                    as_t(edges), [sc.name for sc in scenes], float(dts.pop()))
+
+
+def _extend(last: np.ndarray, steps: int, dt: float) -> np.ndarray:
+    """``[A, steps, 4]`` REFERENCE points continuing each agent's last point ``[A, 4]`` at its speed and heading."""
+    k = np.arange(1, steps + 1, dtype=np.float64)[None, :] * dt
+    out = np.repeat(last[:, None, :], steps, axis=1).astype(np.float64)
+    out[..., 0] += last[:, None, 3] * k * np.cos(last[:, None, 2])
+    out[..., 1] += last[:, None, 3] * k * np.sin(last[:, None, 2])
+    return out
 
 
 def nearest_edges(edges: np.ndarray, path: np.ndarray, limit: int, radius: float) -> np.ndarray:

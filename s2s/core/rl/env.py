@@ -353,7 +353,7 @@ class LearnedDynamicsEnv(EnvBase):
         spec = self.obs_spec
         b, a, t = self.scene[self.row_world], self.agent, self.clock[self.row_world]
         steps = (t[:, None] + 1 + torch.arange(spec.waypoints, device=self.device))
-        steps = torch.minimum(steps, (self.bank.steps[b] - 1)[:, None])
+        steps = torch.minimum(steps, torch.tensor(self.bank.traj.shape[2] - 1, device=self.device))
         reference = self.bank.traj[b[:, None].expand_as(steps), a[:, None].expand_as(steps), steps]
         speed = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
         ego = ego_features(spec, self.state[:, cv.VX:], self._row_size(), self.surface)
