@@ -248,3 +248,17 @@ def _gap(a: tuple, b: tuple) -> float:
             n = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
             gaps.append(max((pb @ n).min() - (pa @ n).max(), (pa @ n).min() - (pb @ n).max()))
     return max(gaps)
+
+
+def test_waypoints_past_the_end_of_a_log_keep_its_last_speed_and_heading() -> None:
+    from s2s.core.rl.bank import LOOKAHEAD_PAD
+
+    scene = generate_set("mini-val", 1)[0]
+    bank = SceneBank.from_scenes([scene], torch.device("cpu"))
+    agent = int(np.flatnonzero(scene.controlled)[0])
+    last = scene.traj[agent, -1]
+    extension = bank.traj[0, agent, scene.steps:].numpy()
+    assert len(extension) == LOOKAHEAD_PAD and not bank.valid[0, agent, scene.steps:].any()
+    step = np.linalg.norm(np.diff(np.vstack([last[:2], extension[:, :2]]), axis=0), axis=1)
+    assert np.allclose(step, last[3] * scene.dt, atol=1e-4)
+    assert np.allclose(extension[:, 2], last[2]) and np.allclose(extension[:, 3], last[3])

@@ -34,3 +34,17 @@ def test_shared_trunk_loss_has_the_gradients_of_running_the_trunk_twice() -> Non
         grads.append(np.concatenate([p.grad.flatten().numpy() for p in net.parameters() if p.grad is not None]))
     assert grads[0].shape == grads[1].shape and np.abs(grads[0]).max() > 0
     np.testing.assert_allclose(grads[0], grads[1], rtol=1e-5, atol=1e-7)
+
+
+def test_the_linear_schedule_takes_the_learning_rate_down_to_zero_over_the_budget() -> None:
+    from s2s.core.rl.ppo import TrainingState, train_ppo
+
+    torch.manual_seed(0)
+    bank = SceneBank.from_scenes(generate_set("mini-val", 4), torch.device("cpu"))
+    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=4, agents_per_world=4))
+    net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
+    settings = PPOSettings(rollout_steps=8, minibatch=64, epochs=1, lr=1e-3, lr_schedule="linear")
+    optimizer = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    state = train_ppo(env, net, settings, 4 * env.rows * 8, TrainingState(), optimizer)
+    lrs = [row["lr"] for row in state.curve]
+    assert lrs == sorted(lrs, reverse=True) and lrs[0] == np.float64(1e-3) and 0 < lrs[-1] <= 0.25e-3 + 1e-12

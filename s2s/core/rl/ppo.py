@@ -37,7 +37,7 @@ class PPOSettings(Config):
     epochs: int = option(4, "Passes over each batch.", ge=1)
     minibatch: int = option(4096, "Samples per gradient step.", ge=1)
     lr: float = option(1e-3, "Adam learning rate (the start value of any schedule).", gt=0)
-    lr_schedule: str = option("adaptive", "adaptive: rsl_rl's KL rule (see desired_kl); linear: down to 0 at the end "
+    lr_schedule: str = option("linear", "adaptive: rsl_rl's KL rule (see desired_kl); linear: down to 0 at the end "
                                           "of the step or time budget, whichever comes first; constant.",
                               choices=("adaptive", "linear", "constant"))
     desired_kl: float = option(0.01, "Adaptive schedule: ×1/1.5 when a minibatch's approximate KL exceeds twice "
