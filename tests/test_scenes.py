@@ -45,7 +45,7 @@ def test_logged_vehicles_never_overlap_each_other_or_a_road_edge(scenes) -> None
     bank = SceneBank.from_scenes(scenes, torch.device("cpu"))
     for i, sc in enumerate(scenes):
         for a in np.flatnonzero(sc.controlled):
-            traj = bank.traj[i, a]
+            traj = bank.traj[i, a, :sc.steps]  # the log itself, not its extension past the scene's end
             car = (traj[:, None, 0], traj[:, None, 1], traj[:, None, 2].cos(), traj[:, None, 2].sin(),
                    bank.size[i, a, 0] / 2, bank.size[i, a, 1] / 2)
             assert not boxes_overlap(car, segment_boxes(bank.edges[i, a][None], 0.1)).any(), sc.name
