@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -166,3 +167,19 @@ def test_bad_json_tracks_get_one_line_errors(tmp_path: Path, text: str) -> None:
 def test_an_unknown_track_name_lists_the_shipped_ones() -> None:
     with pytest.raises(TrackError, match="putnam"):
         load_track("nurburgring")
+
+
+def test_the_cli_converts_the_gps_polyline_into_the_shipped_putnam_file(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    out = tmp_path / "putnam.json"
+    result = CliRunner().invoke(app, ["track", "import-zaggy", str(ZAGGY), "--out", str(out), "--name", "putnam",
+                                      "--drop", "4-36", "--drop", "159-174"])
+    assert result.exit_code == 0, result.output
+    assert np.array_equal(load_track(out).xy, load_track("putnam").xy)
+    shown = CliRunner().invoke(app, ["--json", "track", "show", str(out), "--ice-patches", "7"])
+    assert shown.exit_code == 0 and len(json.loads(shown.stdout)["ice_sites"]) == 7
+    bad = CliRunner().invoke(app, ["track", "import-zaggy", str(ZAGGY), "--out", str(out), "--drop", "4-x"])
+    assert bad.exit_code == 2 and "--drop '4-x'" in bad.stderr

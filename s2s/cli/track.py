@@ -66,11 +66,9 @@ def import_zaggy(
     json_flag: JsonOpt = False,
 ) -> None:
     """Convert a GPS polyline into a track file: local metres, smoothing spline, 1 m spacing."""
-    from dataclasses import replace
-
     from s2s.core.errors import ConfigError
     from s2s.core.track.io import save_track
-    from s2s.core.track.zaggy import PUTNAM, Layout, convert
+    from s2s.core.track.zaggy import Layout, convert
 
     s = state(ctx, json_flag)
     ranges = []
@@ -79,8 +77,7 @@ def import_zaggy(
         if not (first.isdigit() and last.isdigit()):
             raise ConfigError(f"--drop {item!r}: use FIRST-LAST, e.g. 4-36")
         ranges.append((int(first), int(last)))
-    layout = replace(Layout(name=name or source.stem.split(".")[0]), drop=tuple(ranges), half_width_m=half_width,
-                     knot_spacing_m=PUTNAM.knot_spacing_m, smoothing=PUTNAM.smoothing)
+    layout = Layout(name=name or source.stem.split(".")[0], drop=tuple(ranges), half_width_m=half_width)
     track = convert(source, layout)
     save_track(track, out)
     emit(s, {"name": track.name, "length_m": round(track.length, 2), "points": len(track.xy), "out": str(out)},

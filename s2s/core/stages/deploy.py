@@ -38,6 +38,7 @@ from s2s.core.sim import PyBulletCar, Rates, SurfaceTypes, VehicleParams
 from s2s.core.track.ice import IcePatchConfig, ice_sites
 from s2s.core.track.io import load_track, save_track
 from s2s.core.track.speed import SpeedProfileConfig, speed_profile
+from s2s.core.track.track import Track
 from s2s.core.transfer.ice import ice_surface_map
 from s2s.core.transfer.lap import LapLimits, StartPerturbation, draw_start, lap_length, run_lap
 from s2s.core.transfer.metrics import run_metrics, summarize
@@ -147,7 +148,8 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     return out.version
 
 
-def _reference_speed(track, cfg: DeployConfig) -> np.ndarray:  # noqa: ANN001
+def _reference_speed(track: Track, cfg: DeployConfig) -> np.ndarray:
+    """``[N]`` reference speeds (m/s) at the track's points, from ``cfg.speed_source``, scaled."""
     source = cfg.speed_source
     if source == "track" and track.v_ref is None:
         raise ConfigError(f"speed_source = 'track': track {track.name!r} has no v_ref_mps column")
