@@ -43,6 +43,12 @@ def test_concepts_never_import_stages() -> None:
     assert offenders(lambda p, m: m.startswith("s2s.core.stages") and not is_under(p, "core/stages"), "core") == []
 
 
+def test_only_the_cli_runs_pipelines() -> None:
+    """cli → pipeline → stages → concepts: a stage or a concept never reaches up to the pipeline."""
+    rule = lambda p, m: m.startswith("s2s.core.pipeline") and not is_under(p, "core/pipeline")  # noqa: E731
+    assert offenders(rule, "core") == []
+
+
 def test_stages_never_import_each_other() -> None:
     def rule(p: Path, m: str) -> bool:
         return m.startswith("s2s.core.stages.") and m != f"s2s.core.stages.{p.stem}"

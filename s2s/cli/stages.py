@@ -167,7 +167,8 @@ def describe_deployment(v: Version) -> str:
 def report(
     ctx: typer.Context,
     table: Annotated[Optional[str], typer.Option(
-        "--table", help="all, dynamics, closed-loop, ice-turning, tracking, ice-patch or label-ablation.")] = None,
+        "--table", help="all, dynamics, closed-loop, ice-turning, tracking, ice-patch, label-ablation or "
+                        "efficiency.")] = None,
     fmt: Annotated[Optional[str], typer.Option("--format", help="md, csv or latex.")] = None,
     out: Annotated[Optional[str], typer.Option("--out", help="Also copy tables and figures into this folder.")] = None,
     config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
@@ -183,6 +184,54 @@ def report(
               device=device)
 
 
+def efficiency(
+    ctx: typer.Context,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
+    worlds: Annotated[Optional[int], typer.Option("--worlds", help="Learned env worlds stepped as one batch.")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Artifact name.")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Measure the learned env against the PyBullet env on the same task, side by side."""
+    run_stage(ctx, "efficiency", "EfficiencyConfig", {"policy": policy, "worlds": worlds, "name": name},
+              lambda v: (f"published {v.ref}: learned env {v.metrics['learned_sps']:,.0f} SPS "
+                         f"({v.metrics['learned_rows']} rows), PyBullet {v.metrics['pybullet_sps']:,.0f} SPS "
+                         f"(×{v.metrics['speedup']:,.0f}), PPO {v.metrics['ppo_sps']:,.0f} SPS"),
+              json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
+              device=device)
+
+
+def reproduce(
+    ctx: typer.Context,
+    profile: Annotated[Optional[str], typer.Option("--profile", help="smoke, default or paper.")] = None,
+    plan_only: Annotated[Optional[bool], typer.Option(
+        "--plan", help="List the steps and which are done; run nothing.")] = None,
+    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
+    device: DeviceOpt = None, json_flag: JsonOpt = False,
+) -> None:
+    """Run the whole study (every step the tables need, then the report); rerun to resume."""
+    from s2s.core.pipeline import reproduce as pipeline
+    from s2s.core.stages.report import printed
+
+    s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
+                    device=device)
+    cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only})
+    if s.print_config:
+        return print_config(s, cfg)
+    out = console()
+    log = (lambda line: None) if s.json else (lambda line: out.print(line, soft_wrap=True, markup=False))
+    outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=log)
+    ran = [o for o in outcomes if o.version is not None and not o.skipped]
+    summary = {"profile": cfg.profile, "steps": [{"id": o.step.id, "ref": o.version.ref if o.version else None,
+                                                   "skipped": o.skipped, "seconds": round(o.seconds, 1)}
+                                                  for o in outcomes]}
+    report = outcomes[-1].version if ran and outcomes[-1].step.stage == "report" else None
+    emit(s, summary, lambda: out.print(
+        (printed(report) + "\n" if report else "") + f"reproduce --profile {cfg.profile}: {len(ran)} steps run, "
+        f"{sum(o.skipped for o in outcomes)} already done, {sum(o.seconds for o in ran) / 60:.1f} min",
+        soft_wrap=True, markup=False))
+
+
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect)
     app.command("distill")(distill)
@@ -190,3 +239,5 @@ def register(app: typer.Typer) -> None:
     app.command("evaluate")(evaluate)
     app.command("deploy")(deploy)
     app.command("report")(report)
+    app.command("efficiency")(efficiency)
+    app.command("reproduce")(reproduce)

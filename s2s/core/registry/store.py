@@ -61,6 +61,7 @@ class Registry:
         self.layout = Layout(self.root)
         self._conn: sqlite3.Connection | None = None
         self._verified: set[str] = set()
+        self._stamps: dict[str, dict[str, Any]] = {}  # kind → metadata every publish of that kind carries
 
     # --- connection ---------------------------------------------------------------------------------
 
@@ -215,13 +216,28 @@ class Registry:
         # The staging lock is held for the whole block: gc skips staging folders whose owner is alive.
         with file_lock(lock):
             folder.mkdir()
-            staging = Staging(folder, dict(metrics or {}), dict(metadata or {}))
+            staging = Staging(folder, dict(metrics or {}), {**self._stamps.get(kind, {}), **(metadata or {})})
             try:
                 yield staging
                 staging.version = self._commit(staging, name, kind, config or {}, parent_refs)
             finally:
                 remove_tree(folder)
                 lock.unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def stamped(self, kind: str, **metadata: Any) -> Iterator[None]:
+        """Within the block, every version of ``kind`` published through this object also carries
+        ``metadata`` — committed in the same transaction as its files, so a finished step is recognisable
+        even if the process dies right after (``s2s reproduce`` keys its steps this way)."""
+        previous = self._stamps.get(kind)
+        self._stamps[kind] = {**(previous or {}), **metadata}
+        try:
+            yield
+        finally:
+            if previous is None:
+                self._stamps.pop(kind)
+            else:
+                self._stamps[kind] = previous
 
     def add(self, path: Path | str, name: str, kind: str, parents: Iterable[ParentLike] = (),
             metadata: dict[str, Any] | None = None) -> Version:

@@ -105,6 +105,16 @@ TABLES: tuple[Table, ...] = (
                     f"{_train(f, 'mixed', oracle=oracle)}; {_deploy(f, 7, 'mixed', oracle=oracle)}")
                 for f in ("ddm-re-c", "trans-c") for oracle in (True, False)),
           {"backend": "pybullet", "track": "putnam", "ice_patches": 7, "speed_scale": 1.0}),
+    Table("efficiency", "Throughput of the learned env against the PyBullet env on the same task, measured side "
+          "by side on one machine (env steps per second; 150 M steps is the paper's training budget).",
+          "evaluation", ("Model",),
+          (Column("Learned env SPS", "learned_sps", 0), Column("PPO SPS", "ppo_sps", 0),
+           Column("PyBullet SPS", "pybullet_sps", 0), Column("Rollout ×", "speedup", 0),
+           Column("PPO ×", "ppo_speedup", 0), Column("150 M steps, PPO (h)", "hours_150m_ppo", 1),
+           Column("150 M steps, PyBullet (h)", "hours_150m_pybullet", 0)),
+          tuple(Row((LABELS[f],), _traits(f), f"{_train(f)}; s2s efficiency --policy {_policy(f)}")
+                for f in ("bicycle", "ddm", "trans")),
+          {"measure": "efficiency"}),
 )
 
 BY_KEY = {table.key: table for table in TABLES}

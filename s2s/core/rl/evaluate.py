@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import torch
 
 from s2s.core.dynamics.base import DynamicsModel
@@ -35,3 +37,31 @@ def evaluate_in_env(net: ActorCritic, model: DynamicsModel, bank: SceneBank, set
             td["action"] = net.act(td["ego"], td["waypoints"])
             _, td = env.step_and_maybe_reset(td)
     return env.pop_finished()
+
+
+def rollout_throughput(net: ActorCritic, model: DynamicsModel, bank: SceneBank, settings: EnvSettings,
+                       observation: ObservationSpec, surface: SurfaceSchedule, device: torch.device,
+                       steps: int, warmup: int = 4) -> dict[str, float]:
+    """Env rows stepped per second with ``net`` choosing every action (env + dynamics + policy forward),
+    timed over ``steps`` batched steps after ``warmup`` untimed ones. Finished rows reset as in training.
+
+    Returns ``{"sps", "rows", "steps", "seconds"}``; ``sps`` counts rows (worlds × agents per world).
+    """
+    env = LearnedDynamicsEnv(model, bank, settings, observation, surface, device=device)
+    net = net.to(device).eval()
+    td = env.reset()
+    with torch.no_grad():
+        for i in range(warmup + steps):
+            if i == warmup:
+                _synchronize(device)
+                began = time.perf_counter()
+            td["action"] = net.act(td["ego"], td["waypoints"])
+            _, td = env.step_and_maybe_reset(td)
+    _synchronize(device)
+    seconds = time.perf_counter() - began
+    return {"sps": env.rows * steps / seconds, "rows": env.rows, "steps": steps, "seconds": seconds}
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)

@@ -28,17 +28,18 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core.config import Config, option
-from s2s.core.errors import ConfigError, S2SError
+from s2s.core.errors import ConfigError
 from s2s.core.policy.bundle import load_policy
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.runtime import check_device, resolve_device, seed_everything
-from s2s.core.sim import PyBulletCar, Rates, SurfaceTypes, VehicleParams
+from s2s.core.sim import PyBulletCar, SurfaceTypes
 from s2s.core.track.ice import IcePatchConfig, ice_sites
 from s2s.core.track.io import load_track, save_track
 from s2s.core.track.speed import SpeedProfileConfig, speed_profile
 from s2s.core.track.track import Track
+from s2s.core.transfer.car import car_of
 from s2s.core.transfer.ice import ice_surface_map
 from s2s.core.transfer.lap import LapLimits, StartPerturbation, draw_start, lap_length, run_lap
 from s2s.core.transfer.metrics import run_metrics, summarize
@@ -85,7 +86,7 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
     policy = load_policy(policy_version.root, resolve_device(cfg.device))
     dynamics = registry.resolve(policy.info["dynamics"], kind="dynamics")
-    vehicle, rates = _car_of(registry, dynamics)
+    vehicle, rates = car_of(registry, dynamics)
     if abs(rates.control_dt - policy.dt) > 1e-9:
         raise ConfigError(f"policy {policy_version.ref}: control period {policy.dt} s, but the car runs at "
                           f"{rates.control_hz} Hz")
@@ -156,16 +157,3 @@ def _reference_speed(track: Track, cfg: DeployConfig) -> np.ndarray:
     if source == "track" or (source == "auto" and track.v_ref is not None):
         return track.v_ref * cfg.speed_scale
     return speed_profile(track, cfg.speed, cfg.speed_scale)
-
-
-def _car_of(registry: Registry, dynamics: Version) -> tuple[VehicleParams, Rates]:
-    """The vehicle and rates of the dataset the dynamics were distilled from (defaults without one)."""
-    for parent in dynamics.parents:
-        try:
-            version = registry.resolve(parent)
-        except S2SError:
-            continue  # a removed parent: fall back to the defaults
-        if version.kind == "dataset":
-            return (VehicleParams.from_dict(version.config.get("vehicle", {}), source=f"dataset {version.ref}"),
-                    Rates.from_dict(version.config.get("rates", {}), source=f"dataset {version.ref}"))
-    return VehicleParams(), Rates()

@@ -1,0 +1,1 @@
+"""Runs of several stages in order: ``s2s reproduce`` (cli → pipeline → stages → concepts)."""

@@ -1,0 +1,120 @@
+"""The paper's experiment matrix as a list of stage steps, at three scales.
+
+Every table of ``s2s report`` needs some artifacts (:mod:`s2s.core.report.tables`); :func:`plan` lists the
+stage runs that make all of them, in an order where each step's inputs come from earlier steps:
+
+    scenes      train, mini-val, turning
+    collect     asphalt, mixed (PyBullet datasets)
+    distill     bicycle, ddm, trans on asphalt; trans-c, ddm-re-c on mixed
+    train       bicycle / ddm / trans × full / speed on asphalt;
+                trans-c, ddm-re-c × asphalt / mixed schedules; those two on mixed with the oracle label
+    evaluate    mini-val for the full-observation asphalt policies; turning (ice from 3 s) for the
+                conditional ones
+    deploy      Putnam on asphalt for bicycle / ddm / trans × full / speed; Putnam with 7 ice patches for
+                ddm (asphalt) and the conditional policies
+    efficiency  learned env against PyBullet for bicycle / ddm / trans
+
+A step's settings are config fields (dotted for nested ones); a value ``"@<step id>"`` is the artifact
+that step published, pinned by digest when the plan runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+PROFILES = ("smoke", "default", "paper")
+PLAIN = ("bicycle", "ddm", "trans")  # distilled from the asphalt dataset
+CONDITIONAL = ("trans-c", "ddm-re-c")  # distilled from the mixed dataset, take the surface label
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How big each stage runs in a profile (the matrix itself is the same in every profile)."""
+
+    collect: dict[str, Any]
+    distill: dict[str, Any]
+    train: dict[str, Any]
+    deploy: dict[str, Any]
+    efficiency: dict[str, Any]
+    train_scenes: int
+
+
+SCALES = {
+    # End to end in a few minutes on 2 cores (CI): every table filled, nothing learned to speak of.
+    "smoke": Scale(collect={"duration": "2m", "workers": 2},
+                   distill={"epochs": 1, "windows_per_epoch": 2048, "validation_windows": 1000, "eval_windows": 200,
+                            "batch_size": 256, "warmup_steps": 10, "d_model": 16, "hidden": 32, "layers": 1},
+                   train={"steps": 4096, "env.worlds": 16, "ppo.minibatch": 1024, "policy.backbone": 32},
+                   deploy={"runs": 2, "log": False}, efficiency={"learned_steps": 16, "pybullet_steps": 200},
+                   train_scenes=40),
+    # The README's demo scale: about an hour on 2 cores; policies that drive, short of the paper's.
+    "default": Scale(collect={"duration": "20m", "workers": 2},
+                     distill={"epochs": 10, "max_minutes": 3.0},
+                     train={"steps": 1_000_000, "max_minutes": 3.0},
+                     deploy={"runs": 10}, efficiency={},
+                     train_scenes=1000),
+    # The paper's scale: 8 h of data, 14-minute distillations, 19-minute PPO runs (12 M-step budget).
+    "paper": Scale(collect={"duration": "4h", "workers": 2},
+                   distill={"max_minutes": 14.0},
+                   train={"steps": 12_000_000, "max_minutes": 19.0},
+                   deploy={"runs": 10}, efficiency={"worlds": 1024},
+                   train_scenes=1000),
+}
+
+
+@dataclass(frozen=True)
+class Step:
+    """One stage run: ``id`` names it in the plan and in progress lines; ``stage`` is the stage module."""
+
+    id: str
+    stage: str
+    settings: dict[str, Any] = field(default_factory=dict)
+
+
+def plan(profile: str, seed: int = 0) -> list[Step]:
+    """The steps of ``profile`` (one of :data:`PROFILES`), in an order that satisfies every ``@`` input."""
+    scale = SCALES[profile]
+    steps = [Step("scenes/train", "scenes", {"set": "train", "count": scale.train_scenes, "seed": seed}),
+             Step("scenes/mini-val", "scenes", {"set": "mini-val"}),
+             Step("scenes/turning", "scenes", {"set": "turning"})]
+    for surface in ("asphalt", "mixed"):
+        steps.append(Step(f"collect/{surface}", "collect", {"surfaces": [surface], "seed": seed, **scale.collect}))
+    for family in (*PLAIN, *CONDITIONAL):
+        data = "@collect/mixed" if family in CONDITIONAL else "@collect/asphalt"
+        steps.append(Step(f"distill/{family}", "distill", {"model": family, "dataset": data, "seed": seed,
+                                                           **scale.distill}))
+    policies = [(f, "asphalt", obs, False) for f in PLAIN for obs in ("full", "speed")]
+    policies += [(f, schedule, "full", False) for f in CONDITIONAL for schedule in ("asphalt", "mixed")]
+    policies += [(f, "mixed", "full", True) for f in CONDITIONAL]
+    for family, schedule, obs, oracle in policies:
+        steps.append(Step(f"train/{_policy(family, schedule, obs, oracle)}", "train", {
+            "dynamics": f"@distill/{family}", "scenes": "@scenes/train", "surface_schedule": schedule, "obs": obs,
+            "oracle_label": oracle, "evaluate": False, "seed": seed, **scale.train}))
+    for family in PLAIN:
+        steps.append(_after_train("evaluate/mini-val", family, "evaluate", {"scenes": "@scenes/mini-val"}))
+    for family in CONDITIONAL:
+        for schedule in ("asphalt", "mixed"):
+            steps.append(_after_train("evaluate/turning", family, "evaluate", {"scenes": "@scenes/turning"},
+                                      schedule))
+    deploys = [(f, "asphalt", obs, False, 0) for f in PLAIN for obs in ("full", "speed")]
+    deploys += [("ddm", "asphalt", "full", False, 7)]
+    deploys += [(f, s, "full", False, 7) for f in CONDITIONAL for s in ("asphalt", "mixed")]
+    deploys += [(f, "mixed", "full", True, 7) for f in CONDITIONAL]
+    for family, schedule, obs, oracle, patches in deploys:
+        steps.append(_after_train(f"deploy/ice{patches}", family, "deploy", {
+            "track": "putnam", "ice_patches": patches, "seed": seed, **scale.deploy}, schedule, obs, oracle))
+    for family in PLAIN:
+        steps.append(_after_train("efficiency", family, "efficiency", {"seed": seed, **scale.efficiency}))
+    return steps
+
+
+def _after_train(prefix: str, family: str, stage: str, settings: dict[str, Any], schedule: str = "asphalt",
+                 obs: str = "full", oracle: bool = False) -> Step:
+    name = _policy(family, schedule, obs, oracle)
+    return Step(f"{prefix}/{name}", stage, {"policy": f"@train/{name}", **settings})
+
+
+def _policy(family: str, schedule: str, obs: str, oracle: bool) -> str:
+    """The name ``s2s train`` gives this policy (``policy-`` dropped)."""
+    return f"{family}-{schedule}-{obs}" + ("-oracle" if oracle else "")

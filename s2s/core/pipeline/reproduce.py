@@ -1,0 +1,125 @@
+"""``s2s reproduce``: the whole study — every stage run the tables need, then the report — resumable.
+
+    s2s reproduce --profile smoke        # minutes: the matrix end to end at toy scale (CI runs it)
+    s2s reproduce --profile default      # about an hour on 2 cores
+    s2s reproduce --profile paper        # the paper's scale
+    s2s reproduce --profile default --plan   # list the steps and which are already done
+
+Each step (:mod:`s2s.core.pipeline.plan`) is keyed by its stage and resolved config, in which every input
+is pinned by digest; the key is stamped on the artifact the step publishes, in the same transaction. A
+step whose key is already in the registry is skipped, so after a kill (even ``kill -9``) the same command
+resumes at the first unfinished step; a PPO run resumes from its last checkpoint. The report is rebuilt
+at the end every time (it reads the newest artifacts, which may be newer than this run's).
+
+This layer sits above the stages (cli → pipeline → stages → concepts): it calls them as the CLI does, and
+they still meet only through registry artifacts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from s2s.core.config import Config, option
+from s2s.core.pipeline.plan import PROFILES, Step, plan
+from s2s.core.registry import Registry, Version
+from s2s.core.registry.manifest import canonical_json
+from s2s.core.registry.refs import digest_ref
+from s2s.core.runtime import check_device
+
+STEP_KEY = "reproduce_step"  # metadata every step's artifact carries
+# stage module → (config class, kind it publishes, extra keyword arguments of its run())
+STAGES: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "scenes": ("ScenesConfig", "scenes", {}), "collect": ("CollectConfig", "dataset", {}),
+    "distill": ("DistillConfig", "dynamics", {}), "train": ("TrainConfig", "policy", {"resume": True}),
+    "evaluate": ("EvaluateConfig", "evaluation", {}), "deploy": ("DeployConfig", "evaluation", {}),
+    "efficiency": ("EfficiencyConfig", "evaluation", {}), "report": ("ReportConfig", "report", {}),
+}
+RUN_ONLY = ("device", "threads")  # where and how wide a step runs: not part of what it makes
+
+
+@dataclass(frozen=True)
+class ReproduceConfig(Config):
+    """Which scale, with which seed, on which device."""
+
+    profile: str = option("default", "smoke (minutes, CI), default (about an hour on 2 cores) or paper (the "
+                                     "paper's scale).", choices=PROFILES)
+    seed: int = option(0, "Seed of every step (scenes, driving, initialisation, PPO, start perturbations).", ge=0)
+    device: str = option("auto", "Where the learned models run: auto, cpu, cuda, cuda:N (deployments: cpu).")
+    plan_only: bool = option(False, "List the steps and which are done; run nothing.")
+
+    def validate(self) -> None:
+        self.check_with(device=check_device)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What happened to one step."""
+
+    step: Step
+    version: Version | None  # None: not run (``plan_only``)
+    skipped: bool
+    seconds: float
+
+
+Log = Callable[[str], None]
+
+
+def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, log: Log = print) -> list[Outcome]:
+    """Run (or, with ``plan_only``, list) every step of the profile, then the report; one line per step."""
+    steps = plan(cfg.profile, cfg.seed) + [Step("report", "report", {"table": "all"})]
+    made: dict[str, Version] = {}
+    outcomes = []
+    for i, step in enumerate(steps, 1):
+        config, kind, extra = _config(step, made, cfg)
+        key = step_key(step.stage, config)
+        done = registry.newest(kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
+        if step.stage == "report":
+            done = None  # always rebuilt: it reads the newest artifacts
+        counter = f"[{i}/{len(steps)}] {step.id}"
+        if done is not None or cfg.plan_only:
+            log(f"{counter}: " + (f"done ({done.ref})" if done else "to run"))
+            if done is not None:
+                made[step.id] = done
+            outcomes.append(Outcome(step, done, done is not None, 0.0))
+            continue
+        log(f"{counter}: running")
+        began = time.perf_counter()
+        module = importlib.import_module(f"s2s.core.stages.{step.stage}")
+        with registry.stamped(kind, **{STEP_KEY: key, "reproduce_profile": cfg.profile}):
+            version = module.run(config, registry, show_progress=show_progress, **extra)
+        made[step.id] = version
+        outcomes.append(Outcome(step, version, False, time.perf_counter() - began))
+        log(f"{counter}: published {version.ref} in {outcomes[-1].seconds:.0f} s")
+    return outcomes
+
+
+def step_key(stage: str, config: Config) -> str:
+    """Same stage, same resolved config (inputs pinned by digest) → same key; where it runs is left out."""
+    what = {k: v for k, v in config.to_dict().items() if k not in RUN_ONLY}
+    return hashlib.sha256(canonical_json({"stage": stage, "config": what})).hexdigest()[:24]
+
+
+def _config(step: Step, made: dict[str, Version], cfg: ReproduceConfig) -> tuple[Config, str, dict[str, Any]]:
+    """The step's stage config, with ``@step`` inputs replaced by the digest ref of what that step made (a
+    placeholder digest while listing a plan whose inputs do not exist yet)."""
+    class_name, kind, extra = STAGES[step.stage]
+    config_class = getattr(importlib.import_module(f"s2s.core.stages.{step.stage}"), class_name)
+    nested: dict[str, Any] = {}
+    for dotted, value in step.settings.items():
+        if isinstance(value, str) and value.startswith("@"):
+            source = made.get(value[1:])
+            value = digest_ref(source.name, source.digest) if source else f"{value[1:].replace('/', '-')}:pending"
+        *parents, leaf = dotted.split(".")
+        cursor = nested
+        for part in parents:
+            cursor = cursor.setdefault(part, {})
+        cursor[leaf] = value
+    device = config_class.__dataclass_fields__.get("device")
+    if device is not None and device.default == "auto":  # deployments stay on their CPU control thread
+        nested.setdefault("device", cfg.device)
+    return config_class.from_dict(nested, source=f"reproduce step {step.id}"), kind, extra

@@ -1,0 +1,20 @@
+"""Which PyBullet car a policy meets: the one its dynamics model was distilled from."""
+
+from __future__ import annotations
+
+from s2s.core.errors import S2SError
+from s2s.core.registry import Registry, Version
+from s2s.core.sim import Rates, VehicleParams
+
+
+def car_of(registry: Registry, dynamics: Version) -> tuple[VehicleParams, Rates]:
+    """The vehicle and rates of the dataset ``dynamics`` was distilled from (the defaults without one)."""
+    for parent in dynamics.parents:
+        try:
+            version = registry.resolve(parent)
+        except S2SError:
+            continue  # a removed parent: fall back to the defaults
+        if version.kind == "dataset":
+            return (VehicleParams.from_dict(version.config.get("vehicle", {}), source=f"dataset {version.ref}"),
+                    Rates.from_dict(version.config.get("rates", {}), source=f"dataset {version.ref}"))
+    return VehicleParams(), Rates()

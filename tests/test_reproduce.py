@@ -1,0 +1,107 @@
+"""`s2s reproduce`: the whole matrix end to end at smoke scale, killed with SIGKILL and resumed; then every
+table of `s2s report --table all` is filled."""
+
+from __future__ import annotations
+
+import collections
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from s2s.core.pipeline.plan import PROFILES, plan
+from s2s.core.pipeline.reproduce import STEP_KEY, ReproduceConfig, step_key
+from s2s.core.registry import Registry
+from s2s.core.report.build import MISSING
+from s2s.core.report.tables import TABLES
+from s2s.core.stages.deploy import DeployConfig
+from tests.conftest import REPO, run_s2s
+
+KILL_AFTER = 5  # published steps (the scene sets and both datasets); the kill lands in the first distill
+
+
+def test_every_profile_plans_each_input_before_its_use() -> None:
+    for profile in PROFILES:
+        seen: set[str] = set()
+        for step in plan(profile):
+            inputs = {v[1:] for v in step.settings.values() if isinstance(v, str) and v.startswith("@")}
+            assert inputs <= seen, f"{profile}: {step.id} uses {inputs - seen} before they are made"
+            assert step.id not in seen, f"{profile}: {step.id} twice"
+            seen.add(step.id)
+
+
+def test_step_key_follows_what_a_step_makes_not_where_it_runs() -> None:
+    base = DeployConfig(policy="p@sha256:" + "0" * 64, runs=2)
+    assert step_key("deploy", base) == step_key("deploy", base.replace(device="cuda", threads=4))
+    assert step_key("deploy", base) != step_key("deploy", base.replace(runs=3))
+    assert step_key("deploy", base) != step_key("deploy", base.replace(policy="p@sha256:" + "1" * 64))
+
+
+def test_stamped_metadata_lands_with_the_version(registry: Registry) -> None:
+    with registry.stamped("dataset", **{STEP_KEY: "abc"}):
+        with registry.publish("d", "dataset") as out:
+            (out.path / "x").write_text("x")
+        with registry.publish("r", "report") as out:
+            (out.path / "x").write_text("x")
+    with registry.publish("d", "dataset") as out:
+        (out.path / "x").write_text("y")
+    assert [v.metadata.get(STEP_KEY) for v in registry.list("dataset")] == ["abc", None]
+    assert STEP_KEY not in registry.resolve("r").metadata
+
+
+def test_a_bad_profile_is_refused_in_one_line(tmp_path: Path) -> None:
+    result = run_s2s("--registry", str(tmp_path / "reg"), "reproduce", "--profile", "huge")
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert "profile" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "reg").exists() or not Registry(tmp_path / "reg").list()
+
+
+def test_plan_lists_without_running(tmp_path: Path) -> None:
+    result = run_s2s("--registry", str(tmp_path / "reg"), "reproduce", "--profile", "smoke", "--plan")
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stdout.splitlines() if line.startswith("[")]
+    assert len(lines) == len(plan("smoke")) + 1 and all(line.endswith("to run") for line in lines)
+    assert not Registry(tmp_path / "reg").list()
+    assert ReproduceConfig().profile == "default"
+
+
+def test_smoke_profile_survives_kill_9_and_fills_every_table(tmp_path: Path) -> None:
+    registry = tmp_path / "reg"
+    command = [sys.executable, "-m", "s2s", "--registry", str(registry), "reproduce", "--profile", "smoke"]
+    first = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                             env={**os.environ, "COLUMNS": "200"})
+    published = 0
+    assert first.stdout is not None
+    for line in first.stdout:
+        published += ": published " in line
+        if published == KILL_AFTER:
+            first.send_signal(signal.SIGKILL)
+            break
+    first.wait(timeout=60)
+    assert first.returncode == -signal.SIGKILL, "the first run ended before it could be killed"
+
+    second = run_s2s("--registry", str(registry), "reproduce", "--profile", "smoke", env={"COLUMNS": "200"})
+    assert second.returncode == 0, second.stderr[-2000:]
+    steps = [line for line in second.stdout.splitlines() if line.startswith("[")]
+    assert sum(": done (" in line for line in steps) == KILL_AFTER, "the finished steps were not all skipped"
+    # Nothing was made twice: one version per artifact name (the killed distill published nothing).
+    versions = collections.Counter(v.name for v in Registry(registry).list())
+    assert {name: n for name, n in versions.items() if n > 1} == {}
+
+    report = run_s2s("--registry", str(registry), "report", "--table", "all", env={"COLUMNS": "300"})
+    assert report.returncode == 0, report.stderr
+    for table in TABLES:
+        assert f"### {table.key}:" in report.stdout
+    rows = [line for line in report.stdout.splitlines() if line.startswith("| ") and "---" not in line]
+    assert len(rows) == sum(len(t.rows) + 1 for t in TABLES)  # every row, plus a header per table
+    assert not [row for row in rows if MISSING in row], "a table has an empty cell"
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_profiles_build_valid_configs(profile: str, tmp_path: Path) -> None:
+    """Every step's settings are fields its stage accepts, at every scale (checked without running)."""
+    result = run_s2s("--registry", str(tmp_path / "reg"), "reproduce", "--profile", profile, "--plan")
+    assert result.returncode == 0, result.stderr
