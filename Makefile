@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-all clean
+.PHONY: setup demo test test-all reproduce clean
 
 setup: $(STAMP)
 
@@ -20,6 +20,11 @@ $(STAMP): pyproject.toml
 
 demo: setup
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/demo.sh
+
+# The whole study at a chosen scale (docs/reproduce.md): make reproduce PROFILE=default
+PROFILE ?= default
+reproduce: setup
+	$(BIN)/s2s reproduce --profile $(PROFILE)
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The embedded demo (README command 1). It runs every part of the chain that exists so far, on a small
-# default config, against the registry in ${S2S_REGISTRY:-./registry}; it grows with each stage.
+# The embedded demo (README command 1), against the registry in ${S2S_REGISTRY:-./registry}: the five-command
+# chain on a small config (collect → distill → train → deploy on Putnam → report), then the whole study at
+# smoke scale (`s2s reproduce --profile smoke`), which ends by printing every table of the report.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -31,7 +32,9 @@ step "s2s report: every table of the paper from what the registry holds (— mar
 s2s report --table all
 
 step "registry: what is stored, and whether it is intact"
-s2s registry list
 s2s registry lineage dyn-ddm-re-c
 s2s registry verify
 s2s registry gc
+
+step "s2s reproduce: every step the paper's tables need, at smoke scale, then the report (rerun: all skipped)"
+s2s reproduce --profile smoke

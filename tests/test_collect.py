@@ -122,7 +122,7 @@ def test_a_failing_collect_publishes_nothing(registry: Registry, monkeypatch) ->
     (("--surface", "snow"), "CollectConfig.surfaces = ['snow']"),
     (("--duration", "1x"), "CollectConfig.duration = '1x'"),
     (("--sim", "carla"), "CollectConfig.sim = 'carla': must be one of 'pybullet'"),
-    (("--set", "vehicle.mass_kg=-3"), "VehicleParams.mass_kg = -3.0: must be > 100"),
+    (("--set", "vehicle.mass_kg=-3"), "CollectConfig.vehicle.mass_kg = -3.0: must be > 100"),
     (("--workers", "0"), "CollectConfig.workers = 0: must be >= 1"),
 ])
 def test_bad_collect_options_are_one_line_errors(cli, registry, args, message) -> None:

@@ -54,7 +54,7 @@ def test_bad_values_are_refused_quoting_the_value(kwargs, message) -> None:
 
 
 def test_nested_bad_value_names_the_nested_field() -> None:
-    with pytest.raises(ConfigError, match=r"OptimConfig.lr = -1.0: must be > 0"):
+    with pytest.raises(ConfigError, match=r"^DemoConfig.optim.lr = -1.0: must be > 0"):
         DemoConfig.from_dict({"optim": {"lr": -1}})
 
 

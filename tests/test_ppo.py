@@ -48,3 +48,17 @@ def test_the_linear_schedule_takes_the_learning_rate_down_to_zero_over_the_budge
     state = train_ppo(env, net, settings, 4 * env.rows * 8, TrainingState(), optimizer)
     lrs = [row["lr"] for row in state.curve]
     assert lrs == sorted(lrs, reverse=True) and lrs[0] == np.float64(1e-3) and 0 < lrs[-1] <= 0.25e-3 + 1e-12
+
+
+def test_training_survives_a_model_that_returns_nan_and_counts_the_faults() -> None:
+    from s2s.core.rl.ppo import TrainingState, train_ppo
+
+    torch.manual_seed(0)
+    bank = SceneBank.from_scenes(generate_set("mini-val", 4), torch.device("cpu"))
+    env = LearnedDynamicsEnv(Kinematic(nan_rows=[0, 5]), bank, EnvSettings(worlds=4, agents_per_world=4))
+    net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
+    settings = PPOSettings(rollout_steps=8, minibatch=64, epochs=1)
+    optimizer = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    state = train_ppo(env, net, settings, 4 * env.rows * 8, TrainingState(), optimizer)
+    assert state.iteration == 4 and all(torch.isfinite(p).all() for p in net.parameters())
+    assert sum(row.get("fault_rate", 0.0) for row in state.curve) > 0  # the broken rows are counted

@@ -12,11 +12,13 @@ from typer.core import TyperGroup
 import s2s
 from s2s.cli import logs, registry, scenes, stages, track
 from s2s.cli.common import DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt
-from s2s.core.errors import S2SError
+from s2s.core.errors import EXIT_INTERRUPTED, S2SError
+from s2s.core.signals import terminate_as_interrupt
 
 
 class _Group(TyperGroup):
-    """Turns an :class:`S2SError` from any sub-command into one stderr line and its exit code."""
+    """Turns an :class:`S2SError` from any sub-command into one stderr line and its exit code, and an
+    interrupt that no stage turned into one into a line and exit code 130."""
 
     def invoke(self, ctx):  # type: ignore[no-untyped-def]
         try:
@@ -24,6 +26,9 @@ class _Group(TyperGroup):
         except S2SError as err:
             typer.echo(f"s2s: error: {err}", err=True)
             raise typer.Exit(err.exit_code) from None
+        except KeyboardInterrupt:
+            typer.echo("s2s: interrupted", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
 
 
 app = typer.Typer(
@@ -66,4 +71,5 @@ def root(
 
 
 def main() -> None:
+    terminate_as_interrupt()  # `kill PID` unwinds like Ctrl-C: staging folders removed, logs finished
     sys.exit(app())

@@ -204,8 +204,15 @@ def _build_nested(cls: type[Config], merged: dict[str, Any]) -> dict[str, Any]:
     for f in fields(cls):
         hint = hints[f.name]
         if _is_config_type(hint) and isinstance(out.get(f.name), dict):
-            out[f.name] = dataclasses.replace(_default(f), **_build_nested(hint, out[f.name]))
+            try:
+                out[f.name] = dataclasses.replace(_default(f), **_build_nested(hint, out[f.name]))
+            except ConfigError as err:  # name the field as the user wrote it: TrainConfig.ppo.lr
+                raise ConfigError(_renamed(str(err), f"{hint.__name__}.", f"{cls.__name__}.{f.name}.")) from None
     return out
+
+
+def _renamed(message: str, old: str, new: str) -> str:
+    return new + message[len(old):] if message.startswith(old) else message
 
 
 def _default(f: dataclasses.Field) -> Any:

@@ -11,6 +11,7 @@ from __future__ import annotations
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_INTEGRITY = 3
+EXIT_INTERRUPTED = 130  # as a shell reports a process stopped by SIGINT
 
 
 class S2SError(Exception):
@@ -41,3 +42,9 @@ class IntegrityError(S2SError):
     """Stored bytes do not match their recorded digest: a corrupted or missing file."""
 
     exit_code = EXIT_INTEGRITY
+
+
+class Interrupted(S2SError):
+    """A run stopped by SIGINT / SIGTERM after finishing what it could (a checkpoint, a log file)."""
+
+    exit_code = EXIT_INTERRUPTED

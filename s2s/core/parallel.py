@@ -7,11 +7,16 @@ tasks. ``workers == 1`` runs in this process.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
+import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
+from s2s.core.signals import terminate_as_interrupt
+
+GRACE_S = 10.0  # how long interrupted workers get to finish their files
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -23,6 +28,7 @@ _local_report: Callable[[float], None] | None = None
 def _init_worker(q: Any) -> None:
     global _progress_queue
     _progress_queue = q
+    terminate_as_interrupt()  # the parent passes interrupts on as SIGTERM (SIGINT may be ignored in jobs)
 
 
 def report(amount: float) -> None:
@@ -48,11 +54,15 @@ def run_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                              initargs=(progress,)) as pool:
         pending = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
-        while pending:
-            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            _drain(progress, on_progress)
-            for future in done:
-                results[pending.pop(future)] = future.result()
+        try:
+            while pending:
+                done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(progress, on_progress)
+                for future in done:
+                    results[pending.pop(future)] = future.result()
+        except KeyboardInterrupt:
+            _interrupt_workers(pool, list(pending))
+            raise
         _drain(progress, on_progress)
     return [results[i] for i in range(len(tasks))]
 
@@ -63,3 +73,14 @@ def _drain(q: Any, on_progress: Callable[[float], None]) -> None:
             on_progress(q.get_nowait())
         except queue.Empty:
             return
+
+
+def _interrupt_workers(pool: ProcessPoolExecutor, pending: list) -> None:
+    """Pass an interrupt on to the workers (each finishes the file it is writing), give them ``GRACE_S`` to
+    do so, then stop whatever still runs. A ``kill PID`` reaches only this process; Ctrl-C reaches all."""
+    for child in mp.active_children():
+        os.kill(child.pid, signal.SIGTERM)
+    wait(pending, timeout=GRACE_S)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for child in mp.active_children():
+        child.kill()

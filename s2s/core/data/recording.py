@@ -15,6 +15,7 @@ from s2s.core.data.mcap_log import RawLogWriter
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig, surface_layout
 from s2s.core.driving.session import DriverConfig, drive
 from s2s.core.parallel import report
+from s2s.core.signals import ignoring_interrupts
 from s2s.core.sim import Rates, SurfaceMap, SurfaceTypes, VehicleParams
 
 PROGRESS_EVERY = 50  # control steps between progress reports
@@ -88,9 +89,15 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
         if log:
             log.finish()
             log = None
+    except KeyboardInterrupt:  # SIGINT / SIGTERM: the log so far becomes a finished file, then stop
+        if log:
+            with ignoring_interrupts():
+                log.finish()
+            log = None
+        raise
     finally:
         if log:
-            log.abandon()
+            log.abandon()  # any other failure: the .partial file stays for `s2s logs recover`
         car.close()
     return rows.to_table()
 

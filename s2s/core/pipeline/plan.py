@@ -49,9 +49,9 @@ SCALES = {
                    deploy={"runs": 2, "log": False}, efficiency={"learned_steps": 16, "pybullet_steps": 200},
                    train_scenes=40),
     # The README's demo scale: about an hour on 2 cores; policies that drive, short of the paper's.
-    "default": Scale(collect={"duration": "20m", "workers": 2},
-                     distill={"epochs": 10, "max_minutes": 3.0},
-                     train={"steps": 1_000_000, "max_minutes": 3.0},
+    "default": Scale(collect={"duration": "1h", "workers": 2},
+                     distill={"epochs": 40, "max_minutes": 3.0},
+                     train={"steps": 1_500_000, "max_minutes": 3.0},
                      deploy={"runs": 10}, efficiency={},
                      train_scenes=1000),
     # The paper's scale: 8 h of data, 14-minute distillations, 19-minute PPO runs (12 M-step budget).

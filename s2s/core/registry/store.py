@@ -15,6 +15,7 @@ commit leaves no version behind (only garbage that ``gc`` sweeps).
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import sqlite3
@@ -38,6 +39,7 @@ from s2s.core.registry.manifest import (
 from s2s.core.registry.refs import LATEST, Ref, check_alias, check_kind, check_name, digest_ref
 
 ParentLike = Version | Ref | str
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # full disk, quota, file-size limit
 
 
 @dataclass
@@ -220,6 +222,11 @@ class Registry:
             try:
                 yield staging
                 staging.version = self._commit(staging, name, kind, config or {}, parent_refs)
+            except (OSError, sqlite3.OperationalError) as err:
+                if not _out_of_space(err):
+                    raise
+                raise RegistryError(f"registry {self.root}: no room to write while publishing {name} ({err}); "
+                                    "nothing was published") from None
             finally:
                 remove_tree(folder)
                 lock.unlink(missing_ok=True)
@@ -455,3 +462,9 @@ def _same_content(view_file: Path, blob: Path) -> bool:
         return os.path.samefile(view_file, blob) or hash_file(view_file) == hash_file(blob)
     except OSError:
         return False
+
+
+def _out_of_space(err: OSError | sqlite3.OperationalError) -> bool:
+    if isinstance(err, OSError):
+        return err.errno in NO_SPACE
+    return "disk is full" in str(err)  # SQLite's SQLITE_FULL

@@ -109,9 +109,11 @@ def torchrl_modules(net: ActorCritic, env: LearnedDynamicsEnv) -> PolicyModules:
 def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, total_steps: int,
               state: TrainingState, optimizer: torch.optim.Optimizer,
               save_checkpoint: Callable[[TrainingState], None] | None = None,
-              on_iteration: Callable[[dict], None] | None = None, max_seconds: float = 0.0) -> TrainingState:
+              on_iteration: Callable[[dict], None] | None = None, max_seconds: float = 0.0,
+              stop: Callable[[], bool] | None = None) -> TrainingState:
     """Run PPO until ``state.frames`` reaches ``total_steps`` (or, if ``max_seconds`` > 0, its training time
-    reaches that); returns the final state.
+    reaches that); returns the final state. ``stop()`` is asked after each iteration: when it says yes, the
+    checkpoint is written and training returns early (iterations are never cut in half).
 
     ``frames`` counts env rows stepped (what a collector counts); ``agent_steps`` only the rows that drove
     a vehicle, the honest count of experience.
@@ -143,9 +145,10 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
             state.curve.append(row)
             if on_iteration:
                 on_iteration(row)
-            if save_checkpoint and state.iteration % settings.checkpoint_every == 0:
+            stopping = stop is not None and stop()
+            if save_checkpoint and (stopping or state.iteration % settings.checkpoint_every == 0):
                 save_checkpoint(state)
-            if max_seconds and state.wall_s >= max_seconds:
+            if stopping or (max_seconds and state.wall_s >= max_seconds):
                 break
             collector.update_policy_weights_()
             started = time.monotonic()

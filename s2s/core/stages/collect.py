@@ -15,7 +15,9 @@ Published artifact (kind ``dataset``, default name ``pybullet-<layouts>``, e.g. 
 from __future__ import annotations
 
 import json
+import os
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +30,7 @@ from s2s.core.data.dataset import PARQUET_FILE, SCHEMA, SCHEMA_ID, schema_json, 
 from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
 from s2s.core.driving.session import DriverConfig
-from s2s.core.errors import ConfigError, RegistryError
+from s2s.core.errors import ConfigError, Interrupted, RegistryError
 from s2s.core.parallel import run_tasks
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
@@ -94,19 +96,32 @@ class CollectConfig(Config):
 def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> Version:
     spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz)
     with registry.publish(cfg.dataset_name, "dataset", config=cfg.to_dict()) as out:
-        # 1. Plan: each layout's steps split into one slice per worker, each slice seeded on its own.
-        (out.path / "raw").mkdir()
-        tasks = _plan(cfg, out.path / "raw")
+        # 1. Plan: each layout's steps split into one slice per worker, each slice seeded on its own. The
+        # logs are written outside the staging folder, so that an interrupted run leaves them behind.
+        run_key = f"collect-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
+        raw = registry.run_folder(run_key) / "raw"
+        raw.mkdir()
+        tasks = _plan(cfg, raw)
         # 2. Drive every slice (in worker processes when workers > 1).
         progress = Progress("collect", cfg.duration_s * len(cfg.surfaces), "sim-s", enabled=show_progress)
-        with progress.running():
-            tables = run_tasks(_record, [(t, spec) for t in tasks], cfg.workers, progress.advance)
+        try:
+            with progress.running():
+                tables = run_tasks(_record, [(t, spec) for t in tasks], cfg.workers, progress.advance)
+        except KeyboardInterrupt:
+            raise Interrupted(f"collect stopped by a signal: no dataset published; the logs recorded so far are "
+                              f"in {raw} (finished MCAP files; a killed run leaves .partial ones for `s2s logs "
+                              f"recover`)") from None
+        except BaseException:
+            registry.finish_run(run_key)  # a failed run leaves nothing behind
+            raise
+        os.replace(raw, out.path / "raw")
+        registry.finish_run(run_key)
         # 3. One table with dataset-wide episode ids, then the files beside it.
         table, offsets = _merge(tables)
         write_parquet(table, out.path / PARQUET_FILE)
         summary = summarize(table, cfg.rates.control_hz)
         summary["tasks"] = [{"layout": t.layout, "slice": t.chunk, "steps": t.steps, "first_episode": first,
-                             "log": Path(t.log_path).relative_to(out.path).as_posix() if t.log_path else None}
+                             "log": f"raw/{Path(t.log_path).name}" if t.log_path else None}
                             for t, first in zip(tasks, offsets)]
         _write_json(out.path / "schema.json", schema_json())
         _write_json(out.path / "summary.json", summary)

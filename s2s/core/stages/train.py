@@ -25,7 +25,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.errors import ConfigError, S2SError
+from s2s.core.errors import ConfigError, Interrupted, S2SError
 from s2s.core.policy.bundle import save_policy
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.progress import Progress
@@ -38,6 +38,7 @@ from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, save_trai
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.runtime import check_device, resolve_device, seed_everything
 from s2s.core.scenes.artifact import load_scene_artifact, scene_set
+from s2s.core.signals import deferred_stop
 from s2s.core.tracking.observation import KINDS as OBS_KINDS, ObservationSpec
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -124,11 +125,14 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
     # 3. PPO.
     progress = Progress(f"train {model.spec.family}", cfg.steps, "steps", enabled=show_progress)
     progress.done = state.frames
-    with progress.running():
+    with deferred_stop() as stop, progress.running():  # SIGINT / SIGTERM: finish the iteration, checkpoint
         state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
                           save_checkpoint=lambda s: save_training(checkpoint, net, optimizer, s, env),
                           on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)),
-                          max_seconds=60 * cfg.max_minutes)
+                          max_seconds=60 * cfg.max_minutes, stop=lambda: stop.requested)
+    if stop.requested:
+        raise Interrupted(f"train stopped by {stop.signal_name} at iteration {state.iteration} ({state.frames:,} "
+                          f"of {cfg.steps:,} steps); checkpoint written: run the same command with --resume")
     # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
     version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt)
     registry.finish_run(run_key)

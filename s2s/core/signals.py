@@ -1,0 +1,72 @@
+"""Stopping a long run cleanly: SIGINT and SIGTERM as a request the run honours at its next safe point.
+
+    with deferred_stop() as stop:
+        for iteration in ...:
+            ...                       # one unit of work, never cut in half
+            if stop.requested:
+                save_checkpoint(); break
+
+A second signal while the first is pending raises ``KeyboardInterrupt`` at once (the user insists).
+Outside the main thread (where Python cannot install handlers) the request is never set.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@dataclass
+class StopRequest:
+    signal_name: str = ""  # SIGINT or SIGTERM once one arrived
+
+    @property
+    def requested(self) -> bool:
+        return bool(self.signal_name)
+
+
+@contextlib.contextmanager
+def deferred_stop() -> Iterator[StopRequest]:
+    request = StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+
+    def handle(signum: int, _frame: object) -> None:
+        if request.requested:
+            raise KeyboardInterrupt
+        request.signal_name = signal.Signals(signum).name
+
+    previous = {sig: signal.signal(sig, handle) for sig in STOP_SIGNALS}
+    try:
+        yield request
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def terminate_as_interrupt() -> None:
+    """Make SIGTERM raise ``KeyboardInterrupt`` like SIGINT does, so ``finally`` blocks run on ``kill PID``."""
+    def handle(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handle)
+
+
+@contextlib.contextmanager
+def ignoring_interrupts() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored within the block (finishing a file a first interrupt asked to finish)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
