@@ -62,3 +62,21 @@ def test_training_survives_a_model_that_returns_nan_and_counts_the_faults() -> N
     state = train_ppo(env, net, settings, 4 * env.rows * 8, TrainingState(), optimizer)
     assert state.iteration == 4 and all(torch.isfinite(p).all() for p in net.parameters())
     assert sum(row.get("fault_rate", 0.0) for row in state.curve) > 0  # the broken rows are counted
+
+
+def test_keep_best_remembers_the_weights_after_the_best_stretch_of_training_success() -> None:
+    from s2s.core.rl.ppo import TrainingState, train_ppo
+
+    torch.manual_seed(0)
+    bank = SceneBank.from_scenes(generate_set("mini-val", 4), torch.device("cpu"))
+    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=4, agents_per_world=4))
+    net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
+    settings = PPOSettings(rollout_steps=16, minibatch=64, epochs=1, keep_window=2)
+    state = train_ppo(env, net, settings, 6 * env.rows * 16, TrainingState(),
+                      torch.optim.Adam(net.parameters(), lr=settings.lr))
+    success = [row.get("success_rate", 0.0) if row.get("episodes") else None for row in state.curve]
+    windows = {i + 1: np.mean([s for s in success[max(0, i - 1): i + 1] if s is not None] or [np.nan])
+               for i in range(1, len(success))}
+    best = max((w, -i) for i, w in windows.items() if np.isfinite(w))
+    assert state.best_iteration == -best[1] and state.best_success == best[0]
+    assert state.best_weights is not None and set(state.best_weights) == set(net.state_dict())

@@ -92,11 +92,17 @@ def train(
     run_stage(ctx, "train", "TrainConfig",
               {"dynamics": dynamics, "surface_schedule": surface_schedule, "obs": obs, "oracle_label": oracle_label,
                "steps": steps, "scenes": scenes, "name": name},
-              lambda v: (f"published {v.ref}: {v.metrics['steps']:,} steps in {v.metrics['train_minutes']} min "
-                         f"({v.metrics['sps']:,.0f} SPS), success {100 * v.metrics['final_success_rate']:.1f}% "
-                         f"in the last iterations"),
+              _describe_policy,
               run_kwargs={"resume": resume}, then=_evaluate_trained, json_flag=json_flag, config=config, sets=sets,
               print_config=print_config_flag, seed=seed, device=device)
+
+
+def _describe_policy(v: Version) -> str:
+    m = v.metrics
+    kept = "" if m.get("kept_success_rate") is None else \
+        f"; kept the weights after iteration {m['kept_iteration']} ({100 * m['kept_success_rate']:.1f}% success)"
+    return (f"published {v.ref}: {m['steps']:,} steps in {m['train_minutes']} min ({m['sps']:,.0f} SPS), success "
+            f"{100 * m['final_success_rate']:.1f}% in the last iterations{kept}")
 
 
 def _evaluate_trained(s, cfg, policy: Version) -> tuple[dict, str]:  # noqa: ANN001

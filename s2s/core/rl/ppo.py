@@ -49,6 +49,12 @@ class PPOSettings(Config):
     critic_coeff: float = option(0.5, "Value loss weight.", ge=0)
     max_grad_norm: float = option(0.5, "Gradient-norm clip.", gt=0)
     checkpoint_every: int = option(10, "Write a resumable checkpoint every this many iterations.", ge=1)
+    keep: str = option("best", "Weights the bundle gets: best — those after the iteration that ends the best "
+                               "keep_window-iteration stretch of training success (late PPO iterations can lose "
+                               "success as the policy's std collapses); last — the final ones.",
+                       choices=("best", "last"))
+    keep_window: int = option(10, "Iterations averaged when judging the training success rate for keep = best.",
+                              ge=1)
     share_trunk: bool = option(True, "Run the shared trunk once per minibatch for both losses (same gradients "
                                      "as running it for each; false only to measure the difference).")
 
@@ -62,6 +68,9 @@ class TrainingState:
     agent_steps: int = 0
     wall_s: float = 0.0
     curve: list[dict] = field(default_factory=list)
+    best_success: float = -1.0  # the best keep_window-mean training success so far …
+    best_iteration: int = 0  # … the iteration that ended that stretch …
+    best_weights: dict | None = None  # … and the network's state dict after it
 
 
 class _Trunk(nn.Module):
@@ -143,6 +152,7 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
                        sps=data.numel() / iteration_s, collect_s=collect_s, update_s=iteration_s - collect_s,
                        wall_s=state.wall_s)
             state.curve.append(row)
+            _track_best(state, net, settings.keep_window)
             if on_iteration:
                 on_iteration(row)
             stopping = stop is not None and stop()
@@ -215,6 +225,18 @@ def _adapt_learning_rate(optimizer: torch.optim.Optimizer, kl: float, desired: f
             group["lr"] = max(group["lr"] / 1.5, 1e-5)
         elif 0.0 < kl < 0.5 * desired:
             group["lr"] = min(group["lr"] * 1.5, 1e-2)
+
+
+def _track_best(state: TrainingState, net: ActorCritic, window: int) -> None:
+    """Remember the weights after the best ``window``-iteration stretch of training success (once the run
+    has that many iterations: earlier means are too noisy to judge)."""
+    recent = [row["success_rate"] for row in state.curve[-window:] if row.get("episodes")]
+    if len(state.curve) < window or not recent:
+        return
+    score = sum(recent) / len(recent)
+    if score > state.best_success:
+        state.best_success, state.best_iteration = score, state.iteration
+        state.best_weights = {k: v.detach().clone() for k, v in net.state_dict().items()}
 
 
 def _episode_stats(episodes: dict[str, torch.Tensor]) -> dict:

@@ -10,7 +10,8 @@ Published artifact (kind ``policy``, default name ``policy-<family>-<schedule>-<
     policy.json     network sizes, observation layout, action layout, dt, dynamics ref, env rules
     training.json   the training curve: one row per PPO iteration (SPS, return, outcome rates, losses)
 
-Metrics: steps, agent steps, wall time, SPS, the last iterations' success rate. The CLI command then runs
+Metrics: steps, agent steps, wall time, SPS, the last iterations' success rate, and which iteration's weights
+the bundle holds (``ppo.keep``: by default those after the best stretch of training success). The CLI then runs
 ``s2s evaluate`` on mini-val, an ``evaluation`` artifact whose parent is the policy (stages meet only
 through artifacts).
 """
@@ -134,7 +135,8 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
         raise Interrupted(f"train stopped by {stop.signal_name} at iteration {state.iteration} ({state.frames:,} "
                           f"of {cfg.steps:,} steps); checkpoint written: run the same command with --resume")
     # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
-    version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt)
+    kept = _keep(cfg, net, state)
+    version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt, kept)
     registry.finish_run(run_key)
     return version
 
@@ -165,8 +167,16 @@ def _note(row: dict) -> str:
     return f"return {row['return']:+.3f}  success {100 * row['success_rate']:.1f}%"
 
 
+def _keep(cfg: TrainConfig, net: ActorCritic, state: TrainingState) -> dict:
+    """Load the weights ``cfg.ppo.keep`` asks for into ``net``; metrics saying which they are."""
+    if cfg.ppo.keep == "best" and state.best_weights is not None:
+        net.load_state_dict(state.best_weights)
+        return {"kept_iteration": state.best_iteration, "kept_success_rate": state.best_success}
+    return {"kept_iteration": state.iteration, "kept_success_rate": None}
+
+
 def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: TrainingState, dynamics: Version,
-             scenes: Version, dt: float) -> Version:
+             scenes: Version, dt: float, kept: dict) -> Version:
     family = dynamics.metadata.get("family", "model")
     name = cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "")
     tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
@@ -174,7 +184,7 @@ def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: Trai
                "train_minutes": round(state.wall_s / 60, 2), "sps": state.frames / max(state.wall_s, 1e-9),
                "agent_sps": state.agent_steps / max(state.wall_s, 1e-9),
                "final_success_rate": sum(r["success_rate"] for r in tail) / len(tail) if tail else 0.0,
-               "final_return": sum(r["return"] for r in tail) / len(tail) if tail else 0.0}
+               "final_return": sum(r["return"] for r in tail) / len(tail) if tail else 0.0, **kept}
     with registry.publish(name, "policy", config=cfg.to_dict(), parents=[dynamics, scenes], metrics=metrics) as out:
         save_policy(out.path, net, cfg.observation, dt, {
             "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
