@@ -81,3 +81,40 @@ def test_an_unknown_table_is_one_line(registry: Registry) -> None:
     result = _report(registry, "--table", "nope")
     assert result.exit_code == 2 and "--table 'nope'" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and registry.list() == []
+
+
+def test_the_paper_values_cover_every_row_in_each_tables_layout() -> None:
+    from s2s.core.report.paper import PAPER
+    from s2s.core.report.tables import TABLES
+
+    assert set(PAPER) == {t.key for t in TABLES}
+    for table in TABLES:
+        values = PAPER[table.key][1]
+        assert set(values) == {row.labels for row in table.rows}, table.key
+        assert all(len(cells) == len(table.columns) for cells in values.values()), table.key
+
+
+def test_report_paper_prints_the_published_values_under_each_table(cli) -> None:
+    result = cli("report", "--table", "closed-loop", "--paper", "--set", "figures=false")
+    assert result.exit_code == 0, result.stderr
+    assert "Paper (`tab:closed_loop_results_full_state`" in result.stdout
+    assert "| DDM | 0.30 | 1.27 | 1.96 | 1.65 | 0.03 | 0.42 | 92.07 | 0.54 | 1.65 |" in result.stdout
+
+
+def test_efficiency_measures_both_backends_side_by_side(registry) -> None:
+    import json as _json
+
+    from s2s.core.scenes.artifact import generated_set
+    from s2s.core.stages import efficiency
+    from tests.helpers.models import publish_model, publish_policy
+
+    generated_set(registry, "train", 8, 0)
+    policy = publish_policy(registry, publish_model(registry, "bicycle"))
+    version = efficiency.run(efficiency.EfficiencyConfig(policy=policy.ref, worlds=16, learned_steps=4,
+                                                         pybullet_steps=20), registry, show_progress=False)
+    m = version.metrics
+    assert m["learned_sps"] > m["pybullet_sps"] > 0 and m["learned_rows"] == 64
+    assert abs(m["speedup"] - m["learned_sps"] / m["pybullet_sps"]) < 1e-9
+    assert version.metadata["measure"] == "efficiency" and version.metadata["family"] == "bicycle"
+    summary = _json.loads(version.path("efficiency.json").read_text())
+    assert summary["pybullet"]["steps"] >= 20 and summary["machine"]["cpus"] >= 1

@@ -177,13 +177,15 @@ def report(
                         "efficiency.")] = None,
     fmt: Annotated[Optional[str], typer.Option("--format", help="md, csv or latex.")] = None,
     out: Annotated[Optional[str], typer.Option("--out", help="Also copy tables and figures into this folder.")] = None,
+    paper: Annotated[Optional[bool], typer.Option(
+        "--paper", help="Print the paper's published values under each table (Markdown).")] = None,
     config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
     """Build the paper's tables and figures from stored results."""
     from s2s.core.stages.report import printed
 
-    run_stage(ctx, "report", "ReportConfig", {"table": table, "format": fmt, "out": out},
+    run_stage(ctx, "report", "ReportConfig", {"table": table, "format": fmt, "out": out, "paper": paper},
               lambda v: printed(v) + f"\npublished {v.ref}: {v.metrics['tables']} tables, {v.metrics['missing_rows']} "
                                      f"rows still to fill, {v.metrics['figures']} figures ({v.root})",
               json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,

@@ -6,25 +6,36 @@ import csv
 import io
 
 from s2s.core.report.build import MISSING, Built
+from s2s.core.report.paper import PAPER
 
 FORMATS = ("md", "csv", "latex")
 
 
-def render(built: Built, fmt: str) -> str:
-    return {"md": markdown, "csv": to_csv, "latex": latex}[fmt](built)
+def render(built: Built, fmt: str, paper: bool = False) -> str:
+    """The table in ``fmt``; with ``paper`` (Markdown only), the paper's published values beneath it."""
+    if fmt == "md":
+        return markdown(built, paper)
+    return {"csv": to_csv, "latex": latex}[fmt](built)
 
 
-def markdown(built: Built) -> str:
+def markdown(built: Built, paper: bool = False) -> str:
     header = built.header
-    lines = [f"### {built.table.key}: {built.table.title}", "",
-             "| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in built.cells]
-    lines.append("")
+    lines = [f"### {built.table.key}: {built.table.title}", "", *_grid(header, built.cells), ""]
     used = [f"`{v.ref}`" for v in built.sources if v is not None]
     lines.append("Sources: " + (", ".join(used) if used else "none yet") + ".")
     if built.missing:
         lines += ["", f"{MISSING} to fill:"] + [f"- {' / '.join(row.labels)}: `{row.fill}`" for row in built.missing]
+    if paper and built.table.key in PAPER:
+        label, values = PAPER[built.table.key]
+        rows = [[*row.labels, *values.get(row.labels, (MISSING,) * len(built.table.columns))]
+                for row in built.table.rows]
+        lines += ["", f"Paper (`{label}`, BeamNG.tech + GPUDrive + WOMD):", "", *_grid(header, rows)]
     return "\n".join(lines) + "\n"
+
+
+def _grid(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
+            *("| " + " | ".join(row) + " |" for row in rows)]
 
 
 def to_csv(built: Built) -> str:
