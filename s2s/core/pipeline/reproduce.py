@@ -77,9 +77,9 @@ def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, lo
     for i, step in enumerate(steps, 1):
         config, kind, extra = _config(step, made, cfg)
         key = step_key(step.stage, config)
-        done = registry.newest(kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
-        if step.stage == "report":
-            done = None  # always rebuilt: it reads the newest artifacts
+        # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
+        done = None if step.stage == "report" else \
+            registry.newest(kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
         counter = f"[{i}/{len(steps)}] {step.id}"
         if done is not None or cfg.plan_only:
             log(f"{counter}: " + (f"done ({done.ref})" if done else "to run"))
