@@ -28,6 +28,7 @@ from s2s.cli.app import app
 from s2s.core.data.mcap_log import log_summary
 from s2s.core.registry import Registry
 from tests.conftest import REPO
+from s2s.core.scenes.artifact import generated_set
 from tests.helpers.models import publish_model, publish_policy
 
 TINY_TRAIN = ["--set", "env.worlds=8", "--set", "ppo.minibatch=256", "--set", "train_scenes=8",
@@ -43,6 +44,7 @@ def base(tmp_path_factory) -> Path:
     assert result.exit_code == 0, result.stderr
     reg = Registry(root)
     publish_policy(reg, publish_model(reg, "bicycle"))
+    generated_set(reg, "mini-val", 4)
     reg.close()
     return root
 
@@ -82,6 +84,21 @@ def bad_dataset(edit: Callable[[pa.Table, Path], None]) -> Callable[[Path, Path]
     return make
 
 
+def bad_copy(ref: str, kind: str, file: str, data: bytes, *args: str) -> Callable[[Path, Path], list[str]]:
+    """A case: artifact ``ref`` copied with ``file`` overwritten by ``data``, added as `mine`, then used."""
+    def make(reg_path: Path, tmp: Path) -> list[str]:
+        reg = Registry(reg_path)
+        folder = tmp / "copy"
+        shutil.copytree(reg.get(ref).root, folder)
+        for path in folder.rglob("*"):
+            path.chmod(0o644 if path.is_file() else 0o755)
+        (folder / file).write_bytes(data)
+        reg.add(folder, "mine", kind)
+        reg.close()
+        return list(args)
+    return make
+
+
 def _truncate(_table: pa.Table, path: Path) -> None:
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
@@ -112,6 +129,10 @@ CASES = {
     "mistyped column": (bad_dataset(lambda t, p: pq.write_table(
         t.set_column(t.column_names.index("step"), "step", pa.array(["x"] * t.num_rows)), p)), "column step is string"),
     "NaN row": (bad_dataset(_nan_row), "column vy has 1 NaN or infinite values (first at row 7)"),
+    "corrupt scene set": (bad_copy("scenes-mini-val", "scenes", "agents.parquet", b"PAR1 junk", "evaluate",
+                                   "--policy", "policy-test", "--scenes", "mine"), "mine"),
+    "corrupt policy weights": (bad_copy("policy-test", "policy", "policy.pt", b"not a torch file", "deploy",
+                                        "--policy", "mine", "--runs", "1"), "mine"),
     "unknown model": (fixed("distill", "--model", "transformer-xl"), "transformer-xl"),
     "ref that does not resolve": (fixed("train", "--dynamics", "dyn-nope"), "dyn-nope"),
     "ref of the wrong kind": (fixed("train", "--dynamics", "pybullet-asphalt"), "pybullet-asphalt"),
