@@ -45,7 +45,8 @@ def save_policy(folder: Path, net: ActorCritic, observation: ObservationSpec, dt
     (folder / SPEC_FILE).write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
 
 
-def load_policy(folder: Path, device: str | torch.device = "cpu") -> Policy:
+def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = "") -> Policy:
+    """The bundle in ``folder`` on ``device``; ``source`` (its ref) names it in errors."""
     try:
         spec = json.loads((folder / SPEC_FILE).read_text())
         obs = spec["observation"]
@@ -53,5 +54,6 @@ def load_policy(folder: Path, device: str | torch.device = "cpu") -> Policy:
         net = ActorCritic(PolicySpec(**spec["network"]))
         net.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True))
     except Exception as err:  # noqa: BLE001 — a damaged bundle fails in json, torch or the module
-        raise PolicyError(f"policy bundle in {folder}: cannot be loaded ({type(err).__name__}: {err})") from None
+        reason = str(err).split(". ")[0][:160]  # torch's messages run to paragraphs
+        raise PolicyError(f"policy {source or folder}: cannot be loaded ({type(err).__name__}: {reason})") from None
     return Policy(net.to(device).eval(), observation, float(spec["dt"]), spec)

@@ -84,7 +84,7 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     torch.set_num_threads(cfg.threads)
     # 1. The policy, and the car its dynamics were distilled from.
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    policy = load_policy(policy_version.root, resolve_device(cfg.device))
+    policy = load_policy(policy_version.root, resolve_device(cfg.device), policy_version.ref)
     dynamics = registry.resolve(policy.info["dynamics"], kind="dynamics")
     vehicle, rates = car_of(registry, dynamics)
     if abs(rates.control_dt - policy.dt) > 1e-9:

@@ -31,7 +31,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.policy.bundle import load_policy
+from s2s.core.policy.bundle import Policy, load_policy
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
@@ -73,9 +73,10 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    dynamics = registry.get(load_policy(policy_version.root).info["dynamics"], kind="dynamics")
+    policy = load_policy(policy_version.root, "cpu", policy_version.ref)
+    dynamics = registry.get(policy.info["dynamics"], kind="dynamics")
     learned = _learned(cfg, registry, policy_version, dynamics, device)
-    pybullet = _pybullet(cfg, registry, policy_version, dynamics)
+    pybullet = _pybullet(cfg, registry, policy, dynamics)
     ppo_sps = float(policy_version.metrics.get("sps", float("nan")))
     metrics = {"learned_sps": learned["sps"], "pybullet_sps": pybullet["sps"], "ppo_sps": ppo_sps,
                "speedup": learned["sps"] / pybullet["sps"], "ppo_speedup": ppo_sps / pybullet["sps"],
@@ -97,7 +98,7 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
 
 def _learned(cfg: EfficiencyConfig, registry: Registry, policy_version: Version, dynamics: Version,
              device: torch.device) -> dict:
-    policy = load_policy(policy_version.root, device)
+    policy = load_policy(policy_version.root, device, policy_version.ref)
     bank = SceneBank.from_scenes(load_scene_artifact(scene_set(registry, "train")), device)
     settings = EnvSettings.from_dict(policy.info.get("env", {}), source=f"policy {policy_version.ref}")
     schedule = SurfaceSchedule(policy.info.get("surface_schedule", "asphalt"))
@@ -106,11 +107,10 @@ def _learned(cfg: EfficiencyConfig, registry: Registry, policy_version: Version,
                               cfg.learned_steps)
 
 
-def _pybullet(cfg: EfficiencyConfig, registry: Registry, policy_version: Version, dynamics: Version) -> dict:
+def _pybullet(cfg: EfficiencyConfig, registry: Registry, policy: Policy, dynamics: Version) -> dict:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a deployment's single control thread, as in `s2s deploy`
     try:
-        policy = load_policy(policy_version.root, "cpu")
         vehicle, rates = car_of(registry, dynamics)
         track = load_track(cfg.track)
         track = track.with_speed(track.v_ref if track.v_ref is not None else speed_profile(track, SpeedProfileConfig()))

@@ -66,7 +66,7 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    policy = load_policy(policy_version.root, device)
+    policy = load_policy(policy_version.root, device, policy_version.ref)
     dynamics = registry.get(cfg.dynamics or policy.info["dynamics"], kind="dynamics")
     scenes = scene_set(registry, cfg.scenes) if cfg.scenes in SETS else registry.get(cfg.scenes, kind="scenes")
     ice_from = scenes.metadata.get("ice_from_s")
