@@ -27,8 +27,8 @@ from typer.testing import CliRunner
 from s2s.cli.app import app
 from s2s.core.data.mcap_log import log_summary
 from s2s.core.registry import Registry
-from tests.conftest import REPO
 from s2s.core.scenes.artifact import generated_set
+from tests.conftest import REPO
 from tests.helpers.models import publish_model, publish_policy
 
 TINY_TRAIN = ["--set", "env.worlds=8", "--set", "ppo.minibatch=256", "--set", "train_scenes=8",

@@ -26,7 +26,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.errors import ConfigError, Interrupted, S2SError
+from s2s.core.errors import ConfigError, Interrupted
 from s2s.core.policy.bundle import save_policy
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.progress import Progress
