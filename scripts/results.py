@@ -49,7 +49,8 @@ def _provenance(registry: str) -> str:
 
     machine = f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}"
     return (f"Generated {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC by `python scripts/results.py "
-            f"--registry {registry}` (`s2s report --table all --paper`), code at `{commit}`, on {machine}.")
+            f"--registry {registry}` (`s2s report --table all --paper`) with the code at `{commit}`, on {machine}. "
+            "Each artifact records the code version that made it (`s2s registry show REF`).")
 
 
 if __name__ == "__main__":
