@@ -57,3 +57,12 @@ def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = 
         reason = str(err).split(". ")[0][:160]  # torch's messages run to paragraphs
         raise PolicyError(f"policy {source or folder}: cannot be loaded ({type(err).__name__}: {reason})") from None
     return Policy(net.to(device).eval(), observation, float(spec["dt"]), spec)
+
+
+TRAITS = ("family", "surface_schedule", "obs", "oracle_label")  # what `s2s train` records of a policy
+
+
+def policy_traits(metadata: dict[str, Any]) -> dict[str, Any]:
+    """The traits a policy artifact's metadata records, for evaluations of it to carry (the report's rows
+    select on them)."""
+    return {k: metadata.get(k) for k in TRAITS}

@@ -29,7 +29,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.policy.bundle import load_policy
+from s2s.core.policy.bundle import load_policy, policy_traits
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
@@ -143,8 +143,7 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
         out.metrics.update(metrics)
         out.metadata.update(backend="pybullet", policy=policy_version.ref, track=track.name,
                             ice_patches=cfg.ice_patches, speed_scale=cfg.speed_scale,
-                            **{k: policy_version.metadata.get(k)
-                               for k in ("family", "surface_schedule", "obs", "oracle_label")})
+**policy_traits(policy_version.metadata))
     assert out.version is not None
     return out.version
 

@@ -31,7 +31,7 @@ import torch
 
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.policy.bundle import Policy, load_policy
+from s2s.core.policy.bundle import Policy, load_policy, policy_traits
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
@@ -90,8 +90,7 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
             "policy": policy_version.ref, "dynamics": dynamics.ref, "learned": learned, "pybullet": pybullet,
             "ppo_sps": ppo_sps, "machine": _machine(device), "metrics": metrics}, indent=1) + "\n")
         out.metadata.update(measure="efficiency", backend="learned+pybullet", policy=policy_version.ref,
-                            device=device.type, **{k: policy_version.metadata.get(k) for k in
-                                                   ("family", "surface_schedule", "obs", "oracle_label")})
+device=device.type, **policy_traits(policy_version.metadata))
     assert out.version is not None
     return out.version
 

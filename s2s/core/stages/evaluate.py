@@ -29,7 +29,7 @@ import torch
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import S2SError
-from s2s.core.policy.bundle import load_policy
+from s2s.core.policy.bundle import load_policy, policy_traits
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
@@ -87,7 +87,7 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
             "policy": policy_version.ref, "dynamics": dynamics.ref, "scenes": scenes.ref, "surface": surface,
             "metrics": metrics}, indent=1) + "\n")
         out.metadata.update(backend="learned", policy=policy_version.ref, scenes=scenes.ref,
-                            set=scenes.metadata.get("set"), surface=surface, **_policy_traits(policy_version))
+                            set=scenes.metadata.get("set"), surface=surface, **policy_traits(policy_version.metadata))
     assert out.version is not None
     return out.version
 
@@ -114,6 +114,3 @@ def _episode_table(episodes: dict[str, torch.Tensor], names: list[str]) -> pa.Ta
                   ("cross_track", "position", "heading", "speed", "final_displacement", "steps", "reward")})
     return pa.table(table)
 
-
-def _policy_traits(version: Version) -> dict:
-    return {k: version.metadata.get(k) for k in ("family", "surface_schedule", "obs", "oracle_label")}
