@@ -37,7 +37,8 @@ def cli(registry: Registry) -> Cli:
     return Cli(registry.root)
 
 
-def run_s2s(*args: str, env: dict[str, str] | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+def run_s2s(*args: str, env: dict[str, str] | None = None, cwd: Path | None = None,
+            timeout: float = 300) -> subprocess.CompletedProcess:
     """The real console entry point in a subprocess, as a user would run it."""
     return subprocess.run([sys.executable, "-m", "s2s", *args], capture_output=True, text=True,
-                          env={**os.environ, **(env or {})}, cwd=cwd, timeout=300)
+                          env={**os.environ, **(env or {})}, cwd=cwd, timeout=timeout)

@@ -68,6 +68,10 @@ def test_plan_lists_without_running(tmp_path: Path) -> None:
     assert ReproduceConfig().profile == "default"
 
 
+SMOKE_BUDGET_S = 600  # the bound for the smoke profile on 2 cores; about 60 s on an idle machine
+
+
+@pytest.mark.timeout(3 * SMOKE_BUDGET_S)
 def test_smoke_profile_survives_kill_9_and_fills_every_table(tmp_path: Path) -> None:
     registry = tmp_path / "reg"
     command = [sys.executable, "-m", "s2s", "--registry", str(registry), "reproduce", "--profile", "smoke"]
@@ -83,7 +87,8 @@ def test_smoke_profile_survives_kill_9_and_fills_every_table(tmp_path: Path) -> 
     first.wait(timeout=60)
     assert first.returncode == -signal.SIGKILL, "the first run ended before it could be killed"
 
-    second = run_s2s("--registry", str(registry), "reproduce", "--profile", "smoke", env={"COLUMNS": "200"})
+    second = run_s2s("--registry", str(registry), "reproduce", "--profile", "smoke", env={"COLUMNS": "200"},
+                     timeout=SMOKE_BUDGET_S)
     assert second.returncode == 0, second.stderr[-2000:]
     steps = [line for line in second.stdout.splitlines() if line.startswith("[")]
     assert sum(": done (" in line for line in steps) == KILL_AFTER, "the finished steps were not all skipped"
