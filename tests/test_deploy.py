@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -20,7 +19,7 @@ from s2s.core.track.io import save_track
 from s2s.core.track.speed import SpeedProfileConfig, speed_profile
 from s2s.core.tracking.observation import ObservationSpec
 from s2s.core.transfer.ice import ice_surface_map
-from s2s.core.transfer.lap import LapLimits, Start, run_lap
+from s2s.core.transfer.lap import LapLimits, PolicyController, Start, run_lap
 from s2s.core.transfer.reference import LapReference
 from tests.helpers.models import publish_model, publish_policy
 from tests.test_track import oval
@@ -44,8 +43,8 @@ class FullLock(nn.Module):
         return torch.tensor([[0.5, 1.0]]).expand(len(ego), 2)
 
 
-def _policy(net: nn.Module) -> Policy:
-    return Policy(net, ObservationSpec(), 0.1, {})
+def _policy(net: nn.Module) -> PolicyController:
+    return PolicyController(Policy(net, ObservationSpec(), 0.1, {}), (4.7, 1.82))
 
 
 def _reference() -> LapReference:
@@ -112,7 +111,7 @@ def test_deploy_publishes_every_metric_with_its_spread(deployed) -> None:
     reg, summary, *_ = deployed
     version = reg.get(summary["ref"], kind="evaluation")
     assert {f.path for f in version.files} == {"deployment.json", "runs.parquet", "trace.parquet", "track.json",
-                                                "deploy.mcap", "paths.png"}
+                                                "deploy.mcap", "paths.png", "diagnostics.json", "loss.png"}
     for metric in ("cte_m", "pte_m", "he_rad", "ste_mps", "steer_d1", "latency_ms", "distance_pct"):
         assert np.isfinite(version.metrics[metric]) and f"{metric}_std" in version.metrics
     assert version.metrics["runs"] == 2 and version.metadata["ice_patches"] == 1

@@ -13,8 +13,8 @@ from s2s.core.registry import Registry
 from s2s.core.report.tables import TABLES
 from tests.helpers.models import publish_model, publish_policy
 
-DEPLOY_META = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "family": "bicycle", "obs": "full",
-               "surface_schedule": "asphalt", "oracle_label": False}
+DEPLOY_META = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
+               "family": "bicycle", "obs": "full", "surface_schedule": "asphalt", "oracle_label": False}
 
 
 def _report(reg: Registry, *args: str):

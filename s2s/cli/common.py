@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -14,6 +12,7 @@ from typing import Annotated, Any, Optional, TypeVar
 import typer
 from rich.console import Console
 
+from s2s.core import strict_json
 from s2s.core.config import Config, load_config, to_toml
 from s2s.core.registry import Registry
 
@@ -89,17 +88,7 @@ def console() -> Console:
 
 def emit_json(data: Any) -> None:
     """Strict JSON on stdout: NaN and infinities (not valid JSON) become null."""
-    sys.stdout.write(json.dumps(_strict(data), indent=2, ensure_ascii=False, default=str, allow_nan=False) + "\n")
-
-
-def _strict(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_strict(v) for v in value]
-    return value
+    sys.stdout.write(strict_json.dumps(data, indent=2, default=str))
 
 
 def emit(s: AppState, data: Any, human: Callable[[], None]) -> None:

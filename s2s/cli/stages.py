@@ -145,29 +145,35 @@ def describe_evaluation(v: Version) -> str:
 def deploy(
     ctx: typer.Context,
     policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
+    controller: Annotated[Optional[str], typer.Option(
+        "--controller", help="policy, or a non-learned ceiling: expert, expert-privileged.")] = None,
     track: Annotated[Optional[str], typer.Option(
         "--track", help="putnam, or a track file (.json, .csv).")] = None,
     ice_patches: Annotated[Optional[int], typer.Option("--ice-patches", help="Ice patches on the lap (0: none).")] = None,
     runs: Annotated[Optional[int], typer.Option("--runs", help="Runs from seeded start perturbations.")] = None,
     speed_scale: Annotated[Optional[float], typer.Option(
         "--speed-scale", help="Multiplies the reference speed profile.")] = None,
+    reference: Annotated[Optional[str], typer.Option(
+        "--reference", help="Computed reference lap: race-envelope, grip-limit, custom.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
     config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
-    """Run a policy zero-shot in the high-fidelity simulator on a track."""
+    """Run a policy zero-shot in the high-fidelity simulator on a track (or an expert, as the ceiling)."""
     run_stage(ctx, "deploy", "DeployConfig",
-              {"policy": policy, "track": track, "ice_patches": ice_patches, "runs": runs, "speed_scale": speed_scale,
-               "name": name},
+              {"policy": policy, "controller": controller, "track": track, "ice_patches": ice_patches, "runs": runs,
+               "speed_scale": speed_scale, "reference": reference, "name": name},
               describe_deployment, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
               seed=seed, device=device)
 
 
 def describe_deployment(v: Version) -> str:
+    """The summary line, then one line per run that lost control (where, at what speed and grip)."""
     m = v.metrics
-    return (f"published {v.ref}: {m['laps_completed']}/{m['runs']} laps, distance {m['distance_pct']:.1f}%, "
-            f"CTE {m['cte_m']:.2f} ± {m['cte_m_std']:.2f} m, PTE {m['pte_m']:.2f} m, HE {m['he_rad']:.3f} rad, "
-            f"STE {m['ste_mps']:.2f} m/s, Steer D1 {m['steer_d1']:.3f}, latency {m['latency_ms']:.2f} ms")
+    summary = (f"published {v.ref}: {m['laps_completed']}/{m['runs']} laps, distance {m['distance_pct']:.1f}%, "
+               f"CTE {m['cte_m']:.2f} ± {m['cte_m_std']:.2f} m, PTE {m['pte_m']:.2f} m, HE {m['he_rad']:.3f} rad, "
+               f"STE {m['ste_mps']:.2f} m/s, Steer D1 {m['steer_d1']:.3f}, latency {m['latency_ms']:.2f} ms")
+    return "\n".join([summary, *(f"  {line}" for line in v.metadata.get("losses", []))])
 
 
 def report(

@@ -11,7 +11,8 @@ stage runs that make all of them, in an order where each step's inputs come from
     evaluate    mini-val for the full-observation asphalt policies; turning (ice from 3 s) for the
                 conditional ones
     deploy      Putnam on asphalt for bicycle / ddm / trans × full / speed; Putnam with 7 ice patches for
-                ddm (asphalt) and the conditional policies
+                ddm (asphalt) and the conditional policies; the expert and the privileged expert on both
+                (the ceilings, on the asphalt dataset's car)
     efficiency  learned env against PyBullet for bicycle / ddm / trans
 
 A step's settings are config fields (dotted for nested ones); a value ``"@<step id>"`` is the artifact
@@ -22,6 +23,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
+
+from s2s.core.transfer.expert import EXPERTS
 
 PROFILES = ("smoke", "default", "paper")
 PLAIN = ("bicycle", "ddm", "trans")  # distilled from the asphalt dataset
@@ -104,6 +107,11 @@ def plan(profile: str, seed: int = 0) -> list[Step]:
     for family, schedule, obs, oracle, patches in deploys:
         steps.append(_after_train(f"deploy/ice{patches}", family, "deploy", {
             "track": "putnam", "ice_patches": patches, "seed": seed, **scale.deploy}, schedule, obs, oracle))
+    for controller in EXPERTS:
+        for patches in (0, 7):
+            steps.append(Step(f"deploy/ice{patches}/{controller}", "deploy", {
+                "controller": controller, "dataset": "@collect/asphalt", "track": "putnam", "ice_patches": patches,
+                "seed": seed, **scale.deploy}))
     for family in PLAIN:
         steps.append(_after_train("efficiency", family, "efficiency", {"seed": seed, **scale.efficiency}))
     return steps

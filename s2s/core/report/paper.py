@@ -8,6 +8,9 @@ its PPO runs (≈ 6,000 SPS in the distilled env, ≈ 2 SPS in BeamNG, 150 M ste
 from __future__ import annotations
 
 _EFFICIENCY = ("—", "≈ 6000", "≈ 2 (BeamNG)", "—", "≈ 3000", "≈ 7", "—")
+# The expert ceilings are s2s's own rows (docs/deploy.md): the paper has no such controller.
+_NO_EXPERT = {("Expert", "Track"): ("—",) * 7, ("Expert, privileged", "Track"): ("—",) * 7}
+_NO_EXPERT_ICE = {("Expert", "Not trained"): ("—",) * 2, ("Expert, privileged", "Not trained"): ("—",) * 2}
 
 PAPER: dict[str, tuple[str, dict[tuple[str, ...], tuple[str, ...]]]] = {
     "dynamics": ("tab:dynamics_error", {
@@ -35,13 +38,13 @@ PAPER: dict[str, tuple[str, dict[tuple[str, ...], tuple[str, ...]]]] = {
         ("Trans", "Speed"): ("0.50 ± 0.05", "1.09 ± 0.10", "0.05 ± 0.007", "2.25 ± 0.23", "7.06 ± 0.82",
                              "1.91 ± 0.13", "10"),
         ("Trans", "Full"): ("0.09 ± 0.02", "0.95 ± 0.07", "0.02 ± 0.004", "0.30 ± 0.05", "3.37 ± 0.45",
-                            "1.90 ± 0.14", "10")}),
+                            "1.90 ± 0.14", "10"), **_NO_EXPERT}),
     "ice-patch": ("tab:putnam_ice_patch", {
         ("DDM", "Asphalt"): ("0.371 ± 0.249", "29.6 ± 26.1"),
         ("DDM + Re-C", "Asphalt"): ("0.217 ± 0.198", "40.4 ± 22.3"),
         ("DDM + Re-C", "Asphalt + Ice"): ("0.189 ± 0.185", "83.4 ± 15.4"),
         ("Trans C", "Asphalt"): ("0.319 ± 0.241", "19.0 ± 18.5"),
-        ("Trans C", "Asphalt + Ice"): ("0.068 ± 0.030", "58.7 ± 12.7")}),
+        ("Trans C", "Asphalt + Ice"): ("0.068 ± 0.030", "58.7 ± 12.7"), **_NO_EXPERT_ICE}),
     "label-ablation": ("tab:label_obs_ablation", {
         ("DDM + Re-C", "Yes"): ("0.235 ± 0.201", "28.8 ± 19.3", "1.15 ± 0.18"),
         ("DDM + Re-C", "No"): ("0.189 ± 0.185", "83.4 ± 15.4", "1.22 ± 0.14"),

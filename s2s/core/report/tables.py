@@ -58,6 +58,21 @@ def _deploy(family: str, patches: int, schedule: str = "asphalt", obs: str = "fu
     return f"s2s deploy --policy {_policy(family, schedule, obs, oracle)} --track putnam --ice-patches {patches} --runs 10"
 
 
+EXPERT_LABELS = {"expert": "Expert", "expert-privileged": "Expert, privileged"}
+
+
+def _expert_rows(patches: int, second: str) -> tuple[Row, ...]:
+    """The non-learned ceilings (docs/deploy.md): what a classical controller attains on the same protocol;
+    ``second`` fills the table's second label column."""
+    return tuple(Row((label, second), {"controller": controller},
+                     f"s2s deploy --controller {controller} --track putnam --ice-patches {patches} --runs 10")
+                 for controller, label in EXPERT_LABELS.items())
+
+
+# Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
+_PUTNAM = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
+
+
 _CLOSED_LOOP = (Column("CTE (m)", "cte_m"), Column("ADE (m)", "ade_m"), Column("FDE (m)", "fde_m"),
                 Column("PTE (m)", "pte_m"), Column("HE (rad)", "he_rad"), Column("STE (m/s)", "ste_mps"))
 
@@ -88,15 +103,15 @@ TABLES: tuple[Table, ...] = (
            Column("Steer D1 (1e-2)", "steer_d1", 2, 100.0, True), Column("Inference (ms)", "latency_ms", spread=True),
            Column("Laps", "laps_completed", 0)),
           tuple(Row((LABELS[f], o.capitalize()), _traits(f, obs=o), f"{_train(f, obs=o)}; {_deploy(f, 0, obs=o)}")
-                for f in ("bicycle", "ddm", "trans") for o in ("speed", "full")),
-          {"backend": "pybullet", "track": "putnam", "ice_patches": 0, "speed_scale": 1.0}),
+                for f in ("bicycle", "ddm", "trans") for o in ("speed", "full")) + _expert_rows(0, "Track"),
+          {**_PUTNAM, "ice_patches": 0}),
     Table("ice-patch", "Tracking stability and distance travelled on Putnam Park with 7 ice patches; mean ± std "
           "over runs.", "evaluation", ("Model", "Training Env"),
           (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True)),
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s), f"{_train(f, s)}; {_deploy(f, 7, s)}")
                 for f, s in (("ddm", "asphalt"), ("ddm-re-c", "asphalt"), ("ddm-re-c", "mixed"),
-                             ("trans-c", "asphalt"), ("trans-c", "mixed"))),
-          {"backend": "pybullet", "track": "putnam", "ice_patches": 7, "speed_scale": 1.0}),
+                             ("trans-c", "asphalt"), ("trans-c", "mixed"))) + _expert_rows(7, "Not trained"),
+          {**_PUTNAM, "ice_patches": 7}),
     Table("label-ablation", "Ground-truth surface labels in the observation, under the Putnam ice patches "
           "(policies trained on asphalt + ice).", "evaluation", ("Model", "Label"),
           (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True),
@@ -104,7 +119,7 @@ TABLES: tuple[Table, ...] = (
           tuple(Row((LABELS[f], "Yes" if oracle else "No"), _traits(f, "mixed", oracle=oracle),
                     f"{_train(f, 'mixed', oracle=oracle)}; {_deploy(f, 7, 'mixed', oracle=oracle)}")
                 for f in ("ddm-re-c", "trans-c") for oracle in (True, False)),
-          {"backend": "pybullet", "track": "putnam", "ice_patches": 7, "speed_scale": 1.0}),
+          {**_PUTNAM, "ice_patches": 7}),
     Table("efficiency", "Throughput of the learned env against the PyBullet env on the same task, measured side "
           "by side on one machine (env steps per second; 150 M steps is the paper's training budget).",
           "evaluation", ("Model",),

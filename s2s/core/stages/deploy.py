@@ -3,8 +3,9 @@
     s2s deploy --track putnam --ice-patches 0 --runs 10          # the newest policy, nominal asphalt
     s2s deploy --policy policy-trans-c-mixed-full --track putnam --ice-patches 7
     s2s deploy --track my-track.csv --speed-scale 0.8
+    s2s deploy --controller expert-privileged --track putnam --ice-patches 7   # the non-learned ceiling
 
-Published artifact (kind ``evaluation``, default name ``deploy-<policy>-<track>-ice<N>``)::
+Published artifact (kind ``evaluation``, default name ``deploy-<policy or controller>-<track>-ice<N>``)::
 
     deployment.json   summary metrics (mean ± std over runs), per-run metrics, ice sites, what was deployed
     runs.parquet      one row per run: start, outcome, metrics
@@ -14,19 +15,22 @@ Published artifact (kind ``evaluation``, default name ``deploy-<policy>-<track>-
     paths.png         the track, the ice patches and the driven paths
 
 The car is the one the policy's dynamics were distilled from (the dataset's vehicle config), at the
-dataset's physics rate; the control period must be the policy's.
+dataset's physics rate; the control period must be the policy's. An expert drives the car of ``--dataset``
+(default: the newest dataset; the default car in a registry without one).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
+from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
 from s2s.core.policy.bundle import load_policy, policy_traits
@@ -34,21 +38,34 @@ from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.runtime import check_device, resolve_device, seed_everything
-from s2s.core.sim import PyBulletCar, SurfaceTypes
-from s2s.core.track.ice import IcePatchConfig, ice_sites
+from s2s.core.sim import PyBulletCar, Rates, SurfaceMap, SurfaceTypes, VehicleParams
+from s2s.core.track.ice import IcePatchConfig, IceSite, ice_sites
 from s2s.core.track.io import load_track, save_track
-from s2s.core.track.speed import SpeedProfileConfig, speed_profile
+from s2s.core.track.speed import PROFILES, SpeedProfileConfig, speed_profile
 from s2s.core.track.track import Track
-from s2s.core.transfer.car import car_of
+from s2s.core.transfer.car import car_of, dataset_car
+from s2s.core.transfer.diagnose import diagnose, plot_losses
+from s2s.core.transfer.expert import EXPERTS, ExpertConfig, ExpertController
 from s2s.core.transfer.ice import ice_surface_map
-from s2s.core.transfer.lap import LapLimits, StartPerturbation, draw_start, lap_length, run_lap
+from s2s.core.transfer.lap import (
+    Controller,
+    LapLimits,
+    LapResult,
+    PolicyController,
+    StartPerturbation,
+    draw_start,
+    lap_length,
+    run_lap,
+)
 from s2s.core.transfer.metrics import run_metrics, summarize
 from s2s.core.transfer.outputs import DeployLog, plot_paths, trace_table
 from s2s.core.transfer.reference import LapReference
 
 SPEED_SOURCES = ("auto", "computed", "track")
+CONTROLLERS = ("policy", *EXPERTS)
+SHOWN_LOSSES = 10  # loss-of-control lines kept in the artifact's metadata (all are in diagnostics.json)
 FILES = {"summary": "deployment.json", "runs": "runs.parquet", "trace": "trace.parquet", "track": "track.json",
-         "log": "deploy.mcap", "figure": "paths.png"}
+         "log": "deploy.mcap", "figure": "paths.png", "diagnostics": "diagnostics.json", "loss_figure": "loss.png"}
 
 
 @dataclass(frozen=True)
@@ -56,14 +73,24 @@ class DeployConfig(Config):
     """Which policy, on which track, under which ice, how many runs."""
 
     policy: str = option("", "Policy ref; empty = the newest policy.")
+    controller: str = option("policy", "What drives: the policy, or a non-learned ceiling — expert (pure "
+                                       "pursuit + PI speed) or expert-privileged (also knows the grip ahead).",
+                             choices=CONTROLLERS)
+    dataset: str = option("", "An expert's car: the dataset whose vehicle it drives; empty = the newest "
+                              "dataset (the default car without one).")
+    expert: ExpertConfig = option(default_factory=ExpertConfig, doc="Gains of the expert controllers.")
     track: str = option("putnam", "A shipped track (putnam) or a track file (.json or .csv, docs/tracks.md).")
     ice_patches: int = option(0, "Ice patches on the lap (0 = nominal asphalt), placed by the rule in "
                                  "docs/deploy.md.", ge=0)
     runs: int = option(10, "Runs, each from a seeded start perturbation.", ge=1, le=1000)
     speed_scale: float = option(1.0, "Multiplies the reference speed profile.", gt=0, le=2)
+    reference: str = option("race-envelope", "The computed reference lap: race-envelope (the recorded race "
+                                             "lap's envelope), grip-limit (half the grip, 35 m/s), or custom "
+                                             "(the speed.… limits); docs/deploy.md.", choices=(*PROFILES, "custom"))
     speed_source: str = option("auto", "Reference speeds: computed from curvature, the track file's v_ref_mps "
                                        "column, or auto (the track's if it has one).", choices=SPEED_SOURCES)
-    speed: SpeedProfileConfig = option(default_factory=SpeedProfileConfig, doc="The computed speed profile.")
+    speed: SpeedProfileConfig = option(default_factory=SpeedProfileConfig, doc="Limits of the computed profile when "
+                                                                                "reference = custom.")
     ice: IcePatchConfig = option(default_factory=IcePatchConfig, doc="Ice patch size and grip.")
     start: StartPerturbation = option(default_factory=StartPerturbation, doc="Seeded start perturbations.")
     limits: LapLimits = option(default_factory=LapLimits, doc="Loss-of-control criteria.")
@@ -77,75 +104,147 @@ class DeployConfig(Config):
 
     def validate(self) -> None:
         self.check_with(device=check_device, name=lambda v: v and check_name(v))
+        if self.reference != "custom" and self.speed != SpeedProfileConfig():
+            raise ConfigError(f"reference = {self.reference!r} fixes the speed limits; set reference = custom "
+                              "to use your own speed.… values")
+
+    @property
+    def speed_limits(self) -> SpeedProfileConfig:
+        """The limits of the computed reference lap."""
+        return self.speed if self.reference == "custom" else PROFILES[self.reference]
 
 
 def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Version:
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    # 1. The policy, and the car its dynamics were distilled from.
-    policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    policy = load_policy(policy_version.root, resolve_device(cfg.device), policy_version.ref)
-    dynamics = registry.resolve(policy.info["dynamics"], kind="dynamics")
-    vehicle, rates = car_of(registry, dynamics)
-    if abs(rates.control_dt - policy.dt) > 1e-9:
-        raise ConfigError(f"policy {policy_version.ref}: control period {policy.dt} s, but the car runs at "
-                          f"{rates.control_hz} Hz")
-    # 2. The track, its reference lap and its ice.
+    # 1. The track, its reference lap and its ice.
     track = load_track(cfg.track)
+    reference_name = _reference_name(track, cfg)
     track = track.with_speed(_reference_speed(track, cfg))
     reference = LapReference(track, track.v_ref)
     sites = ice_sites(track, cfg.ice_patches, cfg.ice)
     surface = ice_surface_map(track, sites, cfg.ice, cfg.surface_types)
-    # 3. The runs.
-    name = cfg.name or f"deploy-{policy_version.name}-{track.name}-ice{cfg.ice_patches}"
+    # 2. Who drives, and the car it drives.
+    driver = _driver(cfg, registry, reference, surface)
+    # 3. The runs, then what they showed.
+    name = cfg.name or f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}"
     check_name(name)
-    rng = np.random.default_rng(cfg.seed)
-    with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics]) as out:
-        log = DeployLog(out.path / FILES["log"], {"policy": policy_version.ref, "track": track.name,
+    with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=driver.parents) as out:
+        log = DeployLog(out.path / FILES["log"], {"controller": driver.ref, "track": track.name,
                                                   "ice_patches": str(cfg.ice_patches)}, track, surface) \
             if cfg.log else None
-        sim = PyBulletCar(vehicle, surface, rates)
-        results, runs = [], []
-        progress = Progress(f"deploy {policy_version.name} on {track.name}", cfg.runs, "runs", show_progress)
-        try:
-            with progress.running():
-                for k in range(cfg.runs):
-                    start = draw_start(reference, cfg.start, rng)
-                    if log:
-                        log.begin_run(k)
-                    result = run_lap(sim, policy, reference, start, cfg.limits, log.step if log else None)
-                    if log:
-                        log.end_run(result.outcome)
-                    results.append(result)
-                    runs.append({"run": k, "outcome": result.outcome, "start_s_m": start.s, "start_d_m": start.d,
-                                 "start_heading_rad": start.heading, "start_speed_mps": start.speed,
-                                 **run_metrics(result, lap_length(track, start))})
-                    progress.advance(1, f"{int(sum(r['lap_completed'] for r in runs))} laps completed")
-            if log:
-                log.finish()
-        except BaseException:
-            if log:
-                log.abandon()
-            raise
-        finally:
-            sim.close()
+        results, runs, lengths = _drive_runs(cfg, driver, reference, surface, log, show_progress)
         metrics = summarize(runs)
         pq.write_table(trace_table(results), out.path / FILES["trace"], compression="zstd")
         pq.write_table(pa.Table.from_pylist(runs), out.path / FILES["runs"])
         save_track(track, out.path / FILES["track"])
-        plot_paths(track, sites, surface, results, f"{policy_version.ref} on {track.name}: {cfg.ice_patches} ice "
+        plot_paths(track, sites, surface, results, f"{driver.ref} on {track.name}: {cfg.ice_patches} ice "
                    f"patches, {metrics['laps_completed']}/{cfg.runs} laps", out.path / FILES["figure"])
-        (out.path / FILES["summary"]).write_text(json.dumps({
-            "policy": policy_version.ref, "dynamics": dynamics.ref, "track": track.name,
+        lines = _diagnose(results, lengths, track, sites, cfg, driver, out.path)
+        (out.path / FILES["summary"]).write_text(strict_json.dumps({
+            "controller": cfg.controller, "policy": driver.policy, "dynamics": driver.dynamics, "track": track.name,
             "track_length_m": track.length, "reference_lap_s": reference.lap_time, "metrics": metrics,
-            "runs": runs, "ice_sites": [site.__dict__ for site in sites], "vehicle": vehicle.to_dict(),
-            "rates": rates.to_dict()}, indent=1, default=float) + "\n")
+            "runs": runs, "ice_sites": [site.__dict__ for site in sites], "vehicle": driver.vehicle.to_dict(),
+            "rates": driver.rates.to_dict()}))
         out.metrics.update(metrics)
-        out.metadata.update(backend="pybullet", policy=policy_version.ref, track=track.name,
-                            ice_patches=cfg.ice_patches, speed_scale=cfg.speed_scale,
-**policy_traits(policy_version.metadata))
+        out.metadata.update(backend="pybullet", controller=cfg.controller, track=track.name,
+                            ice_patches=cfg.ice_patches, speed_scale=cfg.speed_scale, reference=reference_name,
+                            losses=lines, **driver.metadata)
     assert out.version is not None
     return out.version
+
+
+def _drive_runs(cfg: DeployConfig, driver: _Driver, reference: LapReference, surface: SurfaceMap,
+                log: DeployLog | None, show_progress: bool) -> tuple[list[LapResult], list[dict], list[float]]:
+    """``cfg.runs`` runs from seeded starts: their results, their rows of ``runs.parquet``, and the distance
+    each had to drive (m)."""
+    rng = np.random.default_rng(cfg.seed)
+    sim = PyBulletCar(driver.vehicle, surface, driver.rates)
+    results, runs, lengths = [], [], []
+    progress = Progress(f"deploy {driver.label} on {reference.track.name}", cfg.runs, "runs", show_progress)
+    try:
+        with progress.running():
+            for k in range(cfg.runs):
+                start = draw_start(reference, cfg.start, rng)
+                if log:
+                    log.begin_run(k)
+                result = run_lap(sim, driver.controller, reference, start, cfg.limits, log.step if log else None)
+                if log:
+                    log.end_run(result.outcome)
+                results.append(result)
+                lengths.append(lap_length(reference.track, start))
+                runs.append({"run": k, "outcome": result.outcome, "start_s_m": start.s, "start_d_m": start.d,
+                             "start_heading_rad": start.heading, "start_speed_mps": start.speed,
+                             **run_metrics(result, lengths[-1])})
+                progress.advance(1, f"{int(sum(r['lap_completed'] for r in runs))} laps completed")
+        if log:
+            log.finish()
+    except BaseException:
+        if log:
+            log.abandon()
+        raise
+    finally:
+        sim.close()
+    return results, runs, lengths
+
+
+def _diagnose(results: list[LapResult], lengths: list[float], track: Track, sites: list[IceSite],
+              cfg: DeployConfig, driver: _Driver, folder: Path) -> list[str]:
+    """Write ``diagnostics.json`` and ``loss.png``; return the lines the artifact's metadata keeps."""
+    losses = diagnose(results, lengths, track, sites, cfg.ice.zone_m)
+    plot_losses(results, losses, f"{driver.ref} on {track.name}: where control was lost", folder / FILES["loss_figure"])
+    lines = [loss.line() for loss in losses]
+    (folder / FILES["diagnostics"]).write_text(strict_json.dumps({"losses": [loss.to_dict() for loss in losses],
+                                                                  "lines": lines}))
+    more = len(lines) - SHOWN_LOSSES
+    return lines[:SHOWN_LOSSES] + ([f"… {more} more in {FILES['diagnostics']}"] if more > 0 else [])
+
+
+@dataclass(frozen=True)
+class _Driver:
+    """Who drives a deployment, on which car, and what its artifact records of it."""
+
+    controller: Controller
+    vehicle: VehicleParams
+    rates: Rates
+    label: str  # in the default artifact name
+    ref: str  # in titles and logs
+    parents: list[Version]
+    metadata: dict[str, Any]
+    policy: str | None = None
+    dynamics: str | None = None
+
+
+def _driver(cfg: DeployConfig, registry: Registry, reference: LapReference, surface: SurfaceMap) -> _Driver:
+    if cfg.controller == "policy":
+        return _policy_driver(cfg, registry)
+    dataset = registry.input(cfg.dataset, "dataset", "dataset") if cfg.dataset or registry.newest("dataset") \
+        else None
+    vehicle, rates = dataset_car(dataset) if dataset else (VehicleParams(), Rates())
+    privileged = cfg.controller == "expert-privileged"
+    expert = ExpertController(reference, vehicle, rates.control_dt, cfg.expert, surface if privileged else None,
+                              cfg.speed_limits)
+    return _Driver(expert, vehicle, rates, cfg.controller, cfg.controller, [dataset] if dataset else [],
+                   {"dataset": dataset.ref if dataset else None})
+
+
+def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
+    version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
+    policy = load_policy(version.root, resolve_device(cfg.device), version.ref)
+    dynamics = registry.resolve(policy.info["dynamics"], kind="dynamics")
+    vehicle, rates = car_of(registry, dynamics)
+    if abs(rates.control_dt - policy.dt) > 1e-9:
+        raise ConfigError(f"policy {version.ref}: control period {policy.dt} s, but the car runs at "
+                          f"{rates.control_hz} Hz")
+    controller = PolicyController(policy, (vehicle.body_length_m, vehicle.body_width_m))
+    return _Driver(controller, vehicle, rates, version.name, version.ref, [version, dynamics],
+                   {"policy": version.ref, **policy_traits(version.metadata)}, version.ref, dynamics.ref)
+
+
+def _reference_name(track: Track, cfg: DeployConfig) -> str:
+    """What the report groups deployments by: the named profile, or ``track`` for the file's own speeds."""
+    from_track = cfg.speed_source == "track" or (cfg.speed_source == "auto" and track.v_ref is not None)
+    return "track" if from_track else cfg.reference
 
 
 def _reference_speed(track: Track, cfg: DeployConfig) -> np.ndarray:
@@ -155,4 +254,4 @@ def _reference_speed(track: Track, cfg: DeployConfig) -> np.ndarray:
         raise ConfigError(f"speed_source = 'track': track {track.name!r} has no v_ref_mps column")
     if source == "track" or (source == "auto" and track.v_ref is not None):
         return track.v_ref * cfg.speed_scale
-    return speed_profile(track, cfg.speed, cfg.speed_scale)
+    return speed_profile(track, cfg.speed_limits, cfg.speed_scale)

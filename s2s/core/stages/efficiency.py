@@ -44,7 +44,7 @@ from s2s.core.sim import PyBulletCar, SurfaceMap
 from s2s.core.track.io import load_track
 from s2s.core.track.speed import SpeedProfileConfig, speed_profile
 from s2s.core.transfer.car import car_of
-from s2s.core.transfer.lap import LapLimits, StartPerturbation
+from s2s.core.transfer.lap import LapLimits, PolicyController, StartPerturbation
 from s2s.core.transfer.reference import LapReference
 from s2s.core.transfer.throughput import lap_throughput
 
@@ -115,7 +115,8 @@ def _pybullet(cfg: EfficiencyConfig, registry: Registry, policy: Policy, dynamic
         track = track.with_speed(track.v_ref if track.v_ref is not None else speed_profile(track, SpeedProfileConfig()))
         sim = PyBulletCar(vehicle, SurfaceMap(), rates)
         try:
-            return lap_throughput(sim, policy, LapReference(track, track.v_ref), StartPerturbation(), LapLimits(),
+            return lap_throughput(sim, PolicyController(policy, (vehicle.body_length_m, vehicle.body_width_m)),
+                                  LapReference(track, track.v_ref), StartPerturbation(), LapLimits(),
                                   np.random.default_rng(cfg.seed), cfg.pybullet_steps)
         finally:
             sim.close()

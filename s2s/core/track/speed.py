@@ -4,6 +4,14 @@ The classic quasi-steady-state lap: the corner speed where lateral acceleration 
 ``v = sqrt(a_lat / |κ|)``, capped at a top speed; then a forward pass limits acceleration and a backward pass
 limits braking, ``v_{i+1}² ≤ v_i² + 2·a·Δs``. On a closed track both passes run over the lap twice so the
 profile is periodic (the speed at the line does not depend on where the passes start).
+
+Two named sets of limits (:data:`PROFILES`, docs/deploy.md "Reference lap"):
+
+    race-envelope  the default: calibrated to the envelope of the recorded fastest lap the paper uses as its
+                   reference (a race car's 160.4 s lap of Putnam: top speed 28.0 m/s, mean 17.7 m/s, lateral
+                   acceleration below 0.45 g). On Putnam it gives 159.9 s, 28.0 m/s, 17.6 m/s, 0.29 g.
+    grip-limit     half the asphalt grip in every corner and 35 m/s on the straights (115.4 s on Putnam):
+                   faster than the recorded lap, and more than a pure-pursuit expert can track at T4.
 """
 
 from __future__ import annotations
@@ -24,12 +32,12 @@ class SpeedProfileConfig(Config):
     """Limits of the reference lap. Lateral acceleration is ``lateral_fraction · μ · g``."""
 
     mu: float = option(1.0, "Tyre-road friction the profile plans for (the simulator's asphalt μ).", gt=0, le=2)
-    lateral_fraction: float = option(0.5, "Share of μ·g used in corners: 0.5 leaves half the grip in reserve "
-                                          "for tracking errors and, on ice, for nothing.", gt=0, le=1)
-    accel_mps2: float = option(2.5, "Acceleration limit (the training scenes accelerate at up to 2.5 m/s²).",
+    lateral_fraction: float = option(0.23, "Share of μ·g used in corners (0.23: the recorded race lap's "
+                                           "envelope; the grip-limit profile uses 0.5).", gt=0, le=1)
+    accel_mps2: float = option(1.5, "Acceleration limit (the recorded lap's envelope; grip-limit: 2.5 m/s²).",
                                gt=0, le=10)
     brake_mps2: float = option(4.0, "Braking limit (the training scenes brake at up to 4 m/s²).", gt=0, le=12)
-    max_speed_mps: float = option(35.0, "Top speed of the profile (training highways reach 38 m/s).", gt=0, le=80)
+    max_speed_mps: float = option(28.0, "Top speed (the recorded lap's 28 m/s; grip-limit: 35 m/s).", gt=0, le=80)
     min_speed_mps: float = option(5.0, "Floor of the profile, so the reference never stops.", gt=0)
     curvature_smoothing_m: float = option(15.0, "Window of the moving average applied to the curvature, so "
                                                 "one noisy point cannot set a corner's speed.", ge=0)
@@ -40,8 +48,23 @@ class SpeedProfileConfig(Config):
                               f"max_speed_mps ({self.max_speed_mps})")
 
 
-def speed_profile(track: Track, cfg: SpeedProfileConfig, scale: float = 1.0) -> np.ndarray:
-    """``[N]`` reference speed (m/s) at each centre-line point, times ``scale``."""
+PROFILES = {
+    "race-envelope": SpeedProfileConfig(),
+    "grip-limit": SpeedProfileConfig(lateral_fraction=0.5, accel_mps2=2.5, max_speed_mps=35.0),
+}
+
+
+def profile_name(cfg: SpeedProfileConfig) -> str:
+    """The name of ``cfg`` in :data:`PROFILES`, or ``custom``."""
+    return next((name for name, limits in PROFILES.items() if limits == cfg), "custom")
+
+
+def speed_profile(track: Track, cfg: SpeedProfileConfig, scale: float = 1.0,
+                  mu: np.ndarray | None = None) -> np.ndarray:
+    """``[N]`` reference speed (m/s) at each centre-line point, times ``scale``.
+
+    ``mu [N]`` (optional) is the friction at each point in place of ``cfg.mu``: the lateral and the braking
+    limits scale with it (a profile that knows where the ice is)."""
     kappa = np.abs(track.curvature())
     n = len(kappa)
     width = max(1, int(round(cfg.curvature_smoothing_m / (track.length / n)))) | 1
@@ -49,22 +72,25 @@ def speed_profile(track: Track, cfg: SpeedProfileConfig, scale: float = 1.0) -> 
         pad = width // 2
         padded = np.concatenate([kappa[-pad:], kappa, kappa[:pad]]) if track.closed else np.pad(kappa, pad, "edge")
         kappa = np.convolve(padded, np.ones(width) / width, mode="valid")
-    a_lat = cfg.lateral_fraction * cfg.mu * G
+    grip = np.full(len(kappa), cfg.mu) if mu is None else np.asarray(mu, dtype=np.float64)
+    a_lat = cfg.lateral_fraction * grip * G
     v = np.minimum(np.sqrt(a_lat / np.maximum(kappa, 1e-9)), cfg.max_speed_mps)
     ds = np.diff(track.s)
     laps = 2 if track.closed else 1
-    v = _limit(v, ds, cfg.accel_mps2, laps)
-    v = _limit(v[::-1], np.roll(ds, 1)[::-1] if track.closed else ds[::-1], cfg.brake_mps2, laps)[::-1]
+    v = _limit(v, ds, cfg.accel_mps2 * np.minimum(grip / cfg.mu, 1.0), laps)
+    brake = (cfg.brake_mps2 * np.minimum(grip / cfg.mu, 1.0))[::-1]
+    v = _limit(v[::-1], np.roll(ds, 1)[::-1] if track.closed else ds[::-1], brake, laps)[::-1]
     return np.maximum(v, cfg.min_speed_mps) * scale
 
 
-def _limit(v: np.ndarray, ds: np.ndarray, accel: float, laps: int) -> np.ndarray:
-    """Forward pass: ``v[i+1]² ≤ v[i]² + 2·accel·ds[i]`` (``ds[i]`` from point i to i+1), ``laps`` times round."""
+def _limit(v: np.ndarray, ds: np.ndarray, accel: np.ndarray, laps: int) -> np.ndarray:
+    """Forward pass: ``v[i+1]² ≤ v[i]² + 2·accel[i]·ds[i]`` (``ds[i]`` from point i to i+1; ``accel [N]`` in
+    m/s², at point i), ``laps`` times round."""
     v = v.copy()
     n = len(v)
     for k in range(1, laps * n if laps > 1 else n):
         i, j = (k - 1) % n, k % n
-        v[j] = min(v[j], np.sqrt(v[i] ** 2 + 2 * accel * ds[i]))
+        v[j] = min(v[j], np.sqrt(v[i] ** 2 + 2 * accel[i] * ds[i]))
     return v
 
 

@@ -15,6 +15,11 @@ def car_of(registry: Registry, dynamics: Version) -> tuple[VehicleParams, Rates]
         except S2SError:
             continue  # a removed parent: fall back to the defaults
         if version.kind == "dataset":
-            return (VehicleParams.from_dict(version.config.get("vehicle", {}), source=f"dataset {version.ref}"),
-                    Rates.from_dict(version.config.get("rates", {}), source=f"dataset {version.ref}"))
+            return dataset_car(version)
     return VehicleParams(), Rates()
+
+
+def dataset_car(dataset: Version) -> tuple[VehicleParams, Rates]:
+    """The vehicle and rates a dataset was recorded with."""
+    return (VehicleParams.from_dict(dataset.config.get("vehicle", {}), source=f"dataset {dataset.ref}"),
+            Rates.from_dict(dataset.config.get("rates", {}), source=f"dataset {dataset.ref}"))

@@ -1,11 +1,11 @@
-"""One deployment run: a policy bundle drives the high-fidelity car round a track until it completes the lap
-or loses control.
+"""One deployment run: a controller — a policy bundle, or a classical expert as the ceiling — drives the
+high-fidelity car round a track until it completes the lap or loses control.
 
 Every control period (the policy's dt, 10 Hz; the simulator integrates its physics steps, 200 Hz, in
-between) the loop projects the car onto the centre-line, builds the observation with the *same* functions
-and the policy's own normalisation as the learned env (:mod:`s2s.core.tracking.observation`), and applies the
-policy's deterministic action. Errors compare the state after the step, s_{t+1}, with the first waypoint
-given at t (paper §Metrics, one-step delay).
+between) the loop projects the car onto the centre-line, and a policy's observation is built with the
+*same* functions and the policy's own normalisation as the learned env
+(:mod:`s2s.core.tracking.observation`); the policy's deterministic action is applied. Errors compare the
+state after the step, s_{t+1}, with the first waypoint given at t (paper §Metrics, one-step delay).
 
 Loss of control (docs/deploy.md):
     off-track  the car's centre of gravity is beyond a track edge (more than half the car off the road)
@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -92,21 +93,57 @@ class LapResult:
 StepHook = Callable[[list[VehicleState], dict], None]
 
 
-def run_lap(sim: Simulator, policy: Policy, reference: LapReference, start: Start, limits: LapLimits,
+class Controller(Protocol):
+    """What drives the car in a run: a policy bundle (:class:`PolicyController`) or a classical expert
+    (:mod:`s2s.core.transfer.expert`)."""
+
+    dt: float  # control period (s)
+    waypoints: int  # how many reference points ``act`` is given
+
+    def reset(self) -> None:
+        """Forget any state of the previous run."""
+
+    def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
+        """The command ``[2]`` (τ, δ) for the car ``state``, the reference waypoints ``ref [K, 4]``
+        (conventions.REFERENCE, world frame) and the car's unwrapped arc length ``s`` (m)."""
+
+
+class PolicyController:
+    """A policy bundle's deterministic action on the observation the learned env builds."""
+
+    def __init__(self, policy: Policy, car_size: tuple[float, float]):
+        self.policy, self.dt, self.waypoints = policy, policy.dt, policy.observation.waypoints
+        self.size = torch.tensor([car_size], dtype=torch.float32)  # [1, 2] body length, width (m)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
+        spec = self.policy.observation
+        velocity = torch.tensor([[state.vx, state.vy, state.yaw_rate]], dtype=torch.float32)
+        surface = torch.tensor([state.surface], dtype=torch.float32)
+        ego = ego_features(spec, velocity, self.size, surface if spec.oracle_label else None)
+        pose = torch.tensor([[state.x, state.y, state.yaw]], dtype=torch.float32)
+        speed = torch.tensor([state.speed], dtype=torch.float32)
+        waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
+        return self.policy.net.act(ego, waypoints)[0].numpy()
+
+
+def run_lap(sim: Simulator, controller: Controller, reference: LapReference, start: Start, limits: LapLimits,
             on_step: StepHook | None = None) -> LapResult:
     """Drive one lap from ``start``; ``on_step(physics_states, row)`` sees every control step (for logs)."""
-    track, spec = reference.track, policy.observation
+    track = reference.track
     x, y = track.position(start.s) + start.d * _left(track.heading(start.s))
     state = sim.reset(float(x), float(y), float(track.heading(start.s) + start.heading), start.speed)
-    size = torch.tensor([[sim.params.body_length_m, sim.params.body_width_m]], dtype=torch.float32)
+    controller.reset()
     s_unwrapped, prev_delta = start.s, None
     max_time = limits.time_factor * reference.lap_time
     trace: dict[str, list] = {}
     outcome = "timeout"
     while state.t < max_time:
-        ref = reference.waypoints(s_unwrapped, spec.waypoints, policy.dt)
+        ref = reference.waypoints(s_unwrapped, controller.waypoints, controller.dt)
         began = time.perf_counter()
-        action = _act(policy, state, ref, size)
+        action = controller.act(state, ref, s_unwrapped)
         latency_ms = 1e3 * (time.perf_counter() - began)
         before = state
         state = sim.step(float(action[0]), float(action[1]))
@@ -142,17 +179,6 @@ def _advance(track: Track, s_unwrapped: float, s_new: float) -> float:
     if track.closed:
         step = (step + track.length / 2) % track.length - track.length / 2
     return s_unwrapped + step
-
-
-def _act(policy: Policy, state: VehicleState, ref: np.ndarray, size: torch.Tensor) -> np.ndarray:
-    """The policy's deterministic action ``[2]`` (τ, δ) for the car ``state`` and the waypoints ``ref [K, 4]``."""
-    velocity = torch.tensor([[state.vx, state.vy, state.yaw_rate]], dtype=torch.float32)
-    surface = torch.tensor([state.surface], dtype=torch.float32)
-    ego = ego_features(policy.observation, velocity, size, surface if policy.observation.oracle_label else None)
-    pose = torch.tensor([[state.x, state.y, state.yaw]], dtype=torch.float32)
-    speed = torch.tensor([state.speed], dtype=torch.float32)
-    waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
-    return policy.net.act(ego, waypoints)[0].numpy()
 
 
 def _row(before: VehicleState, after: VehicleState, action: np.ndarray, target: np.ndarray, s: float, d: float,

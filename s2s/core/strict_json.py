@@ -1,0 +1,24 @@
+"""JSON that every reader accepts: Python's ``json`` writes NaN and Infinity, which are not JSON; here they
+become null (a lap time of a run that did not finish, a metric with nothing to average)."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+
+def finite(value: Any) -> Any:
+    """``value`` with every non-finite float, at any depth of dicts, lists and tuples, replaced by None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite(v) for v in value]
+    return value
+
+
+def dumps(data: Any, indent: int = 1, default: Any = float) -> str:
+    """Strict JSON text of ``data`` ending in a newline; ``default`` converts what json cannot (numpy scalars)."""
+    return json.dumps(finite(data), indent=indent, ensure_ascii=False, default=default, allow_nan=False) + "\n"
