@@ -118,3 +118,18 @@ def test_efficiency_measures_both_backends_side_by_side(registry) -> None:
     assert version.metadata["measure"] == "efficiency" and version.metadata["family"] == "bicycle"
     summary = _json.loads(version.path("efficiency.json").read_text())
     assert summary["pybullet"]["steps"] >= 20 and summary["machine"]["cpus"] >= 1
+
+
+def test_a_row_over_several_training_seeds_shows_the_mean_and_the_spread_across_seeds(registry: Registry) -> None:
+    meta = {**DEPLOY_META, "ice_patches": 0}
+    _evaluation(registry, "deploy-s0-old", {**meta, "train_seed": 0}, {"cte_m": 9.0, "laps_completed": 0})
+    for seed, cte, laps in ((0, 0.10, 10), (1, 0.20, 6), (2, 0.30, 8)):  # the newest run of each seed counts
+        _evaluation(registry, f"deploy-s{seed}", {**meta, "train_seed": seed},
+                    {"cte_m": cte, "cte_m_std": 0.01, "laps_completed": laps})
+    result = _report(registry, "--table", "tracking", "--set", "figures=false")
+    assert result.exit_code == 0, result.output
+    row = next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Full |"))
+    assert "| 0.20 ± 0.10 |" in row and "| 8 ± 2 |" in row and "9.00" not in row
+    assert "Over several training seeds (mean ± std across seeds): Bicycle / Full (3)." in result.stdout
+    csv_out = _report(registry, "--table", "tracking", "--format", "csv", "--set", "figures=false").stdout
+    assert ",3,deploy-s2:v1 deploy-s1:v1 deploy-s0:v1" in csv_out

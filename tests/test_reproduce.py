@@ -33,6 +33,20 @@ def test_every_profile_plans_each_input_before_its_use() -> None:
             seen.add(step.id)
 
 
+def test_seeds_train_every_policy_once_per_seed_and_keep_the_first_seeds_steps() -> None:
+    one, three = plan("default", seed=4), plan("default", seed=4, seeds=3)
+    assert [s.id for s in one] == [s.id for s in three if not s.id.endswith(("/seed5", "/seed6"))]
+    trains = [s for s in three if s.stage == "train"]
+    assert len(trains) == 3 * sum(s.stage == "train" for s in one)
+    assert sorted({s.settings["seed"] for s in trains}) == [4, 5, 6]
+    names = [s.settings.get("name", "") for s in trains if s.settings["seed"] != 4]
+    assert all(n.startswith("policy-") and n.endswith(("-seed5", "-seed6")) for n in names) and len(set(names)) == 24
+    deploys = [s for s in three if s.stage == "deploy" and "policy" in s.settings]
+    assert {s.settings["policy"] for s in deploys} <= {f"@{s.id}" for s in trains}
+    assert len(deploys) == 3 * sum(s.stage == "deploy" and "policy" in s.settings for s in one)
+    assert sum(s.stage == "efficiency" for s in three) == sum(s.stage == "efficiency" for s in one)
+
+
 def test_step_key_follows_what_a_step_makes_not_where_it_runs() -> None:
     base = DeployConfig(policy="p@sha256:" + "0" * 64, runs=2)
     assert step_key("deploy", base) == step_key("deploy", base.replace(device="cuda", threads=4))

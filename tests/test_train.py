@@ -67,6 +67,7 @@ def test_training_ends_with_a_mini_val_evaluation(trained: Registry) -> None:
         assert key in m and m[key] == m[key]  # present and not NaN
     assert m["scenes"] == 150 and m["episodes"] >= 150
     assert ev.metadata["surface"] == "asphalt"
+    assert ev.metadata["train_seed"] == trained.get("policy-bicycle-asphalt-full").metadata["train_seed"] == 0
     assert {p.split("@")[0] for p in ev.parents} == {"policy-bicycle-asphalt-full", "dyn-bicycle", "scenes-mini-val"}
 
 

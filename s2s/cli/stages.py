@@ -220,6 +220,8 @@ def reproduce(
     profile: Annotated[Optional[str], typer.Option("--profile", help="smoke, default or paper.")] = None,
     plan_only: Annotated[Optional[bool], typer.Option(
         "--plan", help="List the steps and which are done; run nothing.")] = None,
+    seeds: Annotated[Optional[int], typer.Option(
+        "--seeds", help="Training seeds per policy (the report: mean ± std across them).")] = None,
     config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
     device: DeviceOpt = None, json_flag: JsonOpt = False,
 ) -> None:
@@ -229,7 +231,7 @@ def reproduce(
 
     s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
                     device=device)
-    cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only})
+    cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only, "seeds": seeds})
     if s.print_config:
         return print_config(s, cfg)
     out = console()

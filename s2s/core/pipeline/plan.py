@@ -15,6 +15,10 @@ stage runs that make all of them, in an order where each step's inputs come from
                 (the ceilings, on the asphalt dataset's car)
     efficiency  learned env against PyBullet for bicycle / ddm / trans
 
+With ``seeds`` > 1 every policy is trained once per seed (``seed``, ``seed + 1``, …; the extra runs are
+named ``policy-…-seed<k>``) and each run is evaluated and deployed; the efficiency measurements use the
+first seed's policies. The report shows mean ± std across seeds.
+
 A step's settings are config fields (dotted for nested ones); a value ``"@<step id>"`` is the artifact
 that step published, pinned by digest when the plan runs.
 """
@@ -75,8 +79,9 @@ class Step:
     settings: dict[str, Any] = field(default_factory=dict)
 
 
-def plan(profile: str, seed: int = 0) -> list[Step]:
-    """The steps of ``profile`` (one of :data:`PROFILES`), in an order that satisfies every ``@`` input."""
+def plan(profile: str, seed: int = 0, seeds: int = 1) -> list[Step]:
+    """The steps of ``profile`` (one of :data:`PROFILES`) with ``seeds`` training seeds per policy, in an order
+    that satisfies every ``@`` input."""
     scale = SCALES[profile]
     steps = [Step("scenes/train", "scenes", {"set": "train", "count": scale.train_scenes, "seed": seed}),
              Step("scenes/mini-val", "scenes", {"set": "mini-val"}),
@@ -90,23 +95,28 @@ def plan(profile: str, seed: int = 0) -> list[Step]:
     policies = [(f, "asphalt", obs, False) for f in PLAIN for obs in ("full", "speed")]
     policies += [(f, schedule, "full", False) for f in CONDITIONAL for schedule in ("asphalt", "mixed")]
     policies += [(f, "mixed", "full", True) for f in CONDITIONAL]
-    for family, schedule, obs, oracle in policies:
-        steps.append(Step(f"train/{_policy(family, schedule, obs, oracle)}", "train", {
-            "dynamics": f"@distill/{family}", "scenes": "@scenes/train", "surface_schedule": schedule, "obs": obs,
-            "oracle_label": oracle, "evaluate": False, "seed": seed, **scale.train}))
-    for family in PLAIN:
-        steps.append(_after_train("evaluate/mini-val", family, "evaluate", {"scenes": "@scenes/mini-val"}))
-    for family in CONDITIONAL:
-        for schedule in ("asphalt", "mixed"):
-            steps.append(_after_train("evaluate/turning", family, "evaluate", {"scenes": "@scenes/turning"},
-                                      schedule))
+    runs = [seed + k for k in range(seeds)]
+    for run in runs:
+        for family, schedule, obs, oracle in policies:
+            name = _policy(family, schedule, obs, oracle)
+            steps.append(Step(_seeded(f"train/{name}", run, seed), "train", {
+                "dynamics": f"@distill/{family}", "scenes": "@scenes/train", "surface_schedule": schedule, "obs": obs,
+                "oracle_label": oracle, "evaluate": False, "seed": run, **scale.train,
+                **({"name": f"policy-{name}-seed{run}"} if run != seed else {})}))
+    evaluations = [(f, "asphalt", "mini-val") for f in PLAIN]
+    evaluations += [(f, s, "turning") for f in CONDITIONAL for s in ("asphalt", "mixed")]
     deploys = [(f, "asphalt", obs, False, 0) for f in PLAIN for obs in ("full", "speed")]
     deploys += [("ddm", "asphalt", "full", False, 7)]
     deploys += [(f, s, "full", False, 7) for f in CONDITIONAL for s in ("asphalt", "mixed")]
     deploys += [(f, "mixed", "full", True, 7) for f in CONDITIONAL]
-    for family, schedule, obs, oracle, patches in deploys:
-        steps.append(_after_train(f"deploy/ice{patches}", family, "deploy", {
-            "track": "putnam", "ice_patches": patches, "seed": seed, **scale.deploy}, schedule, obs, oracle))
+    for run in runs:
+        for family, schedule, scenes in evaluations:
+            steps.append(_after_train(f"evaluate/{scenes}", family, "evaluate", {"scenes": f"@scenes/{scenes}"},
+                                      schedule, run=(run, seed)))
+        for family, schedule, obs, oracle, patches in deploys:
+            steps.append(_after_train(f"deploy/ice{patches}", family, "deploy", {
+                "track": "putnam", "ice_patches": patches, "seed": seed, **scale.deploy}, schedule, obs, oracle,
+                run=(run, seed)))
     for controller in EXPERTS:
         for patches in (0, 7):
             steps.append(Step(f"deploy/ice{patches}/{controller}", "deploy", {
@@ -118,9 +128,16 @@ def plan(profile: str, seed: int = 0) -> list[Step]:
 
 
 def _after_train(prefix: str, family: str, stage: str, settings: dict[str, Any], schedule: str = "asphalt",
-                 obs: str = "full", oracle: bool = False) -> Step:
+                 obs: str = "full", oracle: bool = False, run: tuple[int, int] | None = None) -> Step:
+    """A step on a trained policy; ``run`` = (its training seed, the plan's first seed)."""
     name = _policy(family, schedule, obs, oracle)
-    return Step(f"{prefix}/{name}", stage, {"policy": f"@train/{name}", **settings})
+    seeded = (lambda text: _seeded(text, *run)) if run else (lambda text: text)
+    return Step(seeded(f"{prefix}/{name}"), stage, {"policy": "@" + seeded(f"train/{name}"), **settings})
+
+
+def _seeded(step_id: str, run: int, first: int) -> str:
+    """The first seed's step keeps its plain id (so a registry made with one seed resumes unchanged)."""
+    return step_id if run == first else f"{step_id}/seed{run}"
 
 
 def _policy(family: str, schedule: str, obs: str, oracle: bool) -> str:

@@ -49,6 +49,8 @@ class ReproduceConfig(Config):
     profile: str = option("default", "smoke (minutes, CI), default (about an hour on 2 cores) or paper (the "
                                      "paper's scale).", choices=PROFILES)
     seed: int = option(0, "Seed of every step (scenes, driving, initialisation, PPO, start perturbations).", ge=0)
+    seeds: int = option(1, "Training seeds per policy: each policy is trained with seed, seed + 1, …, and each "
+                           "run evaluated and deployed; the report shows mean ± std across seeds.", ge=1, le=20)
     device: str = option("auto", "Where the learned models run: auto, cpu, cuda, cuda:N (deployments: cpu).")
     plan_only: bool = option(False, "List the steps and which are done; run nothing.")
 
@@ -71,7 +73,7 @@ Log = Callable[[str], None]
 
 def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, log: Log = print) -> list[Outcome]:
     """Run (or, with ``plan_only``, list) every step of the profile, then the report; one line per step."""
-    steps = plan(cfg.profile, cfg.seed) + [Step("report", "report", {"table": "all"})]
+    steps = plan(cfg.profile, cfg.seed, cfg.seeds) + [Step("report", "report", {"table": "all"})]
     made: dict[str, Version] = {}
     outcomes = []
     for i, step in enumerate(steps, 1):

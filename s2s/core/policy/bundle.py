@@ -59,7 +59,9 @@ def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = 
     return Policy(net.to(device).eval(), observation, float(spec["dt"]), spec)
 
 
-TRAITS = ("family", "surface_schedule", "obs", "oracle_label")  # what `s2s train` records of a policy
+# What `s2s train` records of a policy; ``train_seed`` tells runs of the same recipe apart (the report's
+# mean ± std across seeds).
+TRAITS = ("family", "surface_schedule", "obs", "oracle_label", "train_seed")
 
 
 def policy_traits(metadata: dict[str, Any]) -> dict[str, Any]:

@@ -1,8 +1,15 @@
-"""Fill the declared tables from the registry: the newest matching artifact per row, formatted cells."""
+"""Fill the declared tables from the registry: the newest matching artifact per row, formatted cells.
+
+A row whose matching artifacts come from several *training seeds* (their ``train_seed`` metadata, which a
+policy's evaluations carry; ``s2s reproduce --seeds N``) is filled from the newest artifact of each seed:
+each cell is then the mean over seeds ± the standard deviation across seeds (n − 1), so the spread shown
+is what another training run would move the number by.
+"""
 
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass
 
 from s2s.core.registry import Registry, Version
@@ -17,7 +24,17 @@ class Built:
 
     table: Table
     cells: list[list[str]]  # one list per row: the row labels, then one cell per column
-    sources: list[Version | None]
+    groups: list[list[Version]]  # per row: the newest matching artifact of each training seed (newest first)
+
+    @property
+    def sources(self) -> list[Version | None]:
+        """Per row, the newest artifact that fills it (None: the row is empty)."""
+        return [group[0] if group else None for group in self.groups]
+
+    @property
+    def seeds(self) -> list[int]:
+        """Per row, how many training seeds its cells are taken over."""
+        return [len(group) for group in self.groups]
 
     @property
     def missing(self) -> list[Row]:
@@ -29,12 +46,21 @@ class Built:
 
 
 def build(registry: Registry, table: Table) -> Built:
-    cells, sources = [], []
+    cells, groups = [], []
+    newest_first = sorted(registry.list(table.kind), key=lambda v: v.created, reverse=True)
     for row in table.rows:
-        version = registry.newest(table.kind, where=lambda v, row=row: _matches(v, {**table.base, **row.select}))
-        sources.append(version)
-        cells.append([*row.labels, *(_cell(version, c) for c in table.columns)])
-    return Built(table, cells, sources)
+        group = _newest_per_seed([v for v in newest_first if _matches(v, {**table.base, **row.select})])
+        groups.append(group)
+        cells.append([*row.labels, *(_cell(group, c) for c in table.columns)])
+    return Built(table, cells, groups)
+
+
+def _newest_per_seed(versions: list[Version]) -> list[Version]:
+    """The first (newest) of ``versions`` for each distinct ``train_seed`` (absent counts as one seed)."""
+    seen: dict[object, Version] = {}
+    for version in versions:
+        seen.setdefault(version.metadata.get("train_seed"), version)
+    return list(seen.values())
 
 
 def _matches(version: Version, select: dict[str, object]) -> bool:
@@ -50,14 +76,21 @@ def _same(stored: object, wanted: object) -> bool:
     return stored == wanted
 
 
-def _cell(version: Version | None, column: Column) -> str:
-    if version is None or column.metric not in version.metrics:
+def _cell(group: list[Version], column: Column) -> str:
+    values = [v.metrics[column.metric] for v in group if _finite(v.metrics.get(column.metric))]
+    if not values:
         return MISSING
-    value = version.metrics[column.metric]
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        return MISSING
+    if len(group) > 1:  # across training seeds: mean ± std over the seeds that have the metric
+        spread = statistics.stdev(values) if len(values) > 1 else math.nan
+        return _format(statistics.fmean(values), spread, column)
+    spread = group[0].metrics.get(f"{column.metric}_std")
+    return _format(values[0], spread if column.spread and _finite(spread) else math.nan, column)
+
+
+def _format(value: float, spread: float, column: Column) -> str:
     text = f"{value * column.scale:.{column.digits}f}"
-    spread = version.metrics.get(f"{column.metric}_std")
-    if column.spread and isinstance(spread, (int, float)) and math.isfinite(spread):
-        text += f" ± {spread * column.scale:.{column.digits}f}"
-    return text
+    return text + (f" ± {spread * column.scale:.{column.digits}f}" if math.isfinite(spread) else "")
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

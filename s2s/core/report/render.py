@@ -21,8 +21,11 @@ def render(built: Built, fmt: str, paper: bool = False) -> str:
 def markdown(built: Built, paper: bool = False) -> str:
     header = built.header
     lines = [f"### {built.table.key}: {built.table.title}", "", *_grid(header, built.cells), ""]
-    used = [f"`{v.ref}`" for v in built.sources if v is not None]
+    used = [f"`{v.ref}`" for group in built.groups for v in group]
     lines.append("Sources: " + (", ".join(used) if used else "none yet") + ".")
+    seeded = [f"{' / '.join(row.labels)} ({n})" for row, n in zip(built.table.rows, built.seeds) if n > 1]
+    if seeded:
+        lines += ["", "Over several training seeds (mean ± std across seeds): " + ", ".join(seeded) + "."]
     if built.missing:
         lines += ["", f"{MISSING} to fill:"] + [f"- {' / '.join(row.labels)}: `{row.fill}`" for row in built.missing]
     if paper and built.table.key in PAPER:
@@ -41,9 +44,9 @@ def _grid(header: list[str], rows: list[list[str]]) -> list[str]:
 def to_csv(built: Built) -> str:
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow([*built.header, "source"])
-    for row, version in zip(built.cells, built.sources):
-        writer.writerow([*row, version.ref if version else ""])
+    writer.writerow([*built.header, "seeds", "source"])
+    for row, group in zip(built.cells, built.groups):
+        writer.writerow([*row, len(group), " ".join(v.ref for v in group)])
     return out.getvalue()
 
 

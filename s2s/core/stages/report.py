@@ -53,7 +53,7 @@ class ReportConfig(Config):
 def run(cfg: ReportConfig, registry: Registry, show_progress: bool = True) -> Version:
     tables = TABLES if cfg.table == "all" else (BY_KEY[cfg.table],)
     built = [build(registry, table) for table in tables]
-    used = {v.digest: v for b in built for v in b.sources if v is not None}
+    used = {v.digest: v for b in built for group in b.groups for v in group}
     with tempfile.TemporaryDirectory(prefix="s2s-report-") as scratch:
         drawn: list[str] = []
         for file, draw in (FIGURES.items() if cfg.figures else ()):

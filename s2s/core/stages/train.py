@@ -191,6 +191,6 @@ def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: Trai
             "env": cfg.env.to_dict()})
         (out.path / "training.json").write_text(json.dumps({"curve": state.curve}, indent=1) + "\n")
         out.metadata.update(family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs,
-                            oracle_label=cfg.oracle_label, dynamics=dynamics.ref)
+                            oracle_label=cfg.oracle_label, train_seed=cfg.seed, dynamics=dynamics.ref)
     assert out.version is not None
     return out.version
