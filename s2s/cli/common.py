@@ -49,7 +49,8 @@ def state(ctx: typer.Context, json_flag: bool = False) -> AppState:
 # Options every stage command accepts (also accepted before the command, as global options).
 JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")]
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML file with the stage's config.")]
-SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override one config key: key=value (repeatable, dotted keys).")]
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", help="Override one config key: key=value (repeatable, dotted keys).")]
 PrintConfigOpt = Annotated[bool, typer.Option("--print-config", help="Print the resolved config as TOML and exit.")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed for every random number generator.")]
 DeviceOpt = Annotated[Optional[str], typer.Option("--device", help="auto, cpu, cuda, cuda:N.")]

@@ -74,7 +74,8 @@ def alias(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="The versi
 
 
 @app.command("verify")
-def verify_(ctx: typer.Context, ref: Annotated[Optional[str], typer.Argument(help="One version (default: all).")] = None,
+def verify_(ctx: typer.Context,
+            ref: Annotated[Optional[str], typer.Argument(help="One version (default: all).")] = None,
             repair: Annotated[bool, typer.Option("--repair", help="Rewrite missing or stale manifest and alias "
                                                  "files from the index.")] = False,
             json_flag: JsonOpt = False) -> None:

@@ -149,7 +149,8 @@ def deploy(
         "--controller", help="policy, or a non-learned ceiling: expert, expert-privileged.")] = None,
     track: Annotated[Optional[str], typer.Option(
         "--track", help="putnam, or a track file (.json, .csv).")] = None,
-    ice_patches: Annotated[Optional[int], typer.Option("--ice-patches", help="Ice patches on the lap (0: none).")] = None,
+    ice_patches: Annotated[Optional[int], typer.Option(
+        "--ice-patches", help="Ice patches on the lap (0: none).")] = None,
     runs: Annotated[Optional[int], typer.Option("--runs", help="Runs from seeded start perturbations.")] = None,
     speed_scale: Annotated[Optional[float], typer.Option(
         "--speed-scale", help="Multiplies the reference speed profile.")] = None,

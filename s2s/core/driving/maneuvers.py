@@ -100,6 +100,6 @@ def sample_maneuver(rng: np.random.Generator, cfg: ManeuverConfig, speed: float,
         return Maneuver(kind, period, v, amplitude=side * float(rng.uniform(2.5, 4.0)), period=period)
     if kind == "slalom":
         period = float(rng.uniform(2.0, 5.0))
-        return Maneuver(kind, period * int(rng.integers(2, 5)), v, amplitude=float(rng.uniform(0.3, 1.0)) * a_max / v**2,
-                        period=period)
+        return Maneuver(kind, period * int(rng.integers(2, 5)), v,
+                        amplitude=float(rng.uniform(0.3, 1.0)) * a_max / v**2, period=period)
     return Maneuver("launch", 15.0, max(v, speed + 5), pedal=float(rng.uniform(0.6, 1.0)))

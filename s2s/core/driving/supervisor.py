@@ -65,4 +65,5 @@ class Supervisor:
         """``(x, y, yaw, speed)`` for a new episode, in the inner half of the arena."""
         quarter = self.cfg.arena_m / 4
         x, y = self.rng.uniform(-quarter, quarter, 2)
-        return float(x), float(y), float(self.rng.uniform(-math.pi, math.pi)), float(self.rng.uniform(*self.cfg.start_speed_mps))
+        heading = float(self.rng.uniform(-math.pi, math.pi))
+        return float(x), float(y), heading, float(self.rng.uniform(*self.cfg.start_speed_mps))

@@ -16,8 +16,8 @@ SLIP_SPEED_FLOOR = 2.0  # m/s in the slip angles
 BLEND = (1.0, 4.0)  # m/s: kinematic below the first, dynamic above the second, linear between
 
 
-def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_r: float | torch.Tensor, wheelbase: float,
-                   dt: float, steer_rate: torch.Tensor | None = None,
+def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_r: float | torch.Tensor,
+                   wheelbase: float, dt: float, steer_rate: torch.Tensor | None = None,
                    substeps: int = KINEMATIC_SUBSTEPS) -> tuple[torch.Tensor, ...]:
     """Integrate the kinematic single track at the CG for ``dt`` from pose 0 (body frame at t).
 
@@ -198,7 +198,8 @@ class DeepDynamics(DynamicsModel):
         vx_slip = vx.clamp_min(SLIP_SPEED_FLOOR)
         alpha_f = steer - torch.atan2(vy + lf * w, vx_slip)
         alpha_r = -torch.atan2(vy - lr * w, vx_slip)
-        f_front = p["mu_front"] * m * G * lr / veh.wheelbase_m * _pacejka(alpha_f, p["b_front"], p["c_front"], p["e_front"])
+        f_front = p["mu_front"] * m * G * lr / veh.wheelbase_m \
+            * _pacejka(alpha_f, p["b_front"], p["c_front"], p["e_front"])
         f_rear = p["mu_rear"] * m * G * lf / veh.wheelbase_m * _pacejka(alpha_r, p["b_rear"], p["c_rear"], p["e_rear"])
         f_x = self._longitudinal_force(vx, tau, p)
         dvx = (f_x - f_front * torch.sin(steer)) / m + vy * w

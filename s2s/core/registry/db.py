@@ -126,5 +126,6 @@ def _begin_immediate(conn: sqlite3.Connection) -> None:
             if "locked" not in str(err) and "busy" not in str(err):
                 raise
             if time.monotonic() > deadline:
-                raise RegistryError(f"registry index busy for over {BUSY_TIMEOUT_S:.0f} s; another s2s process holds it") from None
+                raise RegistryError(f"registry index busy for over {BUSY_TIMEOUT_S:.0f} s; another s2s process "
+                                    "holds it") from None
             time.sleep(random.uniform(0.005, 0.05))

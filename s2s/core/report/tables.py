@@ -55,7 +55,8 @@ def _traits(family: str, schedule: str = "asphalt", obs: str = "full", oracle: b
 
 
 def _deploy(family: str, patches: int, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
-    return f"s2s deploy --policy {_policy(family, schedule, obs, oracle)} --track putnam --ice-patches {patches} --runs 10"
+    policy = _policy(family, schedule, obs, oracle)
+    return f"s2s deploy --policy {policy} --track putnam --ice-patches {patches} --runs 10"
 
 
 EXPERT_LABELS = {"expert": "Expert", "expert-privileged": "Expert, privileged"}

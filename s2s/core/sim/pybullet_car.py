@@ -222,7 +222,8 @@ class PyBulletCar(Simulator):
         self._last_velocity = lin
         roll, pitch, yaw = c.getEulerFromQuaternion(orn)
         return VehicleState(
-            t=self._ticks / self.rates.physics_hz, x=pos[0], y=pos[1], z=pos[2], roll=roll, pitch=pitch, yaw=wrap_angle(yaw),
+            t=self._ticks / self.rates.physics_hz, x=pos[0], y=pos[1], z=pos[2], roll=roll, pitch=pitch,
+            yaw=wrap_angle(yaw),
             vx=vb[0], vy=vb[1], vz=vb[2], roll_rate=wb[0], pitch_rate=wb[1], yaw_rate=wb[2], ax=ab[0], ay=ab[1],
             tau=tau, delta=delta, steer_rad=self._steer_rad, surface=self.surface_map.surface_at(pos[0], pos[1]),
             wheels=self._wheels)

@@ -7,7 +7,7 @@ end):
 | topic | schema | rate |
 |---|---|---|
 | ``/track`` | ``foxglove.SceneUpdate`` — centre-line and edges | once |
-| ``/deploy/step`` | ``s2s.DeployStep`` — one trace row: Frenet s, d, the waypoint, errors, action, latency | control (10 Hz) |
+| ``/deploy/step`` | ``s2s.DeployStep`` — one trace row: Frenet s, d, waypoint, errors, action, latency | 10 Hz |
 
 Log time runs on across runs (each run starts one second after the previous one ended), so a player shows
 the runs one after another.
