@@ -159,6 +159,25 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
     by_step = json.loads(version.path("open_loop.json").read_text())["asphalt"]
     assert len(by_step["model"]) == 10 and by_step["model"][-1] == pytest.approx(m["fde10_m"])
     assert sum(by_step["model"]) / 10 == pytest.approx(m["ade10_m"])
+    if family in ("bicycle", "ddm"):  # symmetric by construction: no pull to either side at δ = 0
+        assert m["drift_3s_m"] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_a_mirror_image_flips_exactly_the_lateral_components() -> None:
+    from s2s.core.dynamics.training import mirrored
+
+    gen = torch.Generator().manual_seed(0)
+    history, action, target = (torch.randn(4, 12, 11, generator=gen), torch.randn(4, 2, generator=gen),
+                               torch.randn(4, 6, generator=gen))
+    which = torch.tensor([True, False, True, False])
+    h, a, d = mirrored(history, action, target, which)
+    for layout, before, after in ((cv.HISTORY, history, h), (cv.ACTION, action, a), (cv.DELTA, target, d)):
+        for k, name in enumerate(layout.names):
+            sign = -1.0 if name in ("dy_b", "dyaw", "dvy", "dyaw_rate", "vy", "yaw_rate", "prev_delta", "delta") \
+                else 1.0
+            assert torch.equal(after[which][..., k], sign * before[which][..., k]), name
+            assert torch.equal(after[~which][..., k], before[~which][..., k]), name
+    assert all(torch.equal(x, y) for x, y in zip(mirrored(h, a, d, which), (history, action, target)))
 
 
 def test_a_published_model_loads_without_its_dataset(small_registry: Registry) -> None:

@@ -55,6 +55,16 @@ DELTA = Layout(
     ("dx_b", "dy_b", "dyaw", "dvx", "dvy", "dyaw_rate"), ("m", "m", "rad", "m/s", "m/s", "rad/s")
 )
 
+# The car is left–right symmetric: the mirror image of a motion (reflected in the body x axis) is as
+# physical as the motion. These components change sign in the mirror image; every other one is unchanged.
+MIRRORED = frozenset({"y", "yaw", "vy", "yaw_rate", "delta", "dy_b", "dyaw", "dvy", "dyaw_rate", "prev_delta"})
+
+
+def mirror_signs(layout: Layout) -> np.ndarray:
+    """``[len(layout)]`` of ±1: the factor that maps an array in ``layout`` onto its mirror image."""
+    return np.array([-1.0 if name in MIRRORED else 1.0 for name in layout.names])
+
+
 # Indices into STATE (and, position by position, into DELTA).
 X, Y, YAW, VX, VY, YAW_RATE = range(6)
 # Indices into ACTION.

@@ -84,3 +84,28 @@ def sample_windows(windows: Windows, cap: int, seed: int) -> Windows:
     keep = np.zeros(len(windows), dtype=bool)
     keep[np.random.default_rng(seed).choice(len(windows), cap, replace=False)] = True
     return windows.subset(keep)
+
+
+@torch.no_grad()
+def straight_line_drift(predict: Predictor, horizon: int, dt: float, speed_mps: float = 20.0,
+                        seconds: float = 3.0, device: torch.device = torch.device("cpu")) -> float:
+    """Lateral offset (m, > 0 to the left) after ``seconds`` of driving from straight-ahead motion at
+    ``speed_mps`` with the wheel held straight (δ = 0, a light throttle), on asphalt, rolled out with the
+    model's own predictions. The car is symmetric, so a faithful model stays on the line; a model that drifts
+    teaches its policies to steer against a pull the car does not have."""
+    history = torch.zeros(1, horizon, len(cv.HISTORY), device=device)
+    history[0, :, cv.HISTORY.index("dx_b")] = speed_mps * dt
+    history[0, :, cv.HISTORY.index("vx")] = speed_mps
+    action = torch.tensor([[0.1, 0.0]], device=device)  # τ, δ (conventions.ACTION)
+    surface = torch.tensor([cv.ASPHALT], device=device)
+    pose = np.zeros(3)  # x, y, yaw in the frame of the start
+    velocity_columns = [cv.HISTORY.index(n) for n in ("vx", "vy", "yaw_rate")]
+    for _ in range(int(round(seconds / dt))):
+        delta = predict(history, action, surface)[0]
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        dx, dy = float(delta[cv.X]), float(delta[cv.Y])
+        pose += (c * dx - s * dy, s * dx + c * dy, float(delta[cv.YAW]))
+        velocity = history[0, -1, velocity_columns] + delta[[cv.VX, cv.VY, cv.YAW_RATE]]
+        row = torch.cat([delta, velocity, action[0]])
+        history = torch.cat([history[:, 1:], row[None, None]], dim=1)
+    return float(pose[1])

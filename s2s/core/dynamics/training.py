@@ -1,5 +1,12 @@
 """Fit a dynamics model: MSE on normalised targets, AdamW with warm-up and cosine decay, early stopping on
-the validation loss, a wall-clock budget, seeded shuffling. Keeps the best validation state."""
+the validation loss, a wall-clock budget, seeded shuffling. Keeps the best validation state.
+
+With ``mirror``, each training window is replaced by its left–right mirror image with probability ½
+(conventions.MIRRORED: lateral displacement, yaw, lateral velocity, yaw rate and steering change sign). The
+car is symmetric, so the mirrored window is as true as the recorded one; a data-driven model that never sees
+it can learn a drift to one side at zero steering (the Transformer, trained on one hour, drifted 2–3 m in
+3 s at 20–28 m/s), and a policy trained in it learns to steer against a drift the real car does not have.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from s2s.core import conventions as cv
 from s2s.core.dynamics.base import DynamicsModel
 from s2s.core.dynamics.windows import Windows
 
@@ -28,6 +36,7 @@ class FitSettings:
     validation_windows: int  # cap on windows scored per validation pass
     grad_clip: float
     seed: int
+    mirror: bool = True  # train on random left–right mirror images too (module doc)
 
 
 @dataclass
@@ -46,10 +55,25 @@ def batch_tensors(windows: Windows, ends: np.ndarray, device: torch.device) -> t
     return to(history), to(action), to(surface, torch.long), to(target)
 
 
-def loss_on(model: DynamicsModel, windows: Windows, ends: np.ndarray, device: torch.device) -> torch.Tensor:
+def loss_on(model: DynamicsModel, windows: Windows, ends: np.ndarray, device: torch.device,
+            mirror: torch.Tensor | None = None) -> torch.Tensor:
+    """MSE on normalised targets over the windows ending at ``ends``; ``mirror [B]`` (bool) marks the windows
+    to score as their mirror images."""
     history, action, surface, target = batch_tensors(windows, ends, device)
+    if mirror is not None:
+        history, action, target = mirrored(history, action, target, mirror)
     pred = model(history, action, surface if model.conditional else None)
     return torch.mean((model.normalized_delta(pred) - model.normalized_delta(target)) ** 2)
+
+
+def mirrored(history: torch.Tensor, action: torch.Tensor, target: torch.Tensor,
+             which: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``history [B, H, 11]`` (HISTORY), ``action [B, 2]`` (ACTION) and ``target [B, 6]`` (DELTA) with the
+    rows where ``which [B]`` is true replaced by their mirror images (body frame, SI units)."""
+    def flip(x: torch.Tensor, layout: cv.Layout) -> torch.Tensor:
+        signs = torch.as_tensor(cv.mirror_signs(layout), dtype=x.dtype, device=x.device)
+        return torch.where(which.view(-1, *([1] * (x.dim() - 1))), x * signs, x)
+    return flip(history, cv.HISTORY), flip(action, cv.ACTION), flip(target, cv.DELTA)
 
 
 @torch.no_grad()
@@ -67,6 +91,7 @@ def validation_loss(model: DynamicsModel, windows: Windows, ends: np.ndarray, ba
 def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, device: torch.device,
         on_epoch=lambda result: None) -> FitResult:
     rng = np.random.default_rng(s.seed)  # epoch shuffles
+    flips = torch.Generator().manual_seed(s.seed)  # which training windows are mirrored
     val_rng = np.random.default_rng([s.seed, 1])  # the validation subsample, independent of the shuffles
     per_epoch = len(train) if s.windows_per_epoch <= 0 else min(s.windows_per_epoch, len(train))
     steps_per_epoch = max(1, math.ceil(per_epoch / s.batch_size))
@@ -82,13 +107,15 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
         order = rng.permutation(train.ends)[:per_epoch]
         train_loss = 0.0
         for i in range(0, per_epoch, s.batch_size):
-            loss = loss_on(model, train, order[i:i + s.batch_size], device)
+            batch = order[i:i + s.batch_size]
+            mirror = (torch.rand(len(batch), generator=flips) < 0.5).to(device) if s.mirror else None
+            loss = loss_on(model, train, batch, device, mirror)
             optim.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), s.grad_clip)
             optim.step()
             schedule.step()
-            train_loss += float(loss.detach()) * len(order[i:i + s.batch_size])
+            train_loss += float(loss.detach()) * len(batch)
         val_loss = validation_loss(model, val, val_ends, 4 * s.batch_size, device)
         result.epochs_run = epoch
         result.curve.append({"epoch": epoch, "train_loss": train_loss / per_epoch, "val_loss": val_loss,

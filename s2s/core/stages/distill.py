@@ -26,7 +26,8 @@ from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.data.dataset import PARQUET_FILE, read_parquet
 from s2s.core.dynamics.base import ModelSpec, VehicleConstants
-from s2s.core.dynamics.evaluation import constant_velocity, model_predictor, open_loop, sample_windows
+from s2s.core.dynamics.evaluation import (constant_velocity, model_predictor, open_loop, sample_windows,
+                                         straight_line_drift)
 from s2s.core.dynamics.models import FAMILIES, make_model, save_model
 from s2s.core.dynamics.training import FitSettings, fit
 from s2s.core.dynamics.windows import Steps, Windows, split_episodes
@@ -65,6 +66,8 @@ class DistillConfig(Config):
     layers: int = option(2, "Transformer layers.", ge=1)
     heads: int = option(4, "Attention heads.", ge=1)
     hidden: int = option(64, "MLP / GRU width of the physics models.", ge=4)
+    mirror: bool = option(True, "Also train on left–right mirror images of the windows (the car is symmetric), "
+                                "so the model cannot learn a drift to one side.")
     seed: int = option(0, "Seed of the split, the initialisation and the shuffling.", ge=0)
     device: str = option("auto", "auto, cpu, cuda, cuda:N.")
     threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
@@ -146,7 +149,8 @@ def _vehicle_constants(dataset: Version) -> VehicleConstants:
 
 def _fit_settings(cfg: DistillConfig) -> FitSettings:
     return FitSettings(cfg.epochs, cfg.batch_size, cfg.lr, cfg.weight_decay, cfg.warmup_steps, cfg.patience,
-                       cfg.max_minutes, cfg.windows_per_epoch, cfg.validation_windows, cfg.grad_clip, cfg.seed)
+                       cfg.max_minutes, cfg.windows_per_epoch, cfg.validation_windows, cfg.grad_clip, cfg.seed,
+                       cfg.mirror)
 
 
 def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,  # noqa: ANN001
@@ -169,4 +173,5 @@ def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, 
         metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
         metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})
         metrics[f"{prefix}eval_windows"] = ours["windows"]
+    metrics["drift_3s_m"] = straight_line_drift(model_predictor(model), cfg.horizon, dt, device=device)
     return metrics, by_step
