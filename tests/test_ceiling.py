@@ -14,7 +14,7 @@ from s2s.core.track.ice import IcePatchConfig, ice_sites
 from s2s.core.track.io import load_track, save_track
 from s2s.core.track.speed import PROFILES, SpeedProfileConfig, lap_time, profile_name, speed_profile
 from s2s.core.transfer.diagnose import corner_at, diagnose
-from s2s.core.transfer.expert import ExpertConfig, ExpertController, grip_speed_factor
+from s2s.core.transfer.expert import ExpertConfig, ExpertController, grip_capped_speed
 from s2s.core.transfer.ice import ice_surface_map
 from s2s.core.transfer.lap import LapLimits, LapResult, Start, run_lap
 from s2s.core.transfer.reference import LapReference
@@ -52,13 +52,18 @@ def test_the_race_envelope_reference_matches_the_recorded_putnam_lap() -> None:
     assert profile_name(SpeedProfileConfig(max_speed_mps=30.0)) == "custom"
 
 
-def test_the_privileged_speed_factor_slows_only_where_the_grip_is_low() -> None:
+def test_the_privileged_speed_target_slows_only_where_the_grip_is_low() -> None:
     track, reference, sites, surface = _oval_with_ice(1)
-    factor = grip_speed_factor(reference, surface, SpeedProfileConfig())
+    target = grip_capped_speed(reference, surface, SpeedProfileConfig())
+    factor = target / reference.v
     on_ice = track.sample(factor, (sites[0].s0 + sites[0].s1) / 2)
     far = track.sample(factor, track.wrap(sites[0].s1 + track.length / 2))
     assert on_ice < 0.6 and far == pytest.approx(1.0)
-    assert np.all(factor <= 1.0) and np.all(factor > 0)
+    assert np.all(factor <= 1.0) and np.all(target > 0)
+    # it brakes no harder than the profile allows on the grip it brakes on (ice: 0.15 of asphalt's)
+    dv2 = np.diff(target**2) / np.diff(track.s[:-1])
+    mu = np.array([surface.grip_at(x, y)[1].mu for x, y in track.xy])
+    assert np.all(dv2 >= -2 * SpeedProfileConfig().brake_mps2 * np.maximum(mu[1:], mu[:-1]) - 1e-6)
 
 
 def test_the_expert_drives_the_lap_close_to_the_centre_line() -> None:
@@ -108,14 +113,18 @@ def test_deploy_runs_an_expert_through_the_cli_and_the_report_shows_its_row(tmp_
     assert all(source is None for source in table.sources)
 
 
-def test_a_speed_override_needs_the_custom_reference(tmp_path) -> None:
+@pytest.mark.parametrize(("args", "message"), [
+    (["--controller", "expert", "--set", "speed.max_speed_mps=30"], "reference = custom"),
+    (["--controller", "expert", "--policy", "policy-x"], "leave out --policy policy-x"),
+    (["--set", "dataset=pybullet-asphalt"], "picks an expert's car"),
+])
+def test_contradictory_deploy_options_are_one_line_errors(tmp_path, args: list[str], message: str) -> None:
     from typer.testing import CliRunner
 
     from s2s.cli.app import app
 
-    result = CliRunner().invoke(app, ["--registry", str(tmp_path / "r"), "deploy", "--controller", "expert",
-                                      "--set", "speed.max_speed_mps=30"])
-    assert result.exit_code != 0 and "reference = custom" in result.stderr
+    result = CliRunner().invoke(app, ["--registry", str(tmp_path / "r"), "deploy", *args])
+    assert result.exit_code != 0 and message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
 
 
@@ -129,14 +138,25 @@ def test_a_lost_run_is_described_where_the_trouble_began() -> None:
              "vx": [15.0] * steps, "vy": list(slide), "speed": list(np.hypot(15.0, slide)), "ref_speed": [15.0] * steps,
              "he_rad": list(np.where(s > 120.0, 0.3, 0.01)), "mu": list(np.where(s > 115.0, 0.15, 1.0)),
              "tau": [0.1] * steps, "delta": list(0.3 * np.sign(np.sin(np.arange(steps)))), "cte_m": [0.1] * steps}
-    losses = diagnose([LapResult("spin", 120.0, 6.0, trace)], [track.length], track, sites, ICE.zone_m)
+    losses = diagnose([LapResult("spin", 120.0, 6.0, trace)], [60.0], [track.length], track, sites, ICE.zone_m)
     assert len(losses) == 1
     loss = losses[0]
     assert loss.outcome == "spin" and loss.onset.s_m == pytest.approx(s[np.argmax(s > 120.0)])
     assert loss.loss.s_m == pytest.approx(180.0) and loss.onset.mu == pytest.approx(0.15) and loss.on_low_grip
-    assert loss.steer_reversals > 5 and loss.onset.corner == corner_at(track, loss.onset.s_m)
+    assert loss.steer_reversals > 5 and loss.onset.corner == "before T1" and loss.loss.corner == "T1"
+    assert loss.onset.ice == "ice 1"
+    assert loss.onset.lap_pct == pytest.approx(100 * (loss.onset.s_m - 60.0) / track.length)
     assert "spin at" in loss.line() and f"s = {loss.onset.s_m:.0f} m" in loss.line()
-    assert diagnose([LapResult("lap", track.length, 30.0, trace)], [track.length], track, sites, ICE.zone_m) == []
+    assert diagnose([LapResult("lap", track.length, 30.0, trace)], [60.0], [track.length], track, sites,
+                    ICE.zone_m) == []
+
+
+def test_corners_that_run_across_the_start_line_are_named() -> None:
+    track = oval(straight=150.0, radius=35.0, width=4.5)  # its second half circle ends 8 m past the line
+    assert corner_at(track, 3.0) == "T2" and corner_at(track, 40.0) == "straight"
+    assert corner_at(track, 100.0) == "before T1" and corner_at(track, 200.0) == "T1"
+    dev = load_track("dev-circuit")
+    assert corner_at(dev, 1.0) == corner_at(dev, dev.length - 20.0) == f"T{len(dev.turns())}"
 
 
 def test_the_development_track_is_a_putnam_like_circuit_of_its_own() -> None:

@@ -21,8 +21,9 @@ def _report(reg: Registry, *args: str):
     return CliRunner().invoke(app, ["--registry", str(reg.root), "report", *args])
 
 
-def _evaluation(reg: Registry, name: str, metadata: dict, metrics: dict):
-    with reg.publish(name, "evaluation", config={"test": True}, metrics=metrics, metadata=metadata) as out:
+def _evaluation(reg: Registry, name: str, metadata: dict, metrics: dict, config: dict | None = None):
+    with reg.publish(name, "evaluation", config=config or {"test": True}, metrics=metrics,
+                     metadata=metadata) as out:
         (out.path / "evaluation.json").write_text("{}")
     return out.version
 
@@ -133,3 +134,28 @@ def test_a_row_over_several_training_seeds_shows_the_mean_and_the_spread_across_
     assert "Over several training seeds (mean ± std across seeds): Bicycle / Full (3)." in result.stdout
     csv_out = _report(registry, "--table", "tracking", "--format", "csv", "--set", "figures=false").stdout
     assert ",3,deploy-s2:v1 deploy-s1:v1 deploy-s0:v1" in csv_out
+
+
+def test_only_seeds_measured_the_same_way_are_averaged(registry: Registry) -> None:
+    meta = {**DEPLOY_META, "ice_patches": 0}
+    _evaluation(registry, "other-runs", {**meta, "train_seed": 1}, {"cte_m": 5.0}, {"runs": 3})  # not the same
+    _evaluation(registry, "no-seed", {**meta, "train_seed": None}, {"cte_m": 7.0})  # an older policy
+    _evaluation(registry, "newest", {**meta, "train_seed": 0}, {"cte_m": 0.25}, {"runs": 10})
+    result = _report(registry, "--table", "tracking", "--set", "figures=false")
+    row = next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Full |"))
+    assert "| 0.25 |" in row and "Over several training seeds" not in result.stdout
+
+
+def test_expert_rows_read_expert_deployments_only(registry: Registry) -> None:
+    putnam = {key: DEPLOY_META[key] for key in ("backend", "track", "speed_scale", "reference")}
+    _evaluation(registry, "deploy-expert", {**putnam, "ice_patches": 7, "controller": "expert"},
+                {"distance_pct": 28.0, "he_rad": 0.01})
+    _evaluation(registry, "deploy-policy", {**DEPLOY_META, "ice_patches": 7, "family": "ddm", "controller": "policy"},
+                {"distance_pct": 55.0, "he_rad": 0.2})
+    _evaluation(registry, "deploy-old", {**putnam, "ice_patches": 7, "controller": "expert-privileged",
+                                         "reference": "grip-limit"}, {"distance_pct": 99.0})
+    result = _report(registry, "--table", "ice-patch", "--set", "figures=false")
+    rows = {line.split("|")[1].strip(): line for line in result.stdout.splitlines() if line.startswith("| ")}
+    assert "28.0" in rows["Expert"] and "55.0" not in rows["Expert"]
+    assert "99.0" not in result.stdout and "55.0" in rows["DDM"]
+    assert rows["Expert, privileged"] == "| Expert, privileged | Not trained | — | — |"  # the grip-limit run: not read

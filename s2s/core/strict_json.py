@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from typing import Any
 
 
 def finite(value: Any) -> Any:
-    """``value`` with every non-finite float, at any depth of dicts, lists and tuples, replaced by None."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
+    """``value`` with every non-finite float (numpy's too), at any depth of dicts, lists and tuples, replaced
+    by None. Imports no numpy, so the CLI starts fast."""
+    if isinstance(value, numbers.Real) and not isinstance(value, numbers.Integral):  # float, numpy floats
+        return float(value) if math.isfinite(value) else None
     if isinstance(value, dict):
         return {k: finite(v) for k, v in value.items()}
     if isinstance(value, list | tuple):

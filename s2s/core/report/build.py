@@ -1,9 +1,11 @@
 """Fill the declared tables from the registry: the newest matching artifact per row, formatted cells.
 
-A row whose matching artifacts come from several *training seeds* (their ``train_seed`` metadata, which a
-policy's evaluations carry; ``s2s reproduce --seeds N``) is filled from the newest artifact of each seed:
-each cell is then the mean over seeds ± the standard deviation across seeds (n − 1), so the spread shown
-is what another training run would move the number by.
+A row is filled from its newest matching artifact. Where other training seeds of the same recipe were
+measured the same way (``s2s reproduce --seeds N``), the row takes the newest artifact of each of them too,
+and each cell is the mean over the seeds ± the standard deviation across seeds (n − 1): the spread another
+training run would move the number by. "The same way" is strict, so nothing stale or unrelated is averaged
+in: an integer ``train_seed`` (which a policy's evaluations carry), the same ``reproduce_profile`` stamp, and
+the same stage config apart from the policy, the name and where it ran.
 """
 
 from __future__ import annotations
@@ -55,12 +57,33 @@ def build(registry: Registry, table: Table) -> Built:
     return Built(table, cells, groups)
 
 
+NOT_THE_MEASUREMENT = ("policy", "name", "device", "threads")  # config fields seeds of one recipe may differ in
+
+
 def _newest_per_seed(versions: list[Version]) -> list[Version]:
-    """The first (newest) of ``versions`` for each distinct ``train_seed`` (absent counts as one seed)."""
-    seen: dict[object, Version] = {}
-    for version in versions:
-        seen.setdefault(version.metadata.get("train_seed"), version)
-    return list(seen.values())
+    """The first (newest) of ``versions``, then the newest of each other training seed measured the same way
+    as it (module doc)."""
+    if not versions:
+        return []
+    anchor = versions[0]
+    group = {anchor.metadata.get("train_seed"): anchor}
+    if not _is_seed(anchor.metadata.get("train_seed")):
+        return [anchor]
+    for version in versions[1:]:
+        seed = version.metadata.get("train_seed")
+        if _is_seed(seed) and seed not in group and _same_measurement(version, anchor):
+            group[seed] = version
+    return list(group.values())
+
+
+def _is_seed(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _same_measurement(a: Version, b: Version) -> bool:
+    def what(v: Version) -> dict:
+        return {k: value for k, value in v.config.items() if k not in NOT_THE_MEASUREMENT}
+    return a.metadata.get("reproduce_profile") == b.metadata.get("reproduce_profile") and what(a) == what(b)
 
 
 def _matches(version: Version, select: dict[str, object]) -> bool:

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from s2s.core.registry import Registry, Version
-from s2s.core.report.tables import LABELS, SCHEDULES
+from s2s.core.report.tables import EXPERT_LABELS, LABELS, PUTNAM, SCHEDULES
 from s2s.core.track.io import load_track
 
 DPI = 110
@@ -38,10 +38,14 @@ def _newest_each(registry: Registry, kind: str, where: Callable[[Version], bool]
 
 
 def _policy_label(v: Version) -> str:
+    """A legend entry: the policy's traits (and its training seed), or the expert's name."""
     m = v.metadata
+    if m.get("controller") in EXPERT_LABELS:
+        return EXPERT_LABELS[m["controller"]]
     label = f"{LABELS.get(m.get('family'), m.get('family'))}, {SCHEDULES.get(m.get('surface_schedule'), '?')}, " \
             f"{m.get('obs')}"
-    return label + (", label" if m.get("oracle_label") else "")
+    label += ", label" if m.get("oracle_label") else ""
+    return label + (f", seed {m['train_seed']}" if m.get("train_seed") else "")
 
 
 def open_loop_by_horizon(registry: Registry, out: Path) -> list[Version]:
@@ -89,11 +93,13 @@ def _has(version: Version, *files: str) -> bool:
 
 
 def _deployments(registry: Registry, patches: int, *files: str) -> list[Version]:
-    """The newest Putnam deployment with ``patches`` ice patches of each policy (holding ``files``)."""
+    """The newest deployment on the tables' Putnam protocol with ``patches`` ice patches of each policy and
+    each expert (holding ``files``)."""
+    wanted = {**PUTNAM, "ice_patches": patches}
     return _newest_each(registry, "evaluation",
-                        lambda v: v.metadata.get("backend") == "pybullet" and v.metadata.get("track") == "putnam"
-                        and v.metadata.get("ice_patches") == patches and _has(v, *files),
-                        lambda v: (v.metadata.get("policy", "").split(":")[0],))
+                        lambda v: all(v.metadata.get(k) == value for k, value in wanted.items()) and _has(v, *files),
+                        lambda v: (v.metadata.get("controller") or "policy",
+                                   (v.metadata.get("policy") or "").split(":")[0]))
 
 
 def putnam_paths(registry: Registry, out: Path, patches: int = 7) -> list[Version]:

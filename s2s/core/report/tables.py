@@ -71,7 +71,7 @@ def _expert_rows(patches: int, second: str) -> tuple[Row, ...]:
 
 
 # Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
-_PUTNAM = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
+PUTNAM = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
 
 
 _CLOSED_LOOP = (Column("CTE (m)", "cte_m"), Column("ADE (m)", "ade_m"), Column("FDE (m)", "fde_m"),
@@ -105,14 +105,14 @@ TABLES: tuple[Table, ...] = (
            Column("Laps", "laps_completed", 0)),
           tuple(Row((LABELS[f], o.capitalize()), _traits(f, obs=o), f"{_train(f, obs=o)}; {_deploy(f, 0, obs=o)}")
                 for f in ("bicycle", "ddm", "trans") for o in ("speed", "full")) + _expert_rows(0, "Track"),
-          {**_PUTNAM, "ice_patches": 0}),
+          {**PUTNAM, "ice_patches": 0}),
     Table("ice-patch", "Tracking stability and distance travelled on Putnam Park with 7 ice patches; mean ± std "
           "over runs.", "evaluation", ("Model", "Training Env"),
           (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True)),
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s), f"{_train(f, s)}; {_deploy(f, 7, s)}")
                 for f, s in (("ddm", "asphalt"), ("ddm-re-c", "asphalt"), ("ddm-re-c", "mixed"),
                              ("trans-c", "asphalt"), ("trans-c", "mixed"))) + _expert_rows(7, "Not trained"),
-          {**_PUTNAM, "ice_patches": 7}),
+          {**PUTNAM, "ice_patches": 7}),
     Table("label-ablation", "Ground-truth surface labels in the observation, under the Putnam ice patches "
           "(policies trained on asphalt + ice).", "evaluation", ("Model", "Label"),
           (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True),
@@ -120,7 +120,7 @@ TABLES: tuple[Table, ...] = (
           tuple(Row((LABELS[f], "Yes" if oracle else "No"), _traits(f, "mixed", oracle=oracle),
                     f"{_train(f, 'mixed', oracle=oracle)}; {_deploy(f, 7, 'mixed', oracle=oracle)}")
                 for f in ("ddm-re-c", "trans-c") for oracle in (True, False)),
-          {**_PUTNAM, "ice_patches": 7}),
+          {**PUTNAM, "ice_patches": 7}),
     Table("efficiency", "Throughput of the learned env against the PyBullet env on the same task, measured side "
           "by side on one machine (env steps per second; 150 M steps is the paper's training budget).",
           "evaluation", ("Model",),

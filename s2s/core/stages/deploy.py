@@ -13,10 +13,12 @@ Published artifact (kind ``evaluation``, default name ``deploy-<policy or contro
     track.json        the track as driven, with its reference speed profile (s2s.track/1)
     deploy.mcap       physics-rate log of every run, the track and the ice patches (opens in Foxglove)
     paths.png         the track, the ice patches and the driven paths
+    diagnostics.json  for each run that lost control: where the trouble began and ended, speed, grip, steering
+    loss.png          speed, steering, grip and sideslip before each loss of control
 
 The car is the one the policy's dynamics were distilled from (the dataset's vehicle config), at the
-dataset's physics rate; the control period must be the policy's. An expert drives the car of ``--dataset``
-(default: the newest dataset; the default car in a registry without one).
+dataset's physics rate; the control period must be the policy's. An expert drives the car of the dataset
+``--set dataset=REF`` (default: the newest dataset; the default car in a registry without one).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from s2s.core.runtime import check_device, resolve_device, seed_everything
 from s2s.core.sim import PyBulletCar, Rates, SurfaceMap, SurfaceTypes, VehicleParams
 from s2s.core.track.ice import IcePatchConfig, IceSite, ice_sites
 from s2s.core.track.io import load_track, save_track
-from s2s.core.track.speed import PROFILES, SpeedProfileConfig, speed_profile
+from s2s.core.track.speed import PROFILES, SpeedProfileConfig, profile_name, speed_profile
 from s2s.core.track.track import Track
 from s2s.core.transfer.car import car_of, dataset_car
 from s2s.core.transfer.diagnose import diagnose, plot_losses
@@ -107,6 +109,11 @@ class DeployConfig(Config):
         if self.reference != "custom" and self.speed != SpeedProfileConfig():
             raise ConfigError(f"reference = {self.reference!r} fixes the speed limits; set reference = custom "
                               "to use your own speed.… values")
+        if self.controller != "policy" and self.policy:
+            raise ConfigError(f"--controller {self.controller} drives without a policy: leave out --policy "
+                              f"{self.policy}")
+        if self.controller == "policy" and self.dataset:
+            raise ConfigError("dataset = … picks an expert's car; a policy drives the car its dynamics came from")
 
     @property
     def speed_limits(self) -> SpeedProfileConfig:
@@ -140,7 +147,7 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
         save_track(track, out.path / FILES["track"])
         plot_paths(track, sites, surface, results, f"{driver.ref} on {track.name}: {cfg.ice_patches} ice "
                    f"patches, {metrics['laps_completed']}/{cfg.runs} laps", out.path / FILES["figure"])
-        lines = _diagnose(results, lengths, track, sites, cfg, driver, out.path)
+        lines = _diagnose(results, runs, lengths, track, sites, cfg, driver, out.path)
         (out.path / FILES["summary"]).write_text(strict_json.dumps({
             "controller": cfg.controller, "policy": driver.policy, "dynamics": driver.dynamics, "track": track.name,
             "track_length_m": track.length, "reference_lap_s": reference.lap_time, "metrics": metrics,
@@ -188,10 +195,10 @@ def _drive_runs(cfg: DeployConfig, driver: _Driver, reference: LapReference, sur
     return results, runs, lengths
 
 
-def _diagnose(results: list[LapResult], lengths: list[float], track: Track, sites: list[IceSite],
-              cfg: DeployConfig, driver: _Driver, folder: Path) -> list[str]:
+def _diagnose(results: list[LapResult], runs: list[dict], lengths: list[float], track: Track,
+              sites: list[IceSite], cfg: DeployConfig, driver: _Driver, folder: Path) -> list[str]:
     """Write ``diagnostics.json`` and ``loss.png``; return the lines the artifact's metadata keeps."""
-    losses = diagnose(results, lengths, track, sites, cfg.ice.zone_m)
+    losses = diagnose(results, [run["start_s_m"] for run in runs], lengths, track, sites, cfg.ice.zone_m)
     plot_losses(results, losses, f"{driver.ref} on {track.name}: where control was lost", folder / FILES["loss_figure"])
     lines = [loss.line() for loss in losses]
     (folder / FILES["diagnostics"]).write_text(strict_json.dumps({"losses": [loss.to_dict() for loss in losses],
@@ -218,8 +225,7 @@ class _Driver:
 def _driver(cfg: DeployConfig, registry: Registry, reference: LapReference, surface: SurfaceMap) -> _Driver:
     if cfg.controller == "policy":
         return _policy_driver(cfg, registry)
-    dataset = registry.input(cfg.dataset, "dataset", "dataset") if cfg.dataset or registry.newest("dataset") \
-        else None
+    dataset = registry.get(cfg.dataset, kind="dataset") if cfg.dataset else registry.newest("dataset")
     vehicle, rates = dataset_car(dataset) if dataset else (VehicleParams(), Rates())
     privileged = cfg.controller == "expert-privileged"
     expert = ExpertController(reference, vehicle, rates.control_dt, cfg.expert, surface if privileged else None,
@@ -242,9 +248,13 @@ def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
 
 
 def _reference_name(track: Track, cfg: DeployConfig) -> str:
-    """What the report groups deployments by: the named profile, or ``track`` for the file's own speeds."""
+    """What the report groups deployments by: the named profile (custom limits equal to a named profile
+    count as it), or ``track`` for the file's own speeds."""
     from_track = cfg.speed_source == "track" or (cfg.speed_source == "auto" and track.v_ref is not None)
-    return "track" if from_track else cfg.reference
+    if from_track and cfg.reference != DeployConfig.reference:
+        raise ConfigError(f"track {track.name!r} has its own reference speeds (v_ref_mps), so reference = "
+                          f"{cfg.reference!r} would not apply; set speed_source = computed to use it")
+    return "track" if from_track else profile_name(cfg.speed_limits)
 
 
 def _reference_speed(track: Track, cfg: DeployConfig) -> np.ndarray:

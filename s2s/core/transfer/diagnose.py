@@ -73,16 +73,17 @@ class Loss:
         return asdict(self)
 
 
-def diagnose(results: list[LapResult], lap_lengths_m: list[float], track: Track, sites: list[IceSite],
-             zone_m: float) -> list[Loss]:
-    """One :class:`Loss` per run that did not complete the lap, in run order; ``lap_lengths_m`` is what each
-    run had to drive (m), ``zone_m`` the length of each patch's entry and exit zones."""
-    return [_loss(run, result, track, sites, zone_m, length)
-            for run, (result, length) in enumerate(zip(results, lap_lengths_m))
+def diagnose(results: list[LapResult], starts_m: list[float], lap_lengths_m: list[float], track: Track,
+             sites: list[IceSite], zone_m: float) -> list[Loss]:
+    """One :class:`Loss` per run that did not complete the lap, in run order; ``starts_m`` is where each run
+    started and ``lap_lengths_m`` what it had to drive (m), ``zone_m`` the length of each patch's entry and
+    exit zones."""
+    return [_loss(run, result, track, sites, zone_m, start, length)
+            for run, (result, start, length) in enumerate(zip(results, starts_m, lap_lengths_m))
             if result.outcome != "lap" and result.trace.get("t")]
 
 
-def _loss(run: int, result: LapResult, track: Track, sites: list[IceSite], zone_m: float,
+def _loss(run: int, result: LapResult, track: Track, sites: list[IceSite], zone_m: float, start_s: float,
           lap_length_m: float) -> Loss:
     tr = {k: np.asarray(v, dtype=np.float64) for k, v in result.trace.items()}
     sideslip = np.arctan2(tr["vy"], np.maximum(np.abs(tr["vx"]), 0.5))
@@ -95,7 +96,6 @@ def _loss(run: int, result: LapResult, track: Track, sites: list[IceSite], zone_
     delta = tr["delta"][window]
     signs = np.sign(delta[np.abs(delta) > 0.05])
     d1 = np.abs(np.diff(delta))
-    start_s = float(tr["s_m"][0])
 
     def moment(i: int) -> Moment:
         s = float(tr["s_m"][i])
@@ -108,23 +108,30 @@ def _loss(run: int, result: LapResult, track: Track, sites: list[IceSite], zone_
 
 
 def corner_at(track: Track, s: float, approach_m: float = 100.0) -> str:
-    """The corner (numbered in driving order, as in ``paths.png``) that arc length ``s`` is in or approaching."""
+    """The corner (numbered in driving order, as in ``paths.png``) that arc length ``s`` is in or approaching;
+    on a closed track a corner may run across the start line."""
     local = float(track.wrap(s))
-    for k, turn in enumerate(track.turns(), start=1):
-        if turn.start_m <= local <= turn.end_m:
+    turns = track.turns()
+
+    def ahead(a: float, b: float) -> float:  # distance from a forward to b along the track (m)
+        return (b - a) % track.length if track.closed else b - a
+
+    for k, turn in enumerate(turns, start=1):
+        if 0 <= ahead(turn.start_m, local) <= ahead(turn.start_m, turn.end_m):
             return f"T{k}"
-        ahead = (turn.start_m - local) % track.length if track.closed else turn.start_m - local
-        if 0 < ahead <= approach_m:
+    for k, turn in enumerate(turns, start=1):
+        if 0 < ahead(local, turn.start_m) <= approach_m:
             return f"before T{k}"
     return "straight"
 
 
 def _ice_at(track: Track, sites: list[IceSite], s: float, zone_m: float) -> str:
+    """``ice k`` when ``s`` is on patch k or in its zones (a closed track's patch may cross the line)."""
     local = float(track.wrap(s))
     for site in sites:
-        a, b = float(track.wrap(site.s0 - zone_m)), float(track.wrap(site.s1 + zone_m))
-        inside = a <= local <= b if a <= b else (local >= a or local <= b)
-        if inside:
+        first, last = site.s0 - zone_m, site.s1 + zone_m
+        offset = (local - first) % track.length if track.closed else local - first
+        if 0 <= offset <= last - first:
             return f"ice {site.index + 1}"
     return ""
 

@@ -3,8 +3,8 @@ loop and metrics as a policy (``s2s deploy --controller expert|expert-privileged
 
     expert             pure-pursuit steering on the centre-line and a PI speed loop on the reference speed
     expert-privileged  the same, but it knows the grip of the whole track (the simulator's surface map): its
-                       speed target is the reference lowered wherever the grip ahead cannot carry it, so it
-                       brakes on asphalt before a patch and crawls across it
+                       speed target is the reference capped by the profile the grip allows, so it brakes on
+                       asphalt before a patch and crawls across it
 
 If the privileged expert cannot complete a lap, the protocol (reference speed, patch grip, length or
 placement) asks for more than the car can do, and no policy should be blamed for failing it.
@@ -57,7 +57,7 @@ class ExpertController:
         self.cfg, self.car, self.dt = cfg, car, dt
         self.track = reference.track
         self.target = reference if surface is None else \
-            LapReference(self.track, reference.v * grip_speed_factor(reference, surface, speed or SpeedProfileConfig()))
+            LapReference(self.track, grip_capped_speed(reference, surface, speed or SpeedProfileConfig()))
         self.integral = 0.0
 
     def reset(self) -> None:
@@ -66,7 +66,7 @@ class ExpertController:
     def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
         cfg = self.cfg
         lookahead = max(cfg.min_lookahead_m, cfg.lookahead_s * state.speed)
-        aim = self.track.position(s + lookahead) - np.array([state.x, state.y])
+        aim = self._aim_point(s + lookahead) - np.array([state.x, state.y])
         cos, sin = math.cos(state.yaw), math.sin(state.yaw)
         ahead, left = cos * aim[0] + sin * aim[1], -sin * aim[0] + cos * aim[1]
         curvature = 2.0 * left / max(ahead**2 + left**2, 1e-6)
@@ -80,14 +80,25 @@ class ExpertController:
         tau = cfg.speed_gain * error + cfg.speed_integral * self.integral
         return np.clip(np.array([tau, delta]), -1.0, 1.0)
 
+    def _aim_point(self, s: float) -> np.ndarray:
+        """``[2]`` world point (m) at arc length ``s``; past an open track's end, along its last heading (so
+        the lookahead never shrinks to nothing at the finish)."""
+        track = self.track
+        if track.closed or s <= track.length:
+            return track.position(s)
+        yaw = float(track.heading(track.length))
+        return track.position(track.length) + (s - track.length) * np.array([math.cos(yaw), math.sin(yaw)])
 
-def grip_speed_factor(reference: LapReference, surface: SurfaceMap, cfg: SpeedProfileConfig) -> np.ndarray:
-    """``[N]`` factor ≤ 1 on the reference speed at each centre-line point: the computed profile with the
-    surface map's grip along the centre-line over the same profile on uniform grip ``cfg.mu``.
 
-    Where no low-grip patch is near (within braking distance) the factor is 1, so the privileged expert
-    drives the reference; before and on a patch it is the ratio of the speeds the grip allows."""
+def grip_capped_speed(reference: LapReference, surface: SurfaceMap, cfg: SpeedProfileConfig) -> np.ndarray:
+    """``[N]`` speed target (m/s) at each centre-line point: the reference, capped by the profile computed
+    with the surface map's grip along the centre-line wherever that grip lowers the profile.
+
+    Away from low-grip patches (beyond braking distance) the cap does not apply, so the privileged expert
+    drives the reference — also a track's own recorded speeds; before and on a patch it drives what the grip
+    allows, a profile that respects the braking limit on the grip it brakes on."""
     track = reference.track
     mu = np.array([surface.grip_at(float(x), float(y))[1].mu for x, y in track.xy])
     with_grip = speed_profile(track, cfg, mu=np.minimum(mu, cfg.mu))
-    return np.minimum(with_grip / speed_profile(track, cfg), 1.0)
+    lowered = with_grip < speed_profile(track, cfg) - 1e-9
+    return np.where(lowered, np.minimum(reference.v, with_grip), reference.v)
