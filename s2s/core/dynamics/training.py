@@ -5,7 +5,7 @@ With ``mirror``, each training window is replaced by its left–right mirror ima
 (conventions.MIRRORED: lateral displacement, yaw, lateral velocity, yaw rate and steering change sign). The
 car is symmetric, so the mirrored window is as true as the recorded one; a data-driven model that never sees
 it can learn a drift to one side at zero steering (the Transformer, trained on one hour, drifted 2–3 m in
-3 s at 20–28 m/s), and a policy trained in it learns to steer against a drift the real car does not have.
+3 s at 20–28 m/s), and a policy trained in it drives off-centre to one side on the real car (docs/distill.md).
 """
 
 from __future__ import annotations
