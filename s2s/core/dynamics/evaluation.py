@@ -92,7 +92,7 @@ def straight_line_drift(predict: Predictor, horizon: int, dt: float, speed_mps: 
     """Lateral offset (m, > 0 to the left) after ``seconds`` of driving from straight-ahead motion at
     ``speed_mps`` with the wheel held straight (δ = 0, a light throttle), on asphalt, rolled out with the
     model's own predictions. The car is symmetric, so a faithful model stays on the line; a model that drifts
-    teaches its policies to steer against a pull the car does not have."""
+    teaches its policies an asymmetry the car does not have (docs/distill.md)."""
     history = torch.zeros(1, horizon, len(cv.HISTORY), device=device)
     history[0, :, cv.HISTORY.index("dx_b")] = speed_mps * dt
     history[0, :, cv.HISTORY.index("vx")] = speed_mps
