@@ -45,6 +45,7 @@ class Scale:
     deploy: dict[str, Any]
     efficiency: dict[str, Any]
     train_scenes: int
+    expert_runs: int = 10  # runs of each expert deployment (a lap of Putnam takes the expert ≈ 20 s of wall time)
 
 
 SCALES = {
@@ -54,7 +55,7 @@ SCALES = {
                             "batch_size": 256, "warmup_steps": 10, "d_model": 16, "hidden": 32, "layers": 1},
                    train={"steps": 4096, "env.worlds": 16, "ppo.minibatch": 1024, "policy.backbone": 32},
                    deploy={"runs": 2, "log": False}, efficiency={"learned_steps": 16, "pybullet_steps": 200},
-                   train_scenes=40),
+                   train_scenes=40, expert_runs=1),
     # The README's demo scale: about an hour on 2 cores; policies that drive, short of the paper's.
     "default": Scale(collect={"duration": "1h", "workers": 2},
                      distill={"epochs": 40, "max_minutes": 3.0},
@@ -121,7 +122,7 @@ def plan(profile: str, seed: int = 0, seeds: int = 1) -> list[Step]:
         for patches in (0, 7):
             steps.append(Step(f"deploy/ice{patches}/{controller}", "deploy", {
                 "controller": controller, "dataset": "@collect/asphalt", "track": "putnam", "ice_patches": patches,
-                "seed": seed, **scale.deploy}))
+                "seed": seed, **scale.deploy, "runs": scale.expert_runs}))
     for family in PLAIN:
         steps.append(_after_train("efficiency", family, "efficiency", {"seed": seed, **scale.efficiency}))
     return steps
