@@ -65,6 +65,35 @@ def test_a_pursuit_controller_fed_the_policy_observation_completes_the_lap() -> 
     assert abs(result.duration_s - reference.lap_time) < 0.25 * reference.lap_time
 
 
+class Recorder(nn.Module):
+    """Steers 0.25 more each call and keeps every ego observation it is given."""
+
+    def __init__(self):
+        super().__init__()
+        self.egos: list[torch.Tensor] = []
+
+    def act(self, ego: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
+        self.egos.append(ego.clone())
+        return torch.tensor([[0.5, 0.25 * len(self.egos)]])
+
+
+def test_a_deployed_policy_sees_its_previous_command_and_a_new_run_forgets_it() -> None:
+    recorder = Recorder()
+    controller = PolicyController(Policy(recorder, ObservationSpec(last_action=True), 0.1, {}), (4.7, 1.82))
+    sim = PyBulletCar()
+    try:
+        state = sim.reset(0.0, 0.0, 0.0, 10.0)
+    finally:
+        sim.close()
+    ref = np.zeros((10, 4))
+    for _ in range(3):
+        controller.act(state, ref, 0.0)
+    controller.reset()
+    controller.act(state, ref, 0.0)
+    last = [ego[0, -2:].tolist() for ego in recorder.egos]
+    assert last == [[0.0, 0.0], [0.5, 0.25], [0.5, 0.5], [0.0, 0.0]]
+
+
 def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:
     reference = _reference()
     sim = PyBulletCar()

@@ -42,7 +42,8 @@ def scene(logs: list[np.ndarray], controlled: list[bool], edges: np.ndarray | No
 
 def make_env(scenes: list[Scene], model=None, **rules) -> LearnedDynamicsEnv:  # noqa: ANN001
     bank = SceneBank.from_scenes(scenes, CPU)
-    rules = {"worlds": len(scenes), "agents_per_world": bank.max_controlled, "sequential": True, **rules}
+    rules = {"worlds": len(scenes), "agents_per_world": bank.max_controlled, "sequential": True,
+             "start_lateral_m": 0.0, "start_heading_rad": 0.0, **rules}
     obs = rules.pop("observation", ObservationSpec())
     surface = rules.pop("surface", SurfaceSchedule())
     return LearnedDynamicsEnv(model or Kinematic(), bank, EnvSettings(**rules), obs, surface)
@@ -178,6 +179,33 @@ def test_ice_from_three_seconds_switches_the_label_at_step_30() -> None:
         _, td = env.step_and_maybe_reset(td)
     # Control starts at step 10 (t = 1 s): labels 0 for steps 10–29, 1 from step 30.
     assert labels[:20] == [0.0] * 20 and labels[20:] == [1.0] * 5
+
+
+def test_training_starts_beside_the_log_within_the_seeded_ranges_and_evaluation_on_it() -> None:
+    scenes = [scene([straight_log(y=10.0 * k)], [True], name=f"s{k}") for k in range(64)]
+    starts = []
+    for seed in (0, 0, 1):
+        env = make_env(scenes, start_lateral_m=0.5, start_heading_rad=0.03)
+        env.set_seed(seed)
+        td = env.reset()
+        starts.append(env.state.clone())
+    lateral = starts[0][:, 1] - 10.0 * torch.arange(64)
+    assert lateral.abs().max() <= 0.5 and lateral.std() > 0.2  # spread over the range, not a constant
+    assert starts[0][:, 2].abs().max() <= 0.03 and starts[0][:, 2].std() > 0.01
+    assert torch.equal(starts[0], starts[1]) and not torch.equal(starts[0], starts[2])
+    assert torch.allclose(td["waypoints"][:, 0, 1], -(starts[2][:, 1] - 10.0 * torch.arange(64)), atol=0.05)
+
+
+def test_the_policy_sees_its_previous_command_the_one_the_env_applied() -> None:
+    env = make_env([scene([straight_log()], [True])], observation=ObservationSpec(last_action=True))
+    td = env.reset()
+    assert env.obs_spec.ego_layout.names[-2:] == ("last_tau", "last_delta")
+    assert td["ego"][0, -2:].tolist() == [0.0, 0.0]  # a straight log at constant speed implies no command
+    for command in ([0.4, -0.2], [1.5, 0.3]):
+        td["action"] = torch.tensor([command])
+        _, td = env.step_and_maybe_reset(td)
+        applied = torch.tensor(command).clamp(-1, 1)
+        assert torch.allclose(td["ego"][0, -2:], applied)
 
 
 def test_mixed_schedule_switches_both_ways_at_its_mean_rates() -> None:

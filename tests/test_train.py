@@ -13,8 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from s2s.core.policy.bundle import load_policy
+from s2s.core.policy.bundle import PolicyError, load_policy, save_policy
+from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.registry import Registry
+from s2s.core.tracking.observation import ObservationSpec
 from tests.helpers.models import publish_model
 
 TINY = ["--set", "env.worlds=4", "--set", "ppo.rollout_steps=8", "--set", "ppo.minibatch=128",
@@ -42,7 +44,8 @@ def test_train_publishes_a_complete_policy_bundle(trained: Registry) -> None:
     policy = trained.get("policy-bicycle-asphalt-full", kind="policy")
     assert {f.path for f in policy.files} == {"policy.pt", "policy.json", "training.json"}
     spec = json.loads(policy.path("policy.json").read_text())
-    assert spec["observation"]["ego"]["names"] == ["vx", "vy", "yaw_rate", "length", "width"]
+    assert spec["observation"]["ego"]["names"] == ["vx", "vy", "yaw_rate", "length", "width", "last_tau",
+                                                   "last_delta"]
     assert spec["observation"]["waypoints"] == 10 and spec["dt"] == pytest.approx(0.1)
     assert spec["dynamics"].startswith("dyn-bicycle") and spec["action"]["names"] == ["tau", "delta"]
     curve = json.loads(policy.path("training.json").read_text())["curve"]
@@ -54,9 +57,23 @@ def test_train_publishes_a_complete_policy_bundle(trained: Registry) -> None:
 def test_the_bundle_runs_without_training_code_and_carries_its_normalisation(trained: Registry) -> None:
     policy = load_policy(trained.get("policy-bicycle-asphalt-full").root)
     assert float(policy.net.ego_norm.count) > 0  # statistics from the rollouts travel with the weights
-    ego, waypoints = torch.randn(5, 5), torch.randn(5, 10, 4)
+    ego, waypoints = torch.randn(5, 7), torch.randn(5, 10, 4)
     action = policy.net.act(ego, waypoints)
     assert action.shape == (5, 2) and action.abs().max() <= 1 and torch.equal(action, policy.net.act(ego, waypoints))
+
+
+def test_a_bundle_from_before_the_last_action_loads_and_a_forged_layout_does_not(tmp_path: Path) -> None:
+    observation = ObservationSpec()  # what bundles were before the previous command joined the observation
+    save_policy(tmp_path, ActorCritic(PolicySpec(observation.ego_dim)), observation, 0.1, {})
+    spec = json.loads((tmp_path / "policy.json").read_text())
+    del spec["observation"]["last_action"]
+    (tmp_path / "policy.json").write_text(json.dumps(spec))
+    assert load_policy(tmp_path).observation == observation
+
+    spec["observation"]["ego"]["names"][-1] = "height"
+    (tmp_path / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(PolicyError, match="cannot be loaded.*ego layout"):
+        load_policy(tmp_path)
 
 
 def test_training_ends_with_a_mini_val_evaluation(trained: Registry) -> None:

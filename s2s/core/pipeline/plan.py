@@ -59,7 +59,8 @@ SCALES = {
     # The README's demo scale: about an hour on 2 cores; policies that drive, short of the paper's.
     "default": Scale(collect={"duration": "1h", "workers": 2},
                      distill={"epochs": 40, "max_minutes": 3.0},
-                     train={"steps": 1_500_000, "max_minutes": 3.0},
+                     # A step budget, not a time one: the same policies on a slow or a busy machine.
+                     train={"steps": 1_200_000},
                      deploy={"runs": 10}, efficiency={},
                      train_scenes=1000),
     # The paper's scale: 8 h of data, 14-minute distillations, 19-minute PPO runs (12 M-step budget).

@@ -49,8 +49,7 @@ def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = 
     """The bundle in ``folder`` on ``device``; ``source`` (its ref) names it in errors."""
     try:
         spec = json.loads((folder / SPEC_FILE).read_text())
-        obs = spec["observation"]
-        observation = ObservationSpec(obs["kind"], obs["waypoints"], obs["oracle_label"])
+        observation = ObservationSpec.from_dict(spec["observation"])
         net = ActorCritic(PolicySpec(**spec["network"]))
         net.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True))
     except Exception as err:  # noqa: BLE001 — a damaged bundle fails in json, torch or the module

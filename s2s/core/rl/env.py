@@ -48,6 +48,11 @@ class EnvSettings(Config):
                                              "0.1).", ge=0)
     goal_radius: float = option(2.0, "Success: on the scene's last step the car passes within this many "
                                      "metres of the log's last point (GPUDrive's goal radius: 2.0).", gt=0)
+    start_lateral_m: float = option(0.5, "Each vehicle starts up to this far (m, uniform ±) beside its log, ...",
+                                    ge=0)
+    start_heading_rad: float = option(0.03, "... and turned up to this much (rad, uniform ±) from it, so training "
+                                            "covers the recovery every deployment starts with (evaluation: 0).",
+                                      ge=0)
     max_cross_track: float = option(4.0, "Diverged beyond this many metres from the reference path.", gt=0)
     max_heading_error: float = option(math.pi / 2, "Diverged beyond this heading error, rad.", gt=0)
     max_lag_s: float = option(2.0, "Diverged when this many seconds (at the log's speed) behind the log ...",
@@ -235,7 +240,7 @@ class LearnedDynamicsEnv(EnvBase):
         # The commands that produced the log are unknown: no throttle, the steering its turn rate implies.
         actions = torch.stack([torch.zeros_like(steer), steer], -1)
         self.history[rows] = torch.cat([deltas, log[..., cv.VX:], actions], -1)
-        self.state[rows] = log[:, -1]
+        self.state[rows] = self._perturbed(log[:, -1])
         self.prev_action[rows] = actions[:, -1]
         self.prev_accel[rows] = 0.0
         self.best_s[rows] = self.bank.path_s[b, a, t0]
@@ -243,6 +248,19 @@ class LearnedDynamicsEnv(EnvBase):
                                                                       device=self.device), self.generator)
         for v in self.sums.values():
             v[rows] = 0.0
+
+    def _perturbed(self, state: torch.Tensor) -> torch.Tensor:
+        """Start states ``[R, 6]`` (conventions.STATE) moved sideways and turned by the seeded start draws.
+        The body-frame model history stays the log's: neither move changes it."""
+        s, n = self.settings, len(state)
+        draw = lambda scale: scale * (2 * torch.rand(n, generator=self.generator, device=self.device) - 1)  # noqa: E731
+        offset, turn = draw(s.start_lateral_m), draw(s.start_heading_rad)
+        yaw = state[:, cv.YAW]
+        moved = state.clone()
+        moved[:, cv.X] -= offset * torch.sin(yaw)
+        moved[:, cv.Y] += offset * torch.cos(yaw)
+        moved[:, cv.YAW] = cv.wrap_angle(yaw + turn)
+        return moved
 
     def log_states(self, b: torch.Tensor, a: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """conventions.STATE ``[..., 6]`` of logged vehicles at steps ``t``: the log's pose, its speed as
@@ -356,6 +374,6 @@ class LearnedDynamicsEnv(EnvBase):
         steps = torch.minimum(steps, torch.tensor(self.bank.traj.shape[2] - 1, device=self.device))
         reference = self.bank.traj[b[:, None].expand_as(steps), a[:, None].expand_as(steps), steps]
         speed = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
-        ego = ego_features(spec, self.state[:, cv.VX:], self._row_size(), self.surface)
+        ego = ego_features(spec, self.state[:, cv.VX:], self._row_size(), self.surface, self.prev_action)
         return TensorDict({"ego": ego, "waypoints": waypoint_features(self.state[:, :3], speed, reference),
                            "active": self.active[:, None].clone()}, batch_size=self.batch_size, device=self.device)

@@ -22,10 +22,11 @@ def evaluate_in_env(net: ActorCritic, model: DynamicsModel, bank: SceneBank, set
     """Drive every controllable vehicle of every scene once; per-episode records (see ``env.pop_finished``).
 
     All controllable vehicles of a scene are driven together (one world per scene), so they can collide
-    with each other as well as with the logged traffic.
+    with each other as well as with the logged traffic. Every vehicle starts exactly on its log, as in the
+    paper's mini-val evaluation.
     """
     settings = settings.replace(worlds=min(bank.scenes, MAX_WORLDS), agents_per_world=bank.max_controlled,
-                                sequential=True)
+                                sequential=True, start_lateral_m=0.0, start_heading_rad=0.0)
     env = LearnedDynamicsEnv(model, bank, settings, observation, surface, device=device)
     net = net.to(device).eval()
     td = env.reset()

@@ -69,6 +69,8 @@ class TrainConfig(Config):
                                    choices=("asphalt", "mixed"))
     obs: str = option("full", "Ego observation: full (vx, vy, yaw rate) or speed.", choices=OBS_KINDS)
     oracle_label: bool = option(False, "Give the policy the true surface label.")
+    last_action: bool = option(True, "Give the policy its previous command (τ, δ): the rate-limited "
+                                     "steering's state, which the learned dynamics see too.")
     waypoints: int = option(10, "Reference waypoints K in the observation.", ge=1)
     steps: int = option(6_000_000, "Env row-steps to train for (a collector's frames).", ge=1)
     max_minutes: float = option(0.0, "Also stop once PPO has run this long (0 = no time limit).", ge=0)
@@ -92,7 +94,7 @@ class TrainConfig(Config):
 
     @property
     def observation(self) -> ObservationSpec:
-        return ObservationSpec(self.obs, self.waypoints, self.oracle_label)
+        return ObservationSpec(self.obs, self.waypoints, self.oracle_label, self.last_action)
 
     @property
     def schedule(self) -> SurfaceSchedule:

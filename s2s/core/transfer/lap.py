@@ -114,19 +114,23 @@ class PolicyController:
     def __init__(self, policy: Policy, car_size: tuple[float, float]):
         self.policy, self.dt, self.waypoints = policy, policy.dt, policy.observation.waypoints
         self.size = torch.tensor([car_size], dtype=torch.float32)  # [1, 2] body length, width (m)
+        self.last_action = torch.zeros(1, 2)  # [1, 2] conventions.ACTION: the previous command
 
     def reset(self) -> None:
-        pass
+        # A run starts on the reference at zero yaw rate: the learned env's start command for that is (0, 0).
+        self.last_action = torch.zeros(1, 2)
 
     def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
         spec = self.policy.observation
         velocity = torch.tensor([[state.vx, state.vy, state.yaw_rate]], dtype=torch.float32)
         surface = torch.tensor([state.surface], dtype=torch.float32)
-        ego = ego_features(spec, velocity, self.size, surface if spec.oracle_label else None)
+        ego = ego_features(spec, velocity, self.size, surface if spec.oracle_label else None, self.last_action)
         pose = torch.tensor([[state.x, state.y, state.yaw]], dtype=torch.float32)
         speed = torch.tensor([state.speed], dtype=torch.float32)
         waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
-        return self.policy.net.act(ego, waypoints)[0].numpy()
+        action = self.policy.net.act(ego, waypoints)
+        self.last_action = action
+        return action[0].numpy()
 
 
 def run_lap(sim: Simulator, controller: Controller, reference: LapReference, start: Start, limits: LapLimits,
