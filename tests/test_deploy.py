@@ -79,7 +79,7 @@ class Recorder(nn.Module):
 
 def test_a_deployed_policy_sees_its_previous_command_and_a_new_run_forgets_it() -> None:
     recorder = Recorder()
-    controller = PolicyController(Policy(recorder, ObservationSpec(last_action=True), 0.1, {}), (4.7, 1.82))
+    controller = PolicyController(Policy(recorder, ObservationSpec(), 0.1, {}), (4.7, 1.82))
     sim = PyBulletCar()
     try:
         state = sim.reset(0.0, 0.0, 0.0, 10.0)

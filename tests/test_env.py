@@ -12,8 +12,10 @@ from hypothesis import given, settings, strategies as st
 from torchrl.envs.utils import check_env_specs
 
 from s2s.core.geometry import boxes_overlap
+from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
+from s2s.core.rl.evaluate import evaluate_in_env
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.scenes.scene import Scene
 from s2s.core.scenes.sets import generate_set
@@ -66,7 +68,7 @@ def test_env_passes_torchrl_check_env_specs_on_generated_scenes() -> None:
     oracle = make_env(generate_set("mini-val", 3), observation=ObservationSpec("speed", 10, True),
                       surface=SurfaceSchedule("mixed"), sequential=False)
     check_env_specs(oracle)
-    assert oracle.observation_spec["ego"].shape[-1] == 4  # speed, length, width, surface
+    assert oracle.observation_spec["ego"].shape[-1] == 6  # speed, length, width, last τ and δ, surface
 
 
 def test_following_the_log_exactly_succeeds_when_the_scene_ends() -> None:
@@ -181,7 +183,7 @@ def test_ice_from_three_seconds_switches_the_label_at_step_30() -> None:
     assert labels[:20] == [0.0] * 20 and labels[20:] == [1.0] * 5
 
 
-def test_training_starts_beside_the_log_within_the_seeded_ranges_and_evaluation_on_it() -> None:
+def test_training_starts_beside_the_log_within_the_seeded_ranges() -> None:
     scenes = [scene([straight_log(y=10.0 * k)], [True], name=f"s{k}") for k in range(64)]
     starts = []
     for seed in (0, 0, 1):
@@ -196,8 +198,17 @@ def test_training_starts_beside_the_log_within_the_seeded_ranges_and_evaluation_
     assert torch.allclose(td["waypoints"][:, 0, 1], -(starts[2][:, 1] - 10.0 * torch.arange(64)), atol=0.05)
 
 
+def test_evaluation_starts_every_vehicle_on_its_log_whatever_the_training_offsets() -> None:
+    scenes = generate_set("mini-val", 4)
+    bank = SceneBank.from_scenes(scenes, CPU)
+    net = ActorCritic(PolicySpec(ObservationSpec().ego_dim))
+    runs = [evaluate_in_env(net, Kinematic(), bank, EnvSettings(start_lateral_m=lateral, start_heading_rad=turn),
+                            ObservationSpec(), SurfaceSchedule(), CPU) for lateral, turn in ((0.0, 0.0), (0.5, 0.03))]
+    assert all(torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
+
+
 def test_the_policy_sees_its_previous_command_the_one_the_env_applied() -> None:
-    env = make_env([scene([straight_log()], [True])], observation=ObservationSpec(last_action=True))
+    env = make_env([scene([straight_log()], [True])], observation=ObservationSpec())
     td = env.reset()
     assert env.obs_spec.ego_layout.names[-2:] == ("last_tau", "last_delta")
     assert td["ego"][0, -2:].tolist() == [0.0, 0.0]  # a straight log at constant speed implies no command

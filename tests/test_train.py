@@ -63,7 +63,7 @@ def test_the_bundle_runs_without_training_code_and_carries_its_normalisation(tra
 
 
 def test_a_bundle_from_before_the_last_action_loads_and_a_forged_layout_does_not(tmp_path: Path) -> None:
-    observation = ObservationSpec()  # what bundles were before the previous command joined the observation
+    observation = ObservationSpec(last_action=False)  # bundles before the previous command joined the observation
     save_policy(tmp_path, ActorCritic(PolicySpec(observation.ego_dim)), observation, 0.1, {})
     spec = json.loads((tmp_path / "policy.json").read_text())
     del spec["observation"]["last_action"]

@@ -60,7 +60,7 @@ def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = 
 
 # What `s2s train` records of a policy; ``train_seed`` tells runs of the same recipe apart (the report's
 # mean ± std across seeds).
-TRAITS = ("family", "surface_schedule", "obs", "oracle_label", "train_seed")
+TRAITS = ("family", "surface_schedule", "obs", "oracle_label", "last_action", "train_seed")
 
 
 def policy_traits(metadata: dict[str, Any]) -> dict[str, Any]:

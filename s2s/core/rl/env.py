@@ -253,6 +253,8 @@ class LearnedDynamicsEnv(EnvBase):
         """Start states ``[R, 6]`` (conventions.STATE) moved sideways and turned by the seeded start draws.
         The body-frame model history stays the log's: neither move changes it."""
         s, n = self.settings, len(state)
+        if not (s.start_lateral_m or s.start_heading_rad):
+            return state  # no draws: the random stream (scenes, surfaces) stays that of an env without offsets
         draw = lambda scale: scale * (2 * torch.rand(n, generator=self.generator, device=self.device) - 1)  # noqa: E731
         offset, turn = draw(s.start_lateral_m), draw(s.start_heading_rad)
         yaw = state[:, cv.YAW]

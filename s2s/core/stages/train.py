@@ -180,7 +180,8 @@ def _keep(cfg: TrainConfig, net: ActorCritic, state: TrainingState) -> dict:
 def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: TrainingState, dynamics: Version,
              scenes: Version, dt: float, kept: dict) -> Version:
     family = dynamics.metadata.get("family", "model")
-    name = cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "")
+    name = cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "") \
+        + ("" if cfg.last_action else "-no-last-action")
     tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
     metrics = {"steps": state.frames, "agent_steps": state.agent_steps, "iterations": state.iteration,
                "train_minutes": round(state.wall_s / 60, 2), "sps": state.frames / max(state.wall_s, 1e-9),
@@ -193,6 +194,7 @@ def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: Trai
             "env": cfg.env.to_dict()})
         (out.path / "training.json").write_text(json.dumps({"curve": state.curve}, indent=1) + "\n")
         out.metadata.update(family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs,
-                            oracle_label=cfg.oracle_label, train_seed=cfg.seed, dynamics=dynamics.ref)
+                            oracle_label=cfg.oracle_label, last_action=cfg.last_action, train_seed=cfg.seed,
+                            dynamics=dynamics.ref)
     assert out.version is not None
     return out.version

@@ -30,7 +30,7 @@ class ObservationSpec:
     kind: str = "full"
     waypoints: int = 10
     oracle_label: bool = False
-    last_action: bool = False
+    last_action: bool = True
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
