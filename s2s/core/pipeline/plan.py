@@ -56,7 +56,7 @@ SCALES = {
                    train={"steps": 4096, "env.worlds": 16, "ppo.minibatch": 1024, "policy.backbone": 32},
                    deploy={"runs": 2, "log": False}, efficiency={"learned_steps": 16, "pybullet_steps": 200},
                    train_scenes=40, expert_runs=1),
-    # The README's demo scale: about an hour on 2 cores; policies that drive, short of the paper's.
+    # Policies that drive, short of the paper's: 1–2 hours on 2 cores (PPO by steps, so the time varies).
     "default": Scale(collect={"duration": "1h", "workers": 2},
                      distill={"epochs": 40, "max_minutes": 3.0},
                      # A step budget, not a time one: the same policies on a slow or a busy machine.
