@@ -21,6 +21,7 @@ import torch
 from s2s.core import conventions as cv
 
 KINDS = ("full", "speed")
+LAST_ACTION = cv.Layout(tuple(f"last_{name}" for name in cv.ACTION.names), cv.ACTION.units)  # the previous command
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class ObservationSpec:
             (("speed",), ("m/s",))
         names, units = names + ("length", "width"), units + ("m", "m")
         if self.last_action:
-            names, units = names + LAST_ACTION, units + ("1", "1")
+            names, units = names + LAST_ACTION.names, units + LAST_ACTION.units
         if self.oracle_label:
             names, units = names + ("surface",), units + ("1",)
         return cv.Layout(names, units)
@@ -67,8 +68,6 @@ class ObservationSpec:
             raise ValueError(f"ego layout {data['ego']} is not the one its observation spec builds")
         return spec
 
-
-LAST_ACTION = ("last_tau", "last_delta")  # the previous command's names in the ego layout
 
 
 def ego_features(spec: ObservationSpec, velocity: torch.Tensor, size: torch.Tensor,

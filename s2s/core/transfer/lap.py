@@ -114,11 +114,11 @@ class PolicyController:
     def __init__(self, policy: Policy, car_size: tuple[float, float]):
         self.policy, self.dt, self.waypoints = policy, policy.dt, policy.observation.waypoints
         self.size = torch.tensor([car_size], dtype=torch.float32)  # [1, 2] body length, width (m)
-        self.last_action = torch.zeros(1, 2)  # [1, 2] conventions.ACTION: the previous command
+        self.reset()
 
     def reset(self) -> None:
         # A run starts on the reference at zero yaw rate: the learned env's start command for that is (0, 0).
-        self.last_action = torch.zeros(1, 2)
+        self.last_action = torch.zeros(1, 2)  # [1, 2] conventions.ACTION: the previous command
 
     def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
         spec = self.policy.observation
