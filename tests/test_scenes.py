@@ -8,7 +8,7 @@ import torch
 
 from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.rl.bank import SceneBank
-from s2s.core.scenes.generator import FIRST_STEP, KINDS, generate_scene
+from s2s.core.scenes.generator import FIRST_STEP, KINDS, ROAD_COURSE, generate_scene
 from s2s.core.scenes.io import read_scenes, write_scenes
 from s2s.core.scenes.scene import SceneError
 from s2s.core.scenes.sets import generate_set
@@ -32,7 +32,21 @@ def test_logs_have_womd_like_speeds_accelerations_and_sizes(scenes) -> None:
 
 def test_every_kind_and_maneuver_appears(scenes) -> None:
     tags = {t for sc in scenes for t in sc.tags}
-    assert set(KINDS) <= tags and {"turn-left", "turn-right", "turn-u", "lane-change"} <= tags
+    assert set(KINDS) | {ROAD_COURSE} <= tags and {"turn-left", "turn-right", "turn-u", "lane-change"} <= tags
+
+
+def test_road_courses_corner_at_circuit_speeds_and_only_the_train_set_has_them(scenes) -> None:
+    courses = [sc for sc in scenes if ROAD_COURSE in sc.tags]
+    assert 0.1 < len(courses) / len(scenes) < 0.35  # the default share, 0.2
+    controlled = np.concatenate([sc.traj[sc.controlled, FIRST_STEP:] for sc in courses])
+    speed, heading = controlled[..., 3], np.unwrap(controlled[..., 2], axis=1)
+    lateral_g = np.abs(speed * np.gradient(heading, 0.1, axis=1)) / 9.81
+    assert 30 < speed.max() <= 36.5 and 0.35 < lateral_g[:, 1:-1].max() <= 0.6
+    fast_corners = (lateral_g > 0.25) & (speed > 18.0)  # what a WOMD-like scene almost never asks
+    assert fast_corners.any(axis=1).mean() > 0.3
+    for name in ("mini-val", "turning"):
+        assert not any(ROAD_COURSE in sc.tags for sc in generate_set(name, 40, road_courses=0.5))
+    assert not any(ROAD_COURSE in sc.tags for sc in generate_set("train", 40, seed=3, road_courses=0.0))
 
 
 def test_logged_vehicles_never_overlap_each_other_or_a_road_edge(scenes) -> None:

@@ -6,7 +6,7 @@ from s2s.core.registry import Registry, Version
 from s2s.core.scenes.io import read_scenes, write_scenes
 from s2s.core.scenes.render import render_scenes
 from s2s.core.scenes.scene import Scene
-from s2s.core.scenes.sets import SETS, generate_set
+from s2s.core.scenes.sets import ROAD_COURSE_SHARE, SETS, generate_set
 
 PREVIEW_FILE = "preview.png"
 PREVIEW_SCENES = 12
@@ -27,10 +27,12 @@ def publish_scenes(registry: Registry, name: str, scenes: list[Scene], config: d
 
 
 def generated_set(registry: Registry, set_name: str, count: int = 0, seed: int = 0, steps: int = 91,
-                  vehicles: int = 6, name: str = "", config: dict | None = None) -> Version:
+                  vehicles: int = 6, name: str = "", config: dict | None = None,
+                  road_courses: float = ROAD_COURSE_SHARE) -> Version:
     """Generate a named set and publish it (as ``scenes-<set>`` unless ``name``)."""
-    scenes = generate_set(set_name, count or None, seed, steps, vehicles)
-    config = config or {"set": set_name, "count": count, "seed": seed, "steps": steps, "vehicles": vehicles}
+    scenes = generate_set(set_name, count or None, seed, steps, vehicles, road_courses)
+    config = config or {"set": set_name, "count": count, "seed": seed, "steps": steps, "vehicles": vehicles,
+                        "road_courses": road_courses}
     return publish_scenes(registry, name or f"scenes-{set_name}", scenes, config, set_name,
                           SETS[set_name].ice_from_s)
 

@@ -5,6 +5,8 @@ Kinds (weights in :data:`KINDS`):
     curvy         a two-lane rural road of straights and curves (radius 25–400 m), oncoming traffic
     highway       a 2–4 lane one-way road with gentle curves at 20–38 m/s, lane changes
     uturn         a four-lane road on which the first vehicle makes a U-turn
+    road-course   a race-track-like road (corners of 25–250 m radius, eased in) driven at 20–36 m/s and up to
+                  0.5 g: the speed × curvature of a circuit, which everyday roads never ask (train set only)
 
 Every vehicle's log is driven by :mod:`s2s.core.scenes.motion` along its route; vehicles whose logs would
 overlap another's are dropped, so the logs themselves never collide. Vehicle 0 is the scene's ego.
@@ -12,6 +14,7 @@ overlap another's are dropped, so the logs themselves never collide. Vehicle 0 i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -19,12 +22,13 @@ import numpy as np
 
 from s2s.core import conventions as cv
 from s2s.core.geometry import boxes_overlap
-from s2s.core.scenes.motion import Drive, drive_along
+from s2s.core.scenes.motion import Drive, drive_along, speed_cap
 from s2s.core.scenes.roads import Corridor, Path, build_path, from_points, join, union_edges
-from s2s.core.scenes.scene import Scene, controllable
+from s2s.core.scenes.scene import Scene, SceneError, controllable
 
 FIRST_STEP = 10  # control starts here; earlier steps seed the dynamics history (WOMD logs 1.1 s of past)
 KINDS = {"intersection": 0.4, "curvy": 0.25, "highway": 0.25, "uturn": 0.1}
+ROAD_COURSE = "road-course"  # mixed into the train set only (scenes.sets)
 TURNING_KINDS = {"intersection-turn": 0.75, "uturn": 0.25}
 LOG_CLEARANCE_M = 0.5  # logged vehicles keep at least this gap (on top of their boxes)
 
@@ -39,7 +43,8 @@ def generate_scene(rng: np.random.Generator, kind: str, name: str, steps: int = 
     logs = np.stack([_log(path, drive, steps, dt) for path, drive in routes])
     keep = _non_colliding(logs, sizes)
     lane_paths = {id(path): path for (path, _), k in zip(routes, keep) if k}  # vehicles share lanes
-    lane_corridors = [Corridor(path, 0.5 * _LANE_WIDTH + 1.2) for path in lane_paths.values()]
+    lane_corridors = [] if kind in _LINES_ON_ROAD else \
+        [Corridor(path, _LINE_HALF_WIDTH) for path in lane_paths.values()]
     edges = union_edges(roads, lane_corridors)
     logs, sizes = logs[keep], sizes[keep]
     valid = np.ones(logs.shape[:2], dtype=bool)
@@ -49,6 +54,10 @@ def generate_scene(rng: np.random.Generator, kind: str, name: str, steps: int = 
 
 # --- vehicles ---------------------------------------------------------------------------------------
 _LANE_WIDTH = 3.5  # nominal lane width used for the lane corridors (m)
+_LINE_HALF_WIDTH = 0.5 * _LANE_WIDTH + 1.2  # a vehicle route's own corridor (m to each side)
+# Kinds whose routes keep their own corridors on the road by construction: testing that they add no edge
+# would cost more than the rest of the scene.
+_LINES_ON_ROAD = {ROAD_COURSE}
 
 
 def _vehicle_size(rng: np.random.Generator) -> np.ndarray:
@@ -238,6 +247,64 @@ def _uturn(rng: np.random.Generator, vehicles: int) -> Built:
     return roads, routes, ("turn-u",)
 
 
+def _road_course(rng: np.random.Generator, vehicles: int) -> Built:
+    """One 9–13 m wide road of straights and corners; every vehicle keeps its own line across it, at its own
+    cruise speed and lateral-acceleration limit, starting at the speed its line allows there."""
+    width = rng.uniform(9.0, 13.0)
+    base = _course_centre(rng, width)
+    roads = [Corridor(base, width / 2)]
+    spread = width / 2 - _LINE_HALF_WIDTH  # a line's own corridor stays on the road
+    routes = []
+    for _ in range(vehicles):
+        line = base.offset(rng.uniform(-spread, spread))
+        start_s = rng.uniform(0.0, line.length - 380.0)  # room for 9 s at 36 m/s
+        drive = Drive(start_s, 0.0, rng.uniform(20.0, 36.0), lateral_accel=rng.uniform(2.5, 4.5),
+                      braking=rng.uniform(2.5, 4.0))
+        start = float(np.interp(start_s, line.s, speed_cap(line, drive, stop=False))) * rng.uniform(0.85, 1.0)
+        routes.append((line, dataclasses.replace(drive, start_speed=start)))
+    return roads, routes, ()
+
+
+def _course_centre(rng: np.random.Generator, width: float, attempts: int = 20) -> Path:
+    """A ≥ 700 m centre line of straights and eased corners that never comes back within two road widths
+    of itself (a road that crosses itself has edges across its own lane)."""
+    for _ in range(attempts):
+        pieces, length = [], 0.0
+        while length < 700.0:
+            if rng.random() < 0.4:
+                pieces.append((rng.uniform(50.0, 300.0), 0.0))
+            else:
+                radius = math.exp(rng.uniform(math.log(25.0), math.log(250.0)))
+                pieces.append((radius * rng.uniform(0.3, 2.8), rng.choice([-1.0, 1.0]) / radius))
+            length += pieces[-1][0]
+        base = _centred(build_path(0.0, 0.0, rng.uniform(-math.pi, math.pi), _eased(pieces)))
+        if not _comes_back(base, 2 * width):
+            return base
+    raise SceneError(f"no road course keeping clear of itself in {attempts} draws")
+
+
+def _comes_back(path: Path, clearance: float, spacing: float = 5.0) -> bool:
+    """Whether two points of ``path`` farther apart along it than π·clearance lie within ``clearance``."""
+    s = np.arange(0.0, path.length, spacing)
+    xy, _ = path.at(s)
+    gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    apart = np.abs(s[:, None] - s[None]) > math.pi * clearance
+    return bool((apart & (gap < clearance)).any())
+
+
+def _eased(pieces: list[tuple[float, float]], ramp_m: float = 30.0, parts: int = 6) -> list[tuple[float, float]]:
+    """``pieces`` (length m, curvature 1/m) with each change of curvature spread linearly over ``ramp_m``
+    (taken from the pieces on either side), as a circuit's transition curves do: a step in curvature is a
+    step in steering no car can make."""
+    out, previous = [], 0.0
+    for length, kappa in pieces:
+        ramp = min(ramp_m, 0.5 * length)
+        out += [(ramp / parts, previous + (kappa - previous) * (k + 0.5) / parts) for k in range(parts)]
+        out.append((length - ramp, kappa))
+        previous = kappa
+    return out
+
+
 def _centred(path: Path) -> Path:
     """The path moved so its bounding box is centred on the origin (float32-friendly coordinates)."""
     return from_points(path.xy - (path.xy.min(0) + path.xy.max(0)) / 2)
@@ -254,4 +321,5 @@ _BUILDERS: dict[str, Callable[[np.random.Generator, int], Built]] = {
     "curvy": _curvy,
     "highway": _highway,
     "uturn": _uturn,
+    ROAD_COURSE: _road_course,
 }

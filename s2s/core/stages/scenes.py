@@ -27,7 +27,7 @@ from s2s.core.scenes.artifact import generated_set, publish_scenes
 from s2s.core.scenes.generator import FIRST_STEP
 from s2s.core.scenes.gpudrive import load_gpudrive_dir
 from s2s.core.scenes.scene import controllable
-from s2s.core.scenes.sets import SETS
+from s2s.core.scenes.sets import ROAD_COURSE_SHARE, SETS
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,9 @@ class ScenesConfig(Config):
     seed: int = option(0, "Seed of the train set (the evaluation sets have fixed seeds of their own).", ge=0)
     steps: int = option(91, "Steps per scene at 10 Hz (WOMD: 91).", ge=FIRST_STEP + 11)
     vehicles: int = option(6, "Vehicles placed per scene before overlapping logs are dropped.", ge=1, le=32)
+    road_courses: float = option(ROAD_COURSE_SHARE, "Share of the train set drawn as road courses (circuit speeds and "
+                                      "corners, docs/scenes.md); 0 = the WOMD-like kinds alone, as the paper "
+                                      "trains. The evaluation sets never have any.", ge=0, lt=1)
     name: str = option("", "Artifact name; empty means scenes-<set>.")
 
     def validate(self) -> None:
@@ -67,7 +70,7 @@ class ImportConfig(Config):
 
 def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Version:
     return generated_set(registry, cfg.set, cfg.count, cfg.seed, cfg.steps, cfg.vehicles, cfg.artifact_name,
-                         cfg.to_dict())
+                         cfg.to_dict(), cfg.road_courses)
 
 
 def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Version:
