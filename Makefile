@@ -26,12 +26,13 @@ PROFILE ?= default
 reproduce: setup
 	$(BIN)/s2s reproduce --profile $(PROFILE)
 
+# One test process per core, each test file on one of them (its module fixtures are built once).
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # Includes the slow end-to-end tests kept out of the default run.
 test-all: setup
-	$(BIN)/python -m pytest -q -m "slow or not slow"
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "slow or not slow"
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -6,12 +6,26 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from s2s.cli.app import app
 from s2s.core.registry import Registry
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def _share_the_cores_between_workers() -> None:
+    """Under pytest-xdist each worker gets its share of the cores, it and the s2s processes it starts:
+    torch's default (every core per process) would oversubscribe them."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        torch.set_num_threads(threads)
+
+
+_share_the_cores_between_workers()
 
 
 @pytest.fixture
