@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The embedded demo (README command 1), against the registry in ${S2S_REGISTRY:-./registry}: the whole study at
-# smoke scale (`s2s reproduce --profile smoke`, every table filled), then the five-command chain on a small
+# smoke scale (`s2s reproduce --profile smoke`, every table filled), then the chain on a small
 # config — collect → distill → train → deploy on Putnam → report — and last, the policy that chain trained
 # driving the PyBullet car round Putnam on asphalt: the demo ends with that deployment's summary (the laps it
 # completed), followed by one line for each run that lost control, if any did.

@@ -17,6 +17,7 @@ import torch
 
 from s2s.core import conventions as cv
 from s2s.core.data.dataset import PARQUET_FILE, read_parquet
+from s2s.core.dynamics.base import DynamicsModel
 from s2s.core.dynamics.models import load_model
 from s2s.core.dynamics.windows import Steps, Windows
 from s2s.core.registry import Registry
@@ -26,7 +27,7 @@ MIN_STEER_CHANGE = 0.05  # normalised command change that counts as a transient
 MIN_WINDOWS = 50
 
 
-def response_gains(model, steps: Steps) -> list[tuple[float, float, int, float]]:  # noqa: ANN001
+def response_gains(model: DynamicsModel, steps: Steps) -> list[tuple[float, float, int, float]]:
     """``(low, high, windows, gain)`` per speed band with enough windows."""
     windows = Windows.build(steps, model.spec.horizon)
     history, action, surface, target = windows.gather(windows.ends)

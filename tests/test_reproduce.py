@@ -82,7 +82,9 @@ def test_plan_lists_without_running(tmp_path: Path) -> None:
     assert ReproduceConfig().profile == "default"
 
 
-SMOKE_BUDGET_S = 600  # the bound for the smoke profile on 2 cores; about 60 s on an idle machine
+# The bound for the smoke profile on the whole 2-core machine (6.5 minutes there in the demo); a pytest-xdist
+# worker runs it on its share of the cores, so it gets the bound times the number of workers.
+SMOKE_BUDGET_S = 600 * int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 
 
 @pytest.mark.timeout(3 * SMOKE_BUDGET_S)

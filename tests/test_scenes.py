@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from s2s.core import conventions as cv
 from s2s.core.geometry import boxes_overlap, segment_boxes
-from s2s.core.rl.bank import SceneBank
+from s2s.core.rl.bank import FAR_M, SceneBank
 from s2s.core.scenes.generator import FIRST_STEP, KINDS, ROAD_COURSE, generate_scene
 from s2s.core.scenes.io import read_scenes, write_scenes
-from s2s.core.scenes.scene import SceneError
+from s2s.core.scenes.scene import Scene, SceneError
 from s2s.core.scenes.sets import generate_set
 
 
@@ -39,7 +40,8 @@ def test_road_courses_corner_at_circuit_speeds_and_only_the_train_set_has_them(s
     courses = [sc for sc in scenes if ROAD_COURSE in sc.tags]
     assert 0.1 < len(courses) / len(scenes) < 0.35  # the default share, 0.2
     controlled = np.concatenate([sc.traj[sc.controlled, FIRST_STEP:] for sc in courses])
-    speed, heading = controlled[..., 3], np.unwrap(controlled[..., 2], axis=1)
+    speed = controlled[..., cv.REFERENCE.index("speed")]
+    heading = np.unwrap(controlled[..., cv.REFERENCE.index("yaw")], axis=1)
     lateral_g = np.abs(speed * np.gradient(heading, 0.1, axis=1)) / 9.81
     assert 30 < speed.max() <= 36.5 and 0.35 < lateral_g[:, 1:-1].max() <= 0.6
     fast_corners = (lateral_g > 0.25) & (speed > 18.0)  # what a WOMD-like scene almost never asks
@@ -47,6 +49,17 @@ def test_road_courses_corner_at_circuit_speeds_and_only_the_train_set_has_them(s
     for name in ("mini-val", "turning"):
         assert not any(ROAD_COURSE in sc.tags for sc in generate_set(name, 40, road_courses=0.5))
     assert not any(ROAD_COURSE in sc.tags for sc in generate_set("train", 40, seed=3, road_courses=0.0))
+
+
+def test_the_road_course_share_is_a_checked_option_of_the_train_set_only(cli, registry) -> None:
+    result = cli("scenes", "generate", "train", "--count", "12", "--set", "road_courses=0", "--json")
+    assert result.exit_code == 0, result.output
+    scenes = read_scenes(registry.get("scenes-train").root)
+    assert not any(ROAD_COURSE in sc.tags for sc in scenes)
+    for bad in (["train", "--set", "road_courses=1"], ["train", "--set", "road_courses=-0.1"],
+                ["mini-val", "--set", "road_courses=0.5"]):
+        refused = cli("scenes", "generate", *bad)
+        assert refused.exit_code != 0 and "road_courses" in refused.output, refused.output
 
 
 def test_logged_vehicles_never_overlap_each_other_or_a_road_edge(scenes) -> None:
@@ -63,6 +76,18 @@ def test_logged_vehicles_never_overlap_each_other_or_a_road_edge(scenes) -> None
             car = (traj[:, None, 0], traj[:, None, 1], traj[:, None, 2].cos(), traj[:, None, 2].sin(),
                    bank.size[i, a, 0] / 2, bank.size[i, a, 1] / 2)
             assert not boxes_overlap(car, segment_boxes(bank.edges[i, a][None], 0.1)).any(), sc.name
+
+
+def test_the_env_sees_every_road_edge_within_reach_however_many() -> None:
+    steps = 91
+    x = np.linspace(0.0, 300.0, steps)
+    log = np.stack([x, np.zeros(steps), np.zeros(steps), np.full(steps, 33.0)], -1)[None]
+    kerb = np.linspace(0.0, 300.0, 301)  # a kerb in 1 m pieces on each side: 600 segments within 5 m
+    edges = np.concatenate([np.stack([kerb[:-1], np.full(300, side), kerb[1:], np.full(300, side)], -1)
+                            for side in (-5.0, 5.0)])
+    scene = Scene("kerbs", log, np.ones((1, steps), bool), np.array([[4.7, 1.9]]), np.array([True]), edges)
+    held = SceneBank.from_scenes([scene], torch.device("cpu")).edges[0, 0]
+    assert int((held[:, 0] < FAR_M).sum()) == len(edges)
 
 
 def test_sets_repeat_by_seed_and_evaluation_sets_are_apart_from_training() -> None:

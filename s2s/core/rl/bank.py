@@ -50,8 +50,7 @@ class SceneBank:
         return int(self.controlled.sum(1).max())
 
     @classmethod
-    def from_scenes(cls, scenes: list[Scene], device: torch.device, edges_per_agent: int = 96,
-                    edge_radius_m: float = 12.0) -> SceneBank:
+    def from_scenes(cls, scenes: list[Scene], device: torch.device, edge_radius_m: float = 12.0) -> SceneBank:
         if not scenes:
             raise ValueError("a scene bank needs at least one scene")
         dts = {sc.dt for sc in scenes}
@@ -63,16 +62,20 @@ class SceneBank:
         valid = np.zeros((b, a, t), bool)
         size = np.ones((b, a, 2), np.float32)
         controlled = np.zeros((b, a), bool)
-        edges = np.full((b, a, edges_per_agent, 4), FAR_M, np.float32)
+        near = {(i, j): nearest_edges(sc.edges, sc.traj[j, sc.valid[j], :2], edge_radius_m)
+                for i, sc in enumerate(scenes) for j in np.flatnonzero(sc.controlled)}
+        # As many edge slots as the most crowded log needs: a road course's tight corners or a wide highway
+        # put a hundred segments within reach, and a dropped one would be a gap in the wall.
+        width = max([1, *(len(segments) for segments in near.values())])
+        edges = np.full((b, a, width, 4), FAR_M, np.float32)
+        for (i, j), segments in near.items():
+            edges[i, j, :len(segments)] = segments
         for i, sc in enumerate(scenes):
             traj[i, :sc.agents, :sc.steps] = sc.traj
             traj[i, :sc.agents, sc.steps:] = _extend(sc.traj[:, -1], t - sc.steps, sc.dt)
             valid[i, :sc.agents, :sc.steps] = sc.valid
             size[i, :sc.agents] = sc.size
             controlled[i, :sc.agents] = sc.controlled
-            for j in np.flatnonzero(sc.controlled):
-                near = nearest_edges(sc.edges, sc.traj[j, sc.valid[j], :2], edges_per_agent, edge_radius_m)
-                edges[i, j, :len(near)] = near
         steps_xy = np.diff(traj[..., :2], axis=2)
         step_len = np.linalg.norm(steps_xy, axis=-1) * (valid[..., 1:] & valid[..., :-1])
         path_s = np.concatenate([np.zeros((b, a, 1), np.float32), np.cumsum(step_len, axis=2)], axis=2)
@@ -91,8 +94,8 @@ def _extend(last: np.ndarray, steps: int, dt: float) -> np.ndarray:
     return out
 
 
-def nearest_edges(edges: np.ndarray, path: np.ndarray, limit: int, radius: float) -> np.ndarray:
-    """Up to ``limit`` segments ``[S, 4]`` within ``radius`` m of the polyline ``path [P, 2]``, nearest first.
+def nearest_edges(edges: np.ndarray, path: np.ndarray, radius: float) -> np.ndarray:
+    """The segments ``[S, 4]`` within ``radius`` m of the polyline ``path [P, 2]``, nearest first.
 
     A car that strays farther than ``radius`` from its log has diverged long before it could reach an
     edge left out, so the off-road test loses nothing a finished episode would have seen.
@@ -104,5 +107,5 @@ def nearest_edges(edges: np.ndarray, path: np.ndarray, limit: int, radius: float
     t = np.clip(((path[None] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
     dist = np.linalg.norm(path[None] - (a + t[..., None] * ab), axis=-1).min(1)
     order = np.argsort(dist)
-    order = order[dist[order] <= radius][:limit]
+    order = order[dist[order] <= radius]
     return edges[order]

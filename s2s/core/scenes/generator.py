@@ -6,7 +6,7 @@ Kinds (weights in :data:`KINDS`):
     highway       a 2–4 lane one-way road with gentle curves at 20–38 m/s, lane changes
     uturn         a four-lane road on which the first vehicle makes a U-turn
     road-course   a race-track-like road (corners of 25–250 m radius, eased in) driven at 20–36 m/s and up to
-                  0.5 g: the speed × curvature of a circuit, which everyday roads never ask (train set only)
+                  0.45 g: the speed × curvature of a circuit, which everyday roads never ask (train set only)
 
 Every vehicle's log is driven by :mod:`s2s.core.scenes.motion` along its route; vehicles whose logs would
 overlap another's are dropped, so the logs themselves never collide. Vehicle 0 is the scene's ego.
@@ -247,6 +247,10 @@ def _uturn(rng: np.random.Generator, vehicles: int) -> Built:
     return roads, routes, ("turn-u",)
 
 
+_COURSE_CRUISE = (20.0, 36.0)  # m/s, up to a circuit's straights
+_COURSE_ROOM_M = 380.0  # road left after a start: a 91-step scene at the top cruise speed, and a margin
+
+
 def _road_course(rng: np.random.Generator, vehicles: int) -> Built:
     """One 9–13 m wide road of straights and corners; every vehicle keeps its own line across it, at its own
     cruise speed and lateral-acceleration limit, starting at the speed its line allows there."""
@@ -257,8 +261,8 @@ def _road_course(rng: np.random.Generator, vehicles: int) -> Built:
     routes = []
     for _ in range(vehicles):
         line = base.offset(rng.uniform(-spread, spread))
-        start_s = rng.uniform(0.0, line.length - 380.0)  # room for 9 s at 36 m/s
-        drive = Drive(start_s, 0.0, rng.uniform(20.0, 36.0), lateral_accel=rng.uniform(2.5, 4.5),
+        start_s = rng.uniform(0.0, line.length - _COURSE_ROOM_M)
+        drive = Drive(start_s, 0.0, rng.uniform(*_COURSE_CRUISE), lateral_accel=rng.uniform(2.5, 4.5),
                       braking=rng.uniform(2.5, 4.0))
         start = float(np.interp(start_s, line.s, speed_cap(line, drive, stop=False))) * rng.uniform(0.85, 1.0)
         routes.append((line, dataclasses.replace(drive, start_speed=start)))
@@ -266,8 +270,8 @@ def _road_course(rng: np.random.Generator, vehicles: int) -> Built:
 
 
 def _course_centre(rng: np.random.Generator, width: float, attempts: int = 20) -> Path:
-    """A ≥ 700 m centre line of straights and eased corners that never comes back within two road widths
-    of itself (a road that crosses itself has edges across its own lane)."""
+    """A ≥ 700 m centre line of straights and eased corners, with at least one corner, that never comes
+    back within two road widths of itself (a road that crosses itself has edges across its own lane)."""
     for _ in range(attempts):
         pieces, length = [], 0.0
         while length < 700.0:
@@ -278,7 +282,7 @@ def _course_centre(rng: np.random.Generator, width: float, attempts: int = 20) -
                 pieces.append((radius * rng.uniform(0.3, 2.8), rng.choice([-1.0, 1.0]) / radius))
             length += pieces[-1][0]
         base = _centred(build_path(0.0, 0.0, rng.uniform(-math.pi, math.pi), _eased(pieces)))
-        if not _comes_back(base, 2 * width):
+        if any(kappa for _, kappa in pieces) and not _comes_back(base, 2 * width):
             return base
     raise SceneError(f"no road course keeping clear of itself in {attempts} draws")
 
@@ -293,9 +297,9 @@ def _comes_back(path: Path, clearance: float, spacing: float = 5.0) -> bool:
 
 
 def _eased(pieces: list[tuple[float, float]], ramp_m: float = 30.0, parts: int = 6) -> list[tuple[float, float]]:
-    """``pieces`` (length m, curvature 1/m) with each change of curvature spread linearly over ``ramp_m``
-    (taken from the pieces on either side), as a circuit's transition curves do: a step in curvature is a
-    step in steering no car can make."""
+    """``pieces`` (length m, curvature 1/m) with each change of curvature spread linearly over the first
+    ``ramp_m`` of the piece it leads into (half of a shorter piece), as a circuit's transition curves do: a
+    step in curvature is a step in steering no car can make."""
     out, previous = [], 0.0
     for length, kappa in pieces:
         ramp = min(ramp_m, 0.5 * length)

@@ -47,6 +47,9 @@ class ScenesConfig(Config):
 
     def validate(self) -> None:
         self.check_with(name=lambda v: v and check_name(v))
+        if self.road_courses != ROAD_COURSE_SHARE and not SETS[self.set].takes_road_courses:
+            raise ConfigError(f"ScenesConfig.road_courses: the {self.set} set is fixed and has no road courses; "
+                              f"only the train set takes a share")
 
     @property
     def artifact_name(self) -> str:
@@ -69,8 +72,8 @@ class ImportConfig(Config):
 
 
 def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Version:
-    return generated_set(registry, cfg.set, cfg.count, cfg.seed, cfg.steps, cfg.vehicles, cfg.artifact_name,
-                         cfg.to_dict(), cfg.road_courses)
+    return generated_set(registry, cfg.set, cfg.count, cfg.seed, cfg.steps, cfg.vehicles, name=cfg.artifact_name,
+                         config=cfg.to_dict(), road_courses=cfg.road_courses)
 
 
 def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Version:
