@@ -23,9 +23,10 @@ s2s registry show pybullet-mixed
 step "s2s distill: DDM + surface-conditioned residual on that dataset, two minutes of training"
 s2s distill --model ddm-re-c --set epochs=40 --set max_minutes=2
 
-step "s2s train: three minutes of PPO in the batched learned-dynamics env (asphalt label), on 200 scenes of its own"
+step "s2s train: 450 k steps of PPO in the batched learned-dynamics env (asphalt label; ≈ 3 min on 2 quiet cores)"
 s2s scenes generate train --count 200 --seed 0 --name demo-scenes  # the smoke study's train set has 40
-s2s train --steps 1500000 --set max_minutes=3 --scenes demo-scenes --set evaluate=false --set name=$POLICY
+# A step budget, not a time cap: on a busy machine a 3-minute cap trained a policy that never left the line.
+s2s train --steps 450000 --scenes demo-scenes --set evaluate=false --set name=$POLICY
 
 step "s2s deploy: that policy zero-shot on the PyBullet car round Putnam Park, with 7 ice patches"
 s2s track show putnam --ice-patches 7
