@@ -173,15 +173,7 @@ def _line_param(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> f
 
 def _curvy(rng: np.random.Generator, vehicles: int) -> Built:
     lane = rng.uniform(3.2, 3.8)
-    pieces, length = [], 0.0
-    while length < 520.0:
-        if rng.random() < 0.45:
-            pieces.append((rng.uniform(20.0, 120.0), 0.0))
-        else:
-            radius = math.exp(rng.uniform(math.log(25.0), math.log(400.0)))
-            angle = rng.uniform(0.3, 2.0)
-            pieces.append((radius * angle, rng.choice([-1.0, 1.0]) / radius))
-        length += pieces[-1][0]
+    pieces = _random_pieces(rng, 520.0, 0.45, (20.0, 120.0), (25.0, 400.0), (0.3, 2.0))
     base = _centred(build_path(0.0, 0.0, rng.uniform(-math.pi, math.pi), pieces))
     roads = [Corridor(base, lane + 0.5)]
     forward, oncoming = base.offset(-lane / 2), base.offset(lane / 2).reversed()
@@ -193,6 +185,23 @@ def _curvy(rng: np.random.Generator, vehicles: int) -> Built:
         else:
             routes.append((oncoming, _drive(rng, rng.uniform(0.0, 250.0), cruise)))
     return roads, routes, ()
+
+
+def _random_pieces(rng: np.random.Generator, min_length: float, straight_odds: float, straight_m: tuple,
+                   radius_m: tuple, angle_rad: tuple) -> list[tuple[float, float]]:
+    """Pieces ``(length m, curvature 1/m)`` totalling at least ``min_length``: a straight (length uniform in
+    ``straight_m``) with ``straight_odds``, else an arc (radius log-uniform in ``radius_m``, turning
+    uniform in ``angle_rad``, either way)."""
+    pieces, length = [], 0.0
+    while length < min_length:
+        if rng.random() < straight_odds:
+            pieces.append((rng.uniform(*straight_m), 0.0))
+        else:
+            radius = math.exp(rng.uniform(math.log(radius_m[0]), math.log(radius_m[1])))
+            angle = rng.uniform(*angle_rad)
+            pieces.append((radius * angle, rng.choice([-1.0, 1.0]) / radius))
+        length += pieces[-1][0]
+    return pieces
 
 
 def _highway(rng: np.random.Generator, vehicles: int) -> Built:
@@ -273,14 +282,7 @@ def _course_centre(rng: np.random.Generator, width: float, attempts: int = 20) -
     """A ≥ 700 m centre line of straights and eased corners, with at least one corner, that never comes
     back within two road widths of itself (a road that crosses itself has edges across its own lane)."""
     for _ in range(attempts):
-        pieces, length = [], 0.0
-        while length < 700.0:
-            if rng.random() < 0.4:
-                pieces.append((rng.uniform(50.0, 300.0), 0.0))
-            else:
-                radius = math.exp(rng.uniform(math.log(25.0), math.log(250.0)))
-                pieces.append((radius * rng.uniform(0.3, 2.8), rng.choice([-1.0, 1.0]) / radius))
-            length += pieces[-1][0]
+        pieces = _random_pieces(rng, 700.0, 0.4, (50.0, 300.0), (25.0, 250.0), (0.3, 2.8))
         base = _centred(build_path(0.0, 0.0, rng.uniform(-math.pi, math.pi), _eased(pieces)))
         if any(kappa for _, kappa in pieces) and not _comes_back(base, 2 * width):
             return base
