@@ -74,6 +74,20 @@ def test_physics_models_stay_finite_over_100_autoregressive_steps(family: str, s
         assert torch.isfinite(s).all() and s[:, 4].abs().max() <= 40 and s[:, 5].abs().max() <= 6.5
 
 
+def test_the_bicycle_turns_only_as_fast_as_its_road_wheel_moves() -> None:
+    """A command that flips every step barely turns the bicycle; the same command held turns it (the car's
+    wheel is rate limited, and a model without that taught PPO to chatter)."""
+    model = make_model(ModelSpec("bicycle"))
+    history = torch.zeros(2, H, len(cv.HISTORY))
+    history[:, :, cv.HISTORY.index("vx")] = 5.0  # slow enough that no command reaches the grip limit
+    history[:, :, cv.HISTORY.index("dx_b")] = 0.5
+    history[0, :, cv.HISTORY.index("prev_delta")] = torch.tensor([0.8, -0.8]).repeat(H // 2)
+    history[1, :, cv.HISTORY.index("prev_delta")] = 0.8
+    with torch.no_grad():
+        turn = model(history, torch.tensor([[0.0, 0.8], [0.0, 0.8]]))[:, cv.DELTA.index("dyaw_rate")]
+    assert turn[1] > 0 and turn[0].abs() < 0.5 * turn[1]
+
+
 def synthetic_steps(lengths: list[int]) -> Steps:
     episode = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)])
     n = len(episode)

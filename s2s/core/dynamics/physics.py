@@ -8,6 +8,7 @@ import math
 import torch
 from torch import nn
 
+from s2s.core import conventions as cv
 from s2s.core.dynamics.base import G, DynamicsModel, ModelSpec, current_velocity, delta_from_motion, mlp
 
 KINEMATIC_SUBSTEPS = 5
@@ -71,12 +72,20 @@ class KinematicBicycle(DynamicsModel):
     The body sideslip is the kinematic one, ``tan β = (l/L)·tan δ``, with ``l`` learned as a function of speed
     instead of fixed at the CG-to-rear-axle distance: a real car's sideslip turns from into the corner to
     out of it as speed rises. With ``l`` fixed, the fit could only match the measured lateral velocity by
-    steering less, and settled at a tenth of the car's steady-state yaw response at 25 m/s."""
+    steering less, and settled at a tenth of the car's steady-state yaw response at 25 m/s.
+
+    The command reaches the gain through the car's steering actuator: a road wheel that moves towards
+    δ·δ_max at a learned rate (guarded as DDM's; the fit finds 1.3 rad/s, the PyBullet car has 1.0), its angle
+    at t replayed from the history's commands — without it, a command flipping every step turned the model as
+    far as a held one."""
 
     MAX_STEER_RATE = 2.0  # rad/s of effective angle
-    # A guard, as DDM's: time constants of 33–500 ms. Unbounded, the fit froze the steering above 25 m/s
-    # (the data's fast, small corrections at speed say little about the response), which the car does not do.
-    RESPONSE_RANGE = (2.0, 30.0)  # 1/s
+    WHEEL_RATE_RANGE = (0.3, 3.0)  # rad/s of road-wheel angle, DDM's steer_rate guard
+    # A guard, as DDM's: time constants of 33–200 ms. Unbounded, the fit froze the steering above 25 m/s
+    # (the data's fast, small corrections at speed say little about the response), which the car does not do;
+    # with a 500 ms bound it sat there above 20 m/s, while the car's yaw rate reaches 63 % of a steering step
+    # in 0.1–0.2 s at 10–30 m/s (scripts/step_steer.py), and its policies spun the car at the first metres.
+    RESPONSE_RANGE = (5.0, 30.0)  # 1/s
 
     def __init__(self, spec: ModelSpec):
         super().__init__(spec)
@@ -89,6 +98,7 @@ class KinematicBicycle(DynamicsModel):
         self.sideslip = mlp([1, spec.hidden, 1])  # v/20 → correction of l/L, the sideslip's lever ratio
         nn.init.zeros_(self.sideslip[-1].weight)
         nn.init.zeros_(self.sideslip[-1].bias)
+        self.wheel_rate_raw = nn.Parameter(torch.tensor(0.0))  # → the road wheel's rate in WHEEL_RATE_RANGE
 
     def forward(self, history, action, surface=None):
         veh = self.spec.vehicle
@@ -99,7 +109,10 @@ class KinematicBicycle(DynamicsModel):
         lever = veh.wheelbase_m * (veh.cg_to_rear_m / veh.wheelbase_m
                                    + self.sideslip((speed / 20.0)[:, None]).squeeze(-1))
         angle = no_slip_steer(speed, yaw_rate, lever, veh.wheelbase_m, veh.max_steer_rad)
-        target = self.effective_angle(delta, tau, speed)
+        slow, fast = self.WHEEL_RATE_RANGE
+        reach = (slow + (fast - slow) * torch.sigmoid(self.wheel_rate_raw)) * self.spec.dt / veh.max_steer_rad
+        wheel = rate_limited_wheel(history[:, :, cv.HISTORY.index("prev_delta")], delta, reach)
+        target = self.effective_angle(wheel, tau, speed)
         # Exact first-order step over dt (no overshoot however fast the response), then the rate limit.
         low, high = self.RESPONSE_RANGE
         response = low + (high - low) * torch.sigmoid(self.response((speed / 20.0)[:, None]).squeeze(-1))
@@ -109,8 +122,8 @@ class KinematicBicycle(DynamicsModel):
         return delta_from_motion(*motion, history=history)
 
     def effective_angle(self, delta: torch.Tensor, tau: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
-        """``[B]`` road-wheel angle (rad) the car settles at under steering ``delta [B]`` and throttle/brake
-        ``tau [B]`` (both −1…1) at ``speed [B]`` (m/s).
+        """``[B]`` no-slip angle (rad) the car settles at with its road wheel at ``delta [B]`` (normalised,
+        δ·δ_max rad) under throttle/brake ``tau [B]`` (−1…1) at ``speed [B]`` (m/s).
 
         Small commands: gain · δ · δ_max. Large ones follow the magic formula's shape, cap · sin(C·atan(x/C))
         of x = linear angle / cap: slope 1 at 0, a peak of ``cap`` (the angle at which v²·tan(angle)/L reaches
@@ -215,6 +228,20 @@ class DeepDynamics(DynamicsModel):
         lo = s.new_tensor([-1e3, -1e3, -10.0, -5.0, -40.0, -6.0])
         hi = s.new_tensor([1e3, 1e3, 10.0, 80.0, 40.0, 6.0])
         return torch.nan_to_num(s).clamp(lo, hi)
+
+
+def rate_limited_wheel(commands: torch.Tensor, command: torch.Tensor, reach: torch.Tensor | float) -> torch.Tensor:
+    """``[B]`` normalised road-wheel position after the step under ``command [B]``, the wheel having
+    followed the history's commands ``[B, H]`` (oldest first, each held one step), moving at most ``reach``
+    (normalised units per step) each step.
+
+    The replay starts from the history's mean command: a rate-limited wheel keeps whatever offset it had under
+    a command that flips every step, and the car's sits near the middle of the flips; after a steady command
+    or a ramp the replay has caught up long before t."""
+    wheel = commands.mean(1)
+    for k in range(commands.shape[1]):
+        wheel = _toward(wheel, commands[:, k], reach)
+    return _toward(wheel, command, reach)
 
 
 def _toward(start: torch.Tensor, target: torch.Tensor, reach: torch.Tensor) -> torch.Tensor:
