@@ -1,20 +1,17 @@
 #!/usr/bin/env bash
-# The embedded demo (README command 1), against the registry in ${S2S_REGISTRY:-./registry}: the whole study at
-# smoke scale (`s2s reproduce --profile smoke`, every table filled), then the chain on a small
-# config — collect → distill → train → deploy on Putnam → report — and last, the policy that chain trained
-# driving the PyBullet car round Putnam on asphalt: the demo ends with that deployment's summary (the laps it
-# completed), followed by one line for each run that lost control, if any did.
+# The embedded demo (README command 1), against the registry in ${S2S_REGISTRY:-./registry}: the chain on a
+# small config — collect → distill → train → deploy on Putnam with 7 ice patches → report — then the policy
+# that chain trained driving the PyBullet car round Putnam on asphalt: the demo ends with that deployment's
+# summary (the laps it completed), followed by one line for each run that lost control, if any did.
+# The whole study at smoke scale (every table filled) is one more command: s2s reproduce --profile smoke.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
-POLICY=demo-ddm-re-c  # the chain's policy, by name: the smoke study publishes policies of its own
+POLICY=demo-ddm-re-c  # the chain's policy, by name
 
 step "s2s --help"
 s2s --help
-
-step "s2s reproduce: every step the paper's tables need, at smoke scale, then the report (rerun: all skipped)"
-s2s reproduce --profile smoke
 
 step "s2s collect: ten simulated minutes on the mixed asphalt/ice layout, two simulators in parallel"
 s2s collect --sim pybullet --surface mixed --duration 10m --workers 2 --seed 1
@@ -24,7 +21,7 @@ step "s2s distill: DDM + surface-conditioned residual on that dataset, two minut
 s2s distill --model ddm-re-c --set epochs=40 --set max_minutes=2
 
 step "s2s train: 450 k steps of PPO in the batched learned-dynamics env (asphalt label; ≈ 3 min on 2 quiet cores)"
-s2s scenes generate train --count 200 --seed 0 --name demo-scenes  # the smoke study's train set has 40
+s2s scenes generate train --count 200 --seed 0 --name demo-scenes
 # A step budget, not a time cap: on a busy machine a 3-minute cap trained a policy that never left the line.
 s2s train --steps 450000 --scenes demo-scenes --set evaluate=false --set name=$POLICY
 

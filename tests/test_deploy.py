@@ -105,6 +105,21 @@ def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:
     assert result.progress_m < 0.2 * reference.track.length
 
 
+class Brake(nn.Module):
+    def act(self, ego: torch.Tensor, waypoints: torch.Tensor) -> torch.Tensor:
+        return torch.tensor([[-1.0, 0.0]]).expand(len(ego), 2)
+
+
+def test_a_car_that_stops_is_stalled_long_before_the_timeout() -> None:
+    reference = _reference()
+    sim = PyBulletCar()
+    try:
+        result = run_lap(sim, _policy(Brake()), reference, Start(0.0, 0.0, 0.0, 14.0), LapLimits())
+    finally:
+        sim.close()
+    assert result.outcome == "stalled" and result.duration_s < 15.0 < LapLimits().time_factor * reference.lap_time
+
+
 def test_ice_patches_lower_grip_with_graded_entry_and_exit_zones() -> None:
     track, cfg = oval(straight=200.0), IcePatchConfig(length_m=20.0, zone_m=9.0, zone_steps=3)
     site = ice_sites(track, 1, cfg)[0]

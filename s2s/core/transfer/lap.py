@@ -11,7 +11,8 @@ Loss of control (docs/deploy.md):
     off-track  the car's centre of gravity is beyond a track edge (more than half the car off the road)
     spin       the car points more than ``spin_heading_deg`` away from the track's direction, or its body
                slides sideways at more than ``spin_sideslip_deg`` (above 5 m/s)
-    timeout    the lap is not done after ``time_factor`` × the reference lap time (stalled, or crawling)
+    stalled    the car covered less than ``stall_m`` of the track in the last ``stall_s`` (it stopped)
+    timeout    the lap is not done after ``time_factor`` × the reference lap time (crawling)
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from s2s.core.track.track import Track
 from s2s.core.tracking.observation import ego_features, waypoint_features
 from s2s.core.transfer.reference import LapReference
 
-OUTCOMES = ("lap", "off-track", "spin", "timeout")
+OUTCOMES = ("lap", "off-track", "spin", "stalled", "timeout")
 # The per-step trace: column → unit (docs/deploy.md). Pose and velocities are s_{t+1}, after the step;
 # ``t`` is when the step began; ``ref_*`` is the first waypoint given at t.
 TRACE_UNITS = {
@@ -52,6 +53,9 @@ class LapLimits(Config):
                                      le=180)
     spin_sideslip_deg: float = option(45.0, "Spin: body sideslip |atan2(vy, vx)| above this, at > 5 m/s.", gt=0,
                                       le=90)
+    stall_s: float = option(10.0, "Stalled: the car covered less than stall_m of the track in this many "
+                                  "seconds ...", gt=0)
+    stall_m: float = option(5.0, "... (m; a stopped car would otherwise sit out the whole timeout).", ge=0)
     time_factor: float = option(2.5, "Timeout after this many reference lap times.", gt=1)
 
 
@@ -160,7 +164,8 @@ def run_lap(sim: Simulator, controller: Controller, reference: LapReference, sta
             trace.setdefault(key, []).append(value)
         if on_step is not None:
             on_step(sim.substeps, row)
-        lost = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits)
+        lost = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
+            or _stalled(trace["s_m"], round(limits.stall_s / controller.dt), limits.stall_m)
         if lost:
             outcome = lost
             break
@@ -207,6 +212,11 @@ def _lost_control(state: VehicleState, track_heading: float, off_track: bool, li
     if heading_error > math.radians(limits.spin_heading_deg) or sideslip > math.radians(limits.spin_sideslip_deg):
         return "spin"
     return None
+
+
+def _stalled(s_m: list[float], steps: int, metres: float) -> str | None:
+    """``stalled`` when the last ``steps`` control steps of arc length ``s_m`` (m) gained under ``metres``."""
+    return "stalled" if len(s_m) > steps and s_m[-1] - s_m[-1 - steps] < metres else None
 
 
 def _left(yaw: float) -> np.ndarray:
