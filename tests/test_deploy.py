@@ -19,6 +19,7 @@ from s2s.core.track.io import save_track
 from s2s.core.track.speed import SpeedProfileConfig, speed_profile
 from s2s.core.tracking.observation import ObservationSpec
 from s2s.core.transfer.ice import ice_surface_map
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.transfer.lap import LapLimits, PolicyController, Start, run_lap
 from s2s.core.transfer.reference import LapReference
 from tests.helpers.models import publish_model, publish_policy
@@ -92,6 +93,22 @@ def test_a_deployed_policy_sees_its_previous_command_and_a_new_run_forgets_it() 
     controller.act(state, ref, 0.0)
     last = [ego[0, -2:].tolist() for ego in recorder.egos]
     assert last == [[0.0, 0.0], [0.5, 0.25], [0.5, 0.5], [0.0, 0.0]]
+
+
+def test_a_deployment_applies_the_steering_envelope_its_bundle_records() -> None:
+    envelope = SteeringEnvelope(lateral_g=2.0)
+    sim = PyBulletCar()
+    try:
+        state = sim.reset(0.0, 0.0, 0.0, 30.0)
+    finally:
+        sim.close()
+    commands = []
+    for info in ({}, {"steering": envelope.to_dict()}):
+        controller = PolicyController(Policy(FullLock(), ObservationSpec(), 0.1, info), (4.7, 1.82))
+        commands.append(controller.act(state, np.zeros((10, 4)), 0.0)[1])
+    assert commands[0] == 1.0  # a bundle from before the envelope: full lock
+    limit = float(envelope.limit(torch.tensor([state.speed])))
+    assert commands[1] == pytest.approx(limit, rel=1e-5) and limit < 0.2
 
 
 def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:

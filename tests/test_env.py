@@ -229,6 +229,17 @@ def test_the_policy_sees_its_previous_command_the_one_the_env_applied() -> None:
         assert torch.allclose(td["ego"][0, -2:], applied)
 
 
+def test_the_steering_envelope_narrows_full_lock_at_speed_and_the_policy_sees_what_was_applied() -> None:
+    """At 30 m/s a full-lock action commands the angle of 2 g kinematic lateral acceleration; at 5 m/s full lock."""
+    for speed, expected in ((30.0, math.atan(2 * 9.81 * 2.7 / 900) / 0.6), (5.0, 1.0)):
+        env = make_env([scene([straight_log(speed=speed)], [True])], steering_g=2.0)
+        td = env.reset()
+        td["action"] = torch.tensor([[0.0, 1.0]])
+        _, td = env.step_and_maybe_reset(td)
+        assert float(td["ego"][0, -1]) == pytest.approx(expected, rel=1e-4)
+        assert float(env.history[0, -1, -1]) == pytest.approx(expected, rel=1e-4)  # the model got it too
+
+
 def test_mixed_schedule_switches_both_ways_at_its_mean_rates() -> None:
     schedule = SurfaceSchedule("mixed", ice_start=0.3, mean_asphalt_s=4.0, mean_ice_s=3.0)
     gen = torch.Generator().manual_seed(0)

@@ -27,6 +27,7 @@ from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.tracking.errors import RewardWeights, project_on_path, segment_reaches, step_errors, tracking_reward
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import ObservationSpec, ego_features, waypoint_features
 
 OUTCOMES = ("success", "collision", "off_road", "diverged", "fault", "timeout")
@@ -58,6 +59,9 @@ class EnvSettings(Config):
     max_lag_s: float = option(2.0, "Diverged when this many seconds (at the log's speed) behind the log ...",
                               gt=0)
     min_lag_m: float = option(10.0, "... and more than this many metres behind it (slow logs).", gt=0)
+    steering_g: float = option(0.0, "Steering envelope: full-scale steering at speed is the angle of this many "
+                                    "g of kinematic lateral acceleration (0 = full lock at every speed; "
+                                    "tracking.actuation).", ge=0)
     ice_excuses_lag: bool = option(True, "The log's metres driven while the car is on ice do not count "
                                          "towards the lag limit: a car may slow on ice as far as it needs.")
     progress_slack: float = option(1.0, "Metres ahead of the reference that still earn progress.", ge=0)
@@ -84,6 +88,8 @@ class LearnedDynamicsEnv(EnvBase):
         self.obs_spec, self.schedule = observation, surface
         self.dt = bank.dt
         self.horizon = model.spec.horizon
+        vehicle = model.spec.vehicle
+        self.envelope = SteeringEnvelope(settings.steering_g, vehicle.wheelbase_m, vehicle.max_steer_rad)
         self.rows, self.m = n, settings.agents_per_world
         self.row_world = torch.arange(n, device=self.device) // self.m
         self.generator = torch.Generator(device=self.device)
@@ -135,7 +141,8 @@ class LearnedDynamicsEnv(EnvBase):
         return self._observation()
 
     def _step(self, tensordict: TensorDict) -> TensorDict:
-        action = tensordict["action"].clamp(-1.0, 1.0)
+        speed0 = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
+        action = self.envelope.command(tensordict["action"], speed0)
         s = self.settings
         b, a, t = self.scene[self.row_world], self.agent, self.clock[self.row_world]
         conditional = self.surface if self.model.conditional else None
@@ -150,7 +157,6 @@ class LearnedDynamicsEnv(EnvBase):
         t1 = t + 1
         waypoint = self.bank.traj[b, a, t1]
         s_proj, cross_track = self._projection(b, a, state[:, :2])
-        speed0 = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
         speed1 = torch.linalg.vector_norm(state[:, cv.VX:cv.VY + 1], dim=-1)
         accel = (speed1 - speed0) / self.dt
         errors = step_errors(state, waypoint, cross_track, accel, self.prev_accel, action, self.prev_action, self.dt)

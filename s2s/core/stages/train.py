@@ -35,6 +35,7 @@ from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, save_training, train_ppo
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.runtime import check_device, resolve_device, seed_everything
@@ -138,7 +139,7 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
                           f"of {cfg.steps:,} steps); checkpoint written: run the same command with --resume")
     # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
     kept = _keep(cfg, net, state)
-    version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt, kept)
+    version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt, kept, env.envelope)
     registry.finish_run(run_key)
     return version
 
@@ -178,7 +179,7 @@ def _keep(cfg: TrainConfig, net: ActorCritic, state: TrainingState) -> dict:
 
 
 def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: TrainingState, dynamics: Version,
-             scenes: Version, dt: float, kept: dict) -> Version:
+             scenes: Version, dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
     family = dynamics.metadata.get("family", "model")
     name = cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "") \
         + ("" if cfg.last_action else "-no-last-action")
@@ -191,7 +192,7 @@ def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: Trai
     with registry.publish(name, "policy", config=cfg.to_dict(), parents=[dynamics, scenes], metrics=metrics) as out:
         save_policy(out.path, net, cfg.observation, dt, {
             "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
-            "env": cfg.env.to_dict()})
+            "env": cfg.env.to_dict(), "steering": envelope.to_dict()})
         (out.path / "training.json").write_text(json.dumps({"curve": state.curve}, indent=1) + "\n")
         out.metadata.update(family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs,
                             oracle_label=cfg.oracle_label, last_action=cfg.last_action, train_seed=cfg.seed,

@@ -31,6 +31,7 @@ from s2s.core.config import Config, option
 from s2s.core.policy.bundle import Policy
 from s2s.core.sim.interface import Simulator, VehicleState
 from s2s.core.track.track import Track
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import ego_features, waypoint_features
 from s2s.core.transfer.reference import LapReference
 
@@ -117,6 +118,7 @@ class PolicyController:
 
     def __init__(self, policy: Policy, car_size: tuple[float, float]):
         self.policy, self.dt, self.waypoints = policy, policy.dt, policy.observation.waypoints
+        self.envelope = SteeringEnvelope.from_bundle(policy.info)
         self.size = torch.tensor([car_size], dtype=torch.float32)  # [1, 2] body length, width (m)
         self.reset()
 
@@ -132,7 +134,7 @@ class PolicyController:
         pose = torch.tensor([[state.x, state.y, state.yaw]], dtype=torch.float32)
         speed = torch.tensor([state.speed], dtype=torch.float32)
         waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
-        action = self.policy.net.act(ego, waypoints)
+        action = self.envelope.command(self.policy.net.act(ego, waypoints), speed)
         self.last_action = action
         return action[0].numpy()
 
