@@ -106,16 +106,6 @@ def test_a_car_that_stops_while_its_log_drives_on_diverges() -> None:
     assert env.pop_finished()["diverged"].tolist() == [1.0]
 
 
-def test_a_car_that_stops_on_ice_is_not_diverged_for_the_lag_unless_asked() -> None:
-    """On ice the car may fall behind its log as far as it needs; the same stop on asphalt diverges."""
-    for excused, diverges in ((True, False), (False, True)):
-        env = make_env([scene([straight_log()], [True])], surface=SurfaceSchedule("ice"), ice_excuses_lag=excused)
-        outs = drive(env, (-1.0, 0.0), 80)
-        ended = next(i for i, o in enumerate(outs) if o["done"].any())
-        assert bool(outs[ended]["terminated"][0]) is diverges and (ended < 40) is diverges
-        assert env.pop_finished()["diverged"].tolist() == [float(diverges)]
-
-
 def test_steering_into_a_road_edge_ends_off_road() -> None:
     edge = np.array([[-50.0, 2.6, 1000.0, 2.6]])  # a wall 2.6 m left of the lane centre
     env = make_env([scene([straight_log()], [True], edge)])

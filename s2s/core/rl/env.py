@@ -62,8 +62,6 @@ class EnvSettings(Config):
     steering_g: float = option(0.0, "Steering envelope: full-scale steering at speed is the angle of this many "
                                     "g of kinematic lateral acceleration (0 = full lock at every speed; "
                                     "tracking.actuation).", ge=0)
-    ice_excuses_lag: bool = option(True, "The log's metres driven while the car is on ice do not count "
-                                         "towards the lag limit: a car may slow on ice as far as it needs.")
     progress_slack: float = option(1.0, "Metres ahead of the reference that still earn progress.", ge=0)
     max_speed: float = option(80.0, "Faster (m/s), or a non-finite state, is a numerical fault of the model.",
                               gt=0)
@@ -126,7 +124,6 @@ class LearnedDynamicsEnv(EnvBase):
         self.state, self.history = z(n, 6), z(n, self.horizon, len(cv.HISTORY))
         self.prev_action, self.prev_accel = z(n, 2), z(n)
         self.best_s, self.surface = z(n), z(n, dtype=torch.long)
-        self.excused_lag = z(n)  # m of the log driven while on ice (EnvSettings.ice_excuses_lag)
         self.sums = {k: z(n) for k in ("cross_track", "position", "heading", "speed", "steps", "reward")}
 
     def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
@@ -162,10 +159,7 @@ class LearnedDynamicsEnv(EnvBase):
         errors = step_errors(state, waypoint, cross_track, accel, self.prev_accel, action, self.prev_action, self.dt)
         collided = self._collisions(state, t1)
         off_road = self._off_road(state, b, a)
-        if s.ice_excuses_lag:
-            on_ice = (self.surface == cv.ICE).float()
-            self.excused_lag += on_ice * (self.bank.path_s[b, a, t1] - self.bank.path_s[b, a, t])
-        lag = self.bank.path_s[b, a, t1] - torch.maximum(self.best_s, s_proj) - self.excused_lag
+        lag = self.bank.path_s[b, a, t1] - torch.maximum(self.best_s, s_proj)
         too_far_behind = lag > torch.clamp_min(s.max_lag_s * waypoint[:, 3], s.min_lag_m)
         diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error) | too_far_behind
         # Success is judged when the scene ends, against where the log ends: a goal that ended the episode
@@ -256,7 +250,6 @@ class LearnedDynamicsEnv(EnvBase):
         self.prev_action[rows] = actions[:, -1]
         self.prev_accel[rows] = 0.0
         self.best_s[rows] = self.bank.path_s[b, a, t0]
-        self.excused_lag[rows] = 0.0
         self.surface[rows] = self.schedule.initial(torch.full((len(rows),), t0 * self.dt,
                                                                       device=self.device), self.generator)
         for v in self.sums.values():
