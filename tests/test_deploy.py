@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -109,6 +110,18 @@ def test_a_deployment_applies_the_steering_envelope_its_bundle_records() -> None
     assert commands[0] == 1.0  # a bundle from before the envelope: full lock
     limit = float(envelope.limit(torch.tensor([state.speed])))
     assert commands[1] == pytest.approx(limit, rel=1e-5) and limit < 0.2
+
+
+@pytest.mark.parametrize("stall_s, speed, expected", [
+    (10.0, 0.1, "stalled"), (10.0, 10.0, None),  # 1 m or 100 m in the window
+    (0.04, 0.1, "stalled"),  # a window shorter than a control step is one step, not none
+    (0.0, 0.0, None),  # 0 turns the check off
+])
+def test_a_run_is_stalled_only_when_it_stops_within_the_window(stall_s: float, speed: float, expected) -> None:
+    from s2s.core.transfer.lap import _stalled
+
+    s_m = [speed * 0.1 * k for k in range(120)]  # arc length at 10 Hz
+    assert _stalled(s_m, math.ceil(stall_s / 0.1), 5.0) == expected
 
 
 def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:

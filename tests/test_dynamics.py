@@ -88,6 +88,15 @@ def test_the_bicycle_turns_only_as_fast_as_its_road_wheel_moves() -> None:
     assert turn[1] > 0 and turn[0].abs() < 0.5 * turn[1]
 
 
+def test_the_road_wheel_replay_follows_a_step_at_its_rate() -> None:
+    from s2s.core.dynamics.physics import rate_limited_wheel
+
+    held_then_released = torch.tensor([[0.0] * 11 + [1.0]])  # straight for 11 steps, then full lock
+    assert float(rate_limited_wheel(held_then_released, torch.tensor([1.0]), 0.2)[0]) == pytest.approx(0.4, abs=0.03)
+    steady = torch.full((1, 12), 0.5)
+    assert float(rate_limited_wheel(steady, torch.tensor([0.5]), 0.2)[0]) == pytest.approx(0.5)
+
+
 def synthetic_steps(lengths: list[int]) -> Steps:
     episode = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)])
     n = len(episode)

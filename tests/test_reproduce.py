@@ -54,6 +54,17 @@ def test_step_key_follows_what_a_step_makes_not_where_it_runs() -> None:
     assert step_key("deploy", base) != step_key("deploy", base.replace(policy="p@sha256:" + "1" * 64))
 
 
+def test_a_stage_revision_makes_its_steps_run_again(monkeypatch) -> None:
+    """A model family whose structure changed cannot load its old weights: reproduce must distil again."""
+    from s2s.core.stages import distill
+    from s2s.core.stages.distill import DistillConfig
+
+    config = DistillConfig(model="bicycle", dataset="d@sha256:" + "0" * 64)
+    before = step_key("distill", config)
+    monkeypatch.setattr(distill, "REVISION", distill.REVISION + 1)
+    assert step_key("distill", config) != before
+
+
 def test_stamped_metadata_lands_with_the_version(registry: Registry) -> None:
     with registry.stamped("dataset", **{STEP_KEY: "abc"}):
         with registry.publish("d", "dataset") as out:

@@ -76,6 +76,15 @@ def test_a_bundle_from_before_the_last_action_loads_and_a_forged_layout_does_not
         load_policy(tmp_path)
 
 
+@pytest.mark.parametrize("steering", [{"lateral_g": -1.0}, {"max_steer_rad": 1e9, "lateral_g": 2.0}, {"gain": 2.0}])
+def test_a_forged_steering_envelope_is_refused_when_the_bundle_loads(tmp_path: Path, steering: dict) -> None:
+    observation = ObservationSpec()
+    save_policy(tmp_path, ActorCritic(PolicySpec(observation.ego_dim)), observation, 0.1, {"steering": steering})
+    with pytest.raises(PolicyError, match="^policy .*cannot be loaded.*SteeringEnvelope") as err:
+        load_policy(tmp_path)
+    assert "\n" not in str(err.value)
+
+
 def test_training_ends_with_a_mini_val_evaluation(trained: Registry) -> None:
     ev = trained.get("eval-policy-bicycle-asphalt-full-mini-val", kind="evaluation")
     m = ev.metrics

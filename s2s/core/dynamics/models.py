@@ -51,5 +51,7 @@ def load_model(folder: Path, device: str | torch.device = "cpu") -> DynamicsMode
     try:
         model.load_state_dict(state)
     except RuntimeError as err:
-        raise ModelError(f"dynamics model in {folder}: weights do not fit {spec.family} ({err})") from None
+        reason = str(err).split("\n\t")[-1][:200]
+        raise ModelError(f"dynamics model in {folder}: weights do not fit {spec.family} ({reason}); a model "
+                         f"written by another s2s version must be distilled again") from None
     return model.to(device).eval()

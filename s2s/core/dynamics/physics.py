@@ -238,6 +238,7 @@ def rate_limited_wheel(commands: torch.Tensor, command: torch.Tensor, reach: tor
     The replay starts from the history's mean command: a rate-limited wheel keeps whatever offset it had under
     a command that flips every step, and the car's sits near the middle of the flips; after a steady command
     or a ramp the replay has caught up long before t."""
+    reach = torch.as_tensor(reach, dtype=commands.dtype, device=commands.device)
     wheel = commands.mean(1)
     for k in range(commands.shape[1]):
         wheel = _toward(wheel, commands[:, k], reach)
@@ -245,7 +246,7 @@ def rate_limited_wheel(commands: torch.Tensor, command: torch.Tensor, reach: tor
 
 
 def _toward(start: torch.Tensor, target: torch.Tensor, reach: torch.Tensor) -> torch.Tensor:
-    """``start`` moved towards ``target`` by at most ``reach`` (all ``[B]``, rad)."""
+    """``start`` moved towards ``target`` by at most ``reach`` (all ``[B]``, in one unit: rad or normalised)."""
     return start + torch.maximum(torch.minimum(target - start, reach), -reach)
 
 

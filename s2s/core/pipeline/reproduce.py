@@ -101,9 +101,14 @@ def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, lo
 
 
 def step_key(stage: str, config: Config) -> str:
-    """Same stage, same resolved config (inputs pinned by digest) → same key; where it runs is left out."""
+    """Same stage, same resolved config (inputs pinned by digest) → same key; where it runs is left out. A
+    stage whose artifacts changed meaning declares a ``REVISION``: its older steps are then done again."""
     what = {k: v for k, v in config.to_dict().items() if k not in RUN_ONLY}
-    return hashlib.sha256(canonical_json({"stage": stage, "config": what})).hexdigest()[:24]
+    keyed: dict[str, Any] = {"stage": stage, "config": what}
+    revision = getattr(importlib.import_module(f"s2s.core.stages.{stage}"), "REVISION", None)
+    if revision is not None:
+        keyed["revision"] = revision
+    return hashlib.sha256(canonical_json(keyed)).hexdigest()[:24]
 
 
 def _config(step: Step, made: dict[str, Version], cfg: ReproduceConfig) -> tuple[Config, str, dict[str, Any]]:

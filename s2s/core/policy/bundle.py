@@ -2,7 +2,8 @@
 
     policy.pt    state dict of the unwrapped :class:`ActorCritic` (weights + observation statistics)
     policy.json  {"format", "network": PolicySpec, "observation": ObservationSpec + layouts,
-                  "action": conventions.ACTION, "dt", "dynamics": ref, "env": the training env's rules}
+                  "action": conventions.ACTION, "dt", "dynamics": ref, "env": the training env's rules,
+                  "steering": tracking.actuation.SteeringEnvelope (absent: full lock at every speed)}
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 from s2s.core import conventions as cv
 from s2s.core.errors import S2SError
 from s2s.core.policy.network import ActorCritic, PolicySpec
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import ObservationSpec
 
 FORMAT = "s2s.policy-bundle/1"
@@ -50,6 +52,7 @@ def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = 
     try:
         spec = json.loads((folder / SPEC_FILE).read_text())
         observation = ObservationSpec.from_dict(spec["observation"])
+        SteeringEnvelope.from_bundle(spec)  # refused here, not at the first step of a deployment
         net = ActorCritic(PolicySpec(**spec["network"]))
         net.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True))
     except Exception as err:  # noqa: BLE001 — a damaged bundle fails in json, torch or the module

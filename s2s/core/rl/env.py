@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDict
@@ -59,15 +60,22 @@ class EnvSettings(Config):
     max_lag_s: float = option(2.0, "Diverged when this many seconds (at the log's speed) behind the log ...",
                               gt=0)
     min_lag_m: float = option(10.0, "... and more than this many metres behind it (slow logs).", gt=0)
-    steering_g: float = option(0.0, "Steering envelope: full-scale steering at speed is the angle of this many "
-                                    "g of kinematic lateral acceleration (0 = full lock at every speed; "
-                                    "tracking.actuation).", ge=0)
+    steering_g: float = option(2.0, "Steering envelope: full-scale steering at speed is the angle of this many "
+                                    "g of kinematic lateral acceleration (0 = full lock at every speed, the "
+                                    "paper's interface; tracking.actuation).", ge=0, le=100)
     progress_slack: float = option(1.0, "Metres ahead of the reference that still earn progress.", ge=0)
     max_speed: float = option(80.0, "Faster (m/s), or a non-finite state, is a numerical fault of the model.",
                               gt=0)
     max_yaw_rate: float = option(6.0, "Faster yaw (rad/s) is a numerical fault too.", gt=0)
     sequential: bool = option(False, "Take scenes in order, each once (evaluation), not at random.")
     reward: RewardWeights = option(default_factory=RewardWeights, doc="Reward weights β and penalty.")
+
+    @classmethod
+    def of_policy(cls, info: dict[str, Any], source: str) -> EnvSettings:
+        """The rules a policy bundle trained under, with the steering envelope it records (a bundle from
+        before the envelope steers at full lock at every speed, as it did when it trained)."""
+        settings = cls.from_dict(info.get("env", {}), source=source)
+        return settings.replace(steering_g=SteeringEnvelope.from_bundle(info, source).lateral_g)
 
 
 class LearnedDynamicsEnv(EnvBase):

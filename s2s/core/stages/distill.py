@@ -37,6 +37,9 @@ from s2s.core.registry import Registry, Version
 from s2s.core.runtime import check_device, resolve_device, seed_everything
 
 ROLLOUT = 10  # ADE@10 / FDE@10
+# Bumped when a family's structure changes (2: the bicycle's road-wheel actuator): `s2s reproduce` distils
+# again instead of reusing a model the code can no longer load.
+REVISION = 2
 
 
 @dataclass(frozen=True)

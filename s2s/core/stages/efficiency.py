@@ -99,7 +99,7 @@ def _learned(cfg: EfficiencyConfig, registry: Registry, policy_version: Version,
              device: torch.device) -> dict:
     policy = load_policy(policy_version.root, device, policy_version.ref)
     bank = SceneBank.from_scenes(load_scene_artifact(scene_set(registry, "train")), device)
-    settings = EnvSettings.from_dict(policy.info.get("env", {}), source=f"policy {policy_version.ref}")
+    settings = EnvSettings.of_policy(policy.info, source=f"policy {policy_version.ref}")
     schedule = SurfaceSchedule(policy.info.get("surface_schedule", "asphalt"))
     return rollout_throughput(policy.net, load_model(dynamics.root, device), bank,
                               settings.replace(worlds=cfg.worlds), policy.observation, schedule, device,

@@ -72,7 +72,7 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     ice_from = scenes.metadata.get("ice_from_s")
     surface = cfg.surface or (f"ice-from-{ice_from:g}s" if ice_from is not None else "asphalt")
     bank = SceneBank.from_scenes(load_scene_artifact(scenes), device)
-    settings = EnvSettings.from_dict(policy.info.get("env", {}), source=f"policy {policy_version.ref}")
+    settings = EnvSettings.of_policy(policy.info, source=f"policy {policy_version.ref}")
     episodes = evaluate_in_env(policy.net, load_model(dynamics.root, device), bank, settings, policy.observation,
                                SurfaceSchedule(surface), device)
     if not episodes:

@@ -30,9 +30,9 @@ class SteeringEnvelope(Config):
     """How hard the policy may steer at speed (docs/train.md)."""
 
     lateral_g: float = option(0.0, "Full-scale steering at speed v is the angle whose kinematic lateral "
-                                   "acceleration is this many g (0 = full lock at every speed).", ge=0)
-    wheelbase_m: float = option(2.7, "Wheelbase L of the car the policy drives (m).", gt=0)
-    max_steer_rad: float = option(0.6, "Its road-wheel angle at |δ| = 1 (rad).", gt=0)
+                                   "acceleration is this many g (0 = full lock at every speed).", ge=0, le=100)
+    wheelbase_m: float = option(2.7, "Wheelbase L of the car the policy drives (m).", gt=0, le=20)
+    max_steer_rad: float = option(0.6, "Its road-wheel angle at |δ| = 1 (rad).", gt=0, le=1.6)
 
     def limit(self, speed: torch.Tensor) -> torch.Tensor:
         """``[N]`` normalised steering limit in (0, 1] at ``speed [N]`` (m/s)."""
@@ -51,7 +51,6 @@ class SteeringEnvelope(Config):
         return action * scale
 
     @classmethod
-    def from_bundle(cls, info: dict[str, Any]) -> SteeringEnvelope:
+    def from_bundle(cls, info: dict[str, Any], source: str = "policy") -> SteeringEnvelope:
         """The envelope a policy bundle records (none in bundles written before it existed)."""
-        return cls.from_dict(info.get("steering", {}))
-
+        return cls.from_dict(info.get("steering", {}), source=f"{source} steering")

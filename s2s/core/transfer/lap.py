@@ -55,7 +55,7 @@ class LapLimits(Config):
     spin_sideslip_deg: float = option(45.0, "Spin: body sideslip |atan2(vy, vx)| above this, at > 5 m/s.", gt=0,
                                       le=90)
     stall_s: float = option(10.0, "Stalled: the car covered less than stall_m of the track in this many "
-                                  "seconds ...", gt=0)
+                                  "seconds (0 = never stalled) ...", ge=0, le=3600)
     stall_m: float = option(5.0, "... (m; a stopped car would otherwise sit out the whole timeout).", ge=0)
     time_factor: float = option(2.5, "Timeout after this many reference lap times.", gt=1)
 
@@ -167,7 +167,7 @@ def run_lap(sim: Simulator, controller: Controller, reference: LapReference, sta
         if on_step is not None:
             on_step(sim.substeps, row)
         lost = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
-            or _stalled(trace["s_m"], round(limits.stall_s / controller.dt), limits.stall_m)
+            or _stalled(trace["s_m"], math.ceil(limits.stall_s / controller.dt), limits.stall_m)
         if lost:
             outcome = lost
             break
@@ -217,8 +217,9 @@ def _lost_control(state: VehicleState, track_heading: float, off_track: bool, li
 
 
 def _stalled(s_m: list[float], steps: int, metres: float) -> str | None:
-    """``stalled`` when the last ``steps`` control steps of arc length ``s_m`` (m) gained under ``metres``."""
-    return "stalled" if len(s_m) > steps and s_m[-1] - s_m[-1 - steps] < metres else None
+    """``stalled`` when the last ``steps`` control steps of arc length ``s_m`` (m) gained under ``metres``
+    (never with ``steps`` 0)."""
+    return "stalled" if 0 < steps < len(s_m) and s_m[-1] - s_m[-1 - steps] < metres else None
 
 
 def _left(yaw: float) -> np.ndarray:
