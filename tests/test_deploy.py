@@ -21,6 +21,7 @@ from s2s.core.track.speed import SpeedProfileConfig, speed_profile
 from s2s.core.tracking.observation import ObservationSpec
 from s2s.core.transfer.ice import ice_surface_map
 from s2s.core.tracking.actuation import SteeringEnvelope
+from s2s.core.transfer.diagnose import diagnose
 from s2s.core.transfer.lap import LapLimits, PolicyController, Start, run_lap
 from s2s.core.transfer.reference import LapReference
 from tests.helpers.models import publish_model, publish_policy
@@ -148,6 +149,8 @@ def test_a_car_that_stops_is_stalled_long_before_the_timeout() -> None:
     finally:
         sim.close()
     assert result.outcome == "stalled" and result.duration_s < 15.0 < LapLimits().time_factor * reference.lap_time
+    loss = diagnose([result], [0.0], [reference.track.length], reference.track, [], 10.0)[0]
+    assert loss.onset.speed_mps > 5.0 > loss.loss.speed_mps  # the trouble began where it slowed, not where it stood
 
 
 def test_ice_patches_lower_grip_with_graded_entry_and_exit_zones() -> None:

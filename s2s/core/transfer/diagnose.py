@@ -6,7 +6,8 @@ A run that ended in ``off-track``, ``spin``, ``stalled`` or ``timeout`` is descr
     loss    the last step: where the run ended
     onset   the first step of the final unstable stretch: the last time, before the loss, that the car was
             *settled* — body sideslip, heading error and lateral offset all small — is the step before it.
-            That is where the trouble began, usually several metres before the car left the road.
+            That is where the trouble began, usually several metres before the car left the road. For a
+            ``stalled`` run: the step after it last drove at half its reference speed.
 
 At each moment: arc length, the corner it is in or approaching, speed and reference speed, the grip under
 the car (μ), and the commands. Over the ``window_s`` before the loss: how hard and how often the steering
@@ -28,6 +29,7 @@ from s2s.core.transfer.lap import LapResult
 SETTLED_SIDESLIP_RAD = math.radians(4.0)  # |atan2(vy, vx)| below this …
 SETTLED_HEADING_RAD = 0.1  # … and heading error to the waypoint below this …
 SETTLED_OFFSET_M = 1.5  # … and within this of the centre-line: the car is under control
+STALL_ONSET_SHARE = 0.5  # a stalled run's trouble began when it last drove at half its reference speed
 WINDOW_S = 4.0  # how much of the run before the loss the steering summary and the figure cover
 
 
@@ -90,6 +92,8 @@ def _loss(run: int, result: LapResult, track: Track, sites: list[IceSite], zone_
     settled = (np.abs(sideslip) < SETTLED_SIDESLIP_RAD) & (tr["he_rad"] < SETTLED_HEADING_RAD) & \
         (np.abs(tr["d_m"]) < SETTLED_OFFSET_M)
     last = len(tr["t"]) - 1
+    if result.outcome == "stalled":  # a stopped car is "settled": its trouble began where it slowed
+        settled = tr["speed"] >= STALL_ONSET_SHARE * tr["ref_speed"]
     calm = np.flatnonzero(settled[:last])
     onset = int(calm[-1]) + 1 if len(calm) else 0
     window = tr["t"] >= tr["t"][last] - WINDOW_S
