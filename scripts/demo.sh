@@ -20,7 +20,7 @@ s2s registry show pybullet-mixed
 step "s2s distill: DDM + surface-conditioned residual on that dataset, two minutes of training"
 s2s distill --model ddm-re-c --set epochs=40 --set max_minutes=2
 
-step "s2s train: 450 k steps of PPO in the batched learned-dynamics env (asphalt label; ≈ 3 min on 2 quiet cores)"
+step "s2s train: 450 k steps of PPO in the batched learned-dynamics env (asphalt label; 3–6 min on 2 cores)"
 s2s scenes generate train --count 200 --seed 0 --name demo-scenes
 # A step budget, not a time cap: on a busy machine a 3-minute cap trained a policy that never left the line.
 s2s train --steps 450000 --scenes demo-scenes --set evaluate=false --set name=$POLICY
