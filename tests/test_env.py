@@ -213,9 +213,11 @@ def test_the_policy_sees_its_previous_command_the_one_the_env_applied() -> None:
     assert env.obs_spec.ego_layout.names[-2:] == ("last_tau", "last_delta")
     assert td["ego"][0, -2:].tolist() == [0.0, 0.0]  # a straight log at constant speed implies no command
     for command in ([0.4, -0.2], [1.5, 0.3]):
+        speed = torch.linalg.vector_norm(env.state[:, 3:5], dim=-1)
         td["action"] = torch.tensor([command])
         _, td = env.step_and_maybe_reset(td)
-        applied = torch.tensor(command).clamp(-1, 1)
+        applied = env.envelope.command(torch.tensor([command]), speed)[0]  # clamped, steering scaled at 10 m/s
+        assert applied[0] == min(command[0], 1.0) and 0 < abs(applied[1]) < abs(command[1])
         assert torch.allclose(td["ego"][0, -2:], applied)
 
 
