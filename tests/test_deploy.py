@@ -55,13 +55,27 @@ def _reference() -> LapReference:
     return LapReference(track, speed_profile(track, SpeedProfileConfig()))
 
 
-def test_a_pursuit_controller_fed_the_policy_observation_completes_the_lap() -> None:
-    reference = _reference()
+def _drive(net: nn.Module, reference: LapReference, speed: float):  # noqa: ANN202
+    """One lap attempt of ``net`` (as a policy) from the start line at ``speed`` (m/s)."""
     sim = PyBulletCar()
     try:
-        result = run_lap(sim, _policy(Pursuit()), reference, Start(0.0, 0.0, 0.0, 12.0), LapLimits())
+        return run_lap(sim, _policy(net), reference, Start(0.0, 0.0, 0.0, speed), LapLimits())
     finally:
         sim.close()
+
+
+def _state_at(speed: float):  # noqa: ANN202
+    """The car's state just after a reset at ``speed`` (m/s), heading east."""
+    sim = PyBulletCar()
+    try:
+        return sim.reset(0.0, 0.0, 0.0, speed)
+    finally:
+        sim.close()
+
+
+def test_a_pursuit_controller_fed_the_policy_observation_completes_the_lap() -> None:
+    reference = _reference()
+    result = _drive(Pursuit(), reference, 12.0)
     assert result.outcome == "lap" and result.progress_m == pytest.approx(reference.track.length)
     cte = np.array(result.trace["cte_m"])
     assert cte.mean() < 0.5 and cte.max() < 2.0
@@ -83,11 +97,7 @@ class Recorder(nn.Module):
 def test_a_deployed_policy_sees_its_previous_command_and_a_new_run_forgets_it() -> None:
     recorder = Recorder()
     controller = PolicyController(Policy(recorder, ObservationSpec(), 0.1, {}), (4.7, 1.82))
-    sim = PyBulletCar()
-    try:
-        state = sim.reset(0.0, 0.0, 0.0, 10.0)
-    finally:
-        sim.close()
+    state = _state_at(10.0)
     ref = np.zeros((10, 4))
     for _ in range(3):
         controller.act(state, ref, 0.0)
@@ -99,11 +109,7 @@ def test_a_deployed_policy_sees_its_previous_command_and_a_new_run_forgets_it() 
 
 def test_a_deployment_applies_the_steering_envelope_its_bundle_records() -> None:
     envelope = SteeringEnvelope(lateral_g=2.0)
-    sim = PyBulletCar()
-    try:
-        state = sim.reset(0.0, 0.0, 0.0, 30.0)
-    finally:
-        sim.close()
+    state = _state_at(30.0)
     commands = []
     for info in ({}, {"steering": envelope.to_dict()}):
         controller = PolicyController(Policy(FullLock(), ObservationSpec(), 0.1, info), (4.7, 1.82))
@@ -127,11 +133,7 @@ def test_a_run_is_stalled_only_when_it_stops_within_the_window(stall_s: float, s
 
 def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:
     reference = _reference()
-    sim = PyBulletCar()
-    try:
-        result = run_lap(sim, _policy(FullLock()), reference, Start(0.0, 0.0, 0.0, 14.0), LapLimits())
-    finally:
-        sim.close()
+    result = _drive(FullLock(), reference, 14.0)
     assert result.outcome in ("spin", "off-track")
     assert result.progress_m < 0.2 * reference.track.length
 
@@ -143,11 +145,7 @@ class Brake(nn.Module):
 
 def test_a_car_that_stops_is_stalled_long_before_the_timeout() -> None:
     reference = _reference()
-    sim = PyBulletCar()
-    try:
-        result = run_lap(sim, _policy(Brake()), reference, Start(0.0, 0.0, 0.0, 14.0), LapLimits())
-    finally:
-        sim.close()
+    result = _drive(Brake(), reference, 14.0)
     assert result.outcome == "stalled" and result.duration_s < 15.0 < LapLimits().time_factor * reference.lap_time
     loss = diagnose([result], [0.0], [reference.track.length], reference.track, [], 10.0)[0]
     assert loss.onset.speed_mps > 5.0 > loss.loss.speed_mps  # the trouble began where it slowed, not where it stood
