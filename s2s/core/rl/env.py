@@ -27,8 +27,8 @@ from s2s.core.dynamics.physics import no_slip_steer
 from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.surface import SurfaceSchedule
-from s2s.core.tracking.errors import RewardWeights, project_on_path, segment_reaches, step_errors, tracking_reward
 from s2s.core.tracking.actuation import SteeringEnvelope
+from s2s.core.tracking.errors import RewardWeights, project_on_path, segment_reaches, step_errors, tracking_reward
 from s2s.core.tracking.observation import ObservationSpec, ego_features, waypoint_features
 
 OUTCOMES = ("success", "collision", "off_road", "diverged", "fault", "timeout")

@@ -35,12 +35,12 @@ from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
-from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, save_training, train_ppo
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.runtime import check_device, resolve_device, seed_everything
 from s2s.core.scenes.artifact import load_scene_artifact, scene_set
 from s2s.core.signals import deferred_stop
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import KINDS as OBS_KINDS, ObservationSpec
 
 CHECKPOINT_FILE = "checkpoint.pt"
