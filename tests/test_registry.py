@@ -369,7 +369,7 @@ def test_errors_on_a_mistyped_registry_create_nothing(tmp_path: Path) -> None:
 
 
 def test_gc_on_an_index_without_schema_does_not_hang(registry: Registry) -> None:
-    registry.root.mkdir(parents=True)
+    registry.layout.create()
     registry.layout.db.touch()  # what a publish killed before its first commit can leave
     assert gc(Registry(registry.root), apply=True).versions == []
 

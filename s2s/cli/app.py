@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -54,7 +53,7 @@ def _version(value: bool) -> None:
 @app.callback()
 def root(
     ctx: typer.Context,
-    registry_path: Annotated[Path, typer.Option(
+    registry_path: Annotated[str, typer.Option(
         "--registry", envvar="S2S_REGISTRY", help="Registry folder (env S2S_REGISTRY).")] = DEFAULT_REGISTRY,
     json_flag: Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")] = False,
     config: ConfigOpt = None,

@@ -18,14 +18,14 @@ from s2s.core.registry import Registry
 
 C = TypeVar("C", bound=Config)
 
-DEFAULT_REGISTRY = Path("registry")
+DEFAULT_REGISTRY = "registry"
 
 
 @dataclass
 class AppState:
     """Global options, set by the top-level callback and refined by each command's own options."""
 
-    registry_path: Path = DEFAULT_REGISTRY
+    registry_path: str = DEFAULT_REGISTRY  # kept a string: Path("") would silently mean the current folder
     json: bool = False
     seed: int | None = None
     device: str | None = None

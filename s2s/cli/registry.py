@@ -115,10 +115,13 @@ def rm(ctx: typer.Context, ref: Annotated[str, typer.Argument(help="The version 
 
 @app.command("reindex")
 def reindex_(ctx: typer.Context, json_flag: JsonOpt = False) -> None:
-    """Rebuild the index (registry.db) from the manifest files alone."""
+    """Rebuild the index (registry.db) from the manifest files alone; exit code 3 if a manifest was skipped
+    (malformed, misnamed, of an unknown kind, or missing its files: it is never served)."""
     s = state(ctx, json_flag)
     report = reindex(s.registry())
     emit(s, report.to_json(), lambda: _print_reindex(report.to_json()))
+    if report.skipped:
+        raise typer.Exit(IntegrityError.exit_code)
 
 
 # --- human renderings --------------------------------------------------------------------------------

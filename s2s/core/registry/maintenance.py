@@ -12,9 +12,11 @@ from typing import Any
 
 from s2s.core.errors import IntegrityError, RegistryError
 from s2s.core.registry import db
-from s2s.core.registry.files import file_lock, remove_tree, write_atomic
-from s2s.core.registry.manifest import Version, canonical_json, check_record, parent_digest, pretty_json
-from s2s.core.registry.refs import Ref
+from s2s.core.registry.files import file_lock, list_entries
+from s2s.core.registry.manifest import (
+    SHA256_RE, FileEntry, Version, canonical_json, check_record, parent_digest, pretty_json,
+)
+from s2s.core.registry.refs import KINDS, Ref
 from s2s.core.registry.store import Registry
 
 # Scratch files younger than this are left alone by gc: their writer may still be using them.
@@ -34,32 +36,55 @@ def verify(reg: Registry, ref: Ref | str | None = None, repair: bool = False) ->
         problems += _record_problems(reg, version, repair)
         problems += [f"{version.ref}: file {entry.path!r} {why}"
                      for entry in version.files if (why := reg.blob_problem(entry))]
+    if ref is None:
+        indexed = {v.digest for v in versions}
+        problems += [line for path, _ in list_entries(reg.layout.manifests)
+                     if path.stem not in indexed and (line := _stray_manifest_problem(reg, path))]
     return len(versions), problems
+
+
+def _stray_manifest_problem(reg: Registry, path: Path) -> str | None:
+    """Why a manifest file outside the index could never be served (reindex would skip it), or None."""
+    try:
+        _checked_manifest(reg, path)
+    except (OSError, ValueError, IntegrityError, RegistryError) as err:
+        return f"manifests/{path.name}: {err}"
+    return None
+
+
+def _checked_manifest(reg: Registry, path: Path) -> dict[str, Any]:
+    """A manifest file's record, refused unless well-formed, of a known kind and named by its digest."""
+    record = check_record(json.loads(reg.layout.read(path).decode("utf-8")), str(path))
+    if record["digest"] != path.stem or path.suffix != ".json":
+        raise IntegrityError(f"manifest {path}: misnamed (its digest is {record['digest'][:12]})")
+    if record["manifest"]["kind"] not in KINDS:
+        raise IntegrityError(f"manifest {path}: kind {record['manifest']['kind']!r} is unknown")
+    return record
 
 
 def _record_problems(reg: Registry, version: Version, repair: bool) -> list[str]:
     problems = []
     path = reg.layout.manifest(version.digest)
     try:
-        record = check_record(json.loads(path.read_text("utf-8")), str(path))
+        record = _checked_manifest(reg, path)
         if canonical_json(record) != canonical_json(version.record()):
             problems.append(f"{version.ref}: manifest file {path.name} disagrees with the index")
     except FileNotFoundError:
         problems.append(f"{version.ref}: manifest file {path.name} is missing")
-    except (OSError, ValueError, IntegrityError) as err:
+    except (OSError, ValueError, IntegrityError, RegistryError) as err:
         problems.append(f"{version.ref}: manifest file {path.name} is damaged ({err})")
     for alias in version.aliases:
         alias_path = reg.layout.alias_file(version.name, alias)
         try:
-            ok = alias_path.read_text("utf-8").strip() == version.digest
-        except (OSError, UnicodeDecodeError):
+            ok = reg.layout.read(alias_path).decode("utf-8").strip() == version.digest
+        except (OSError, UnicodeDecodeError, RegistryError):
             ok = False
         if not ok:
             problems.append(f"{version.ref}: alias file refs/{version.name}/{alias} disagrees with the index")
     if problems and repair:
-        write_atomic(path, pretty_json(version.record()), reg.layout.tmp)
+        reg.layout.write(path, pretty_json(version.record()))
         for alias in version.aliases:
-            write_atomic(reg.layout.alias_file(version.name, alias), version.digest.encode(), reg.layout.tmp)
+            reg.layout.write(reg.layout.alias_file(version.name, alias), version.digest.encode())
         return []
     if problems:
         problems[-1] += " (`s2s registry verify --repair` rewrites it from the index)"
@@ -100,7 +125,7 @@ def gc(reg: Registry, keep_last: int = 1, apply: bool = False) -> GcPlan:
             with db.transaction(conn):
                 reg.delete_rows(doomed)
             for path in orphans:
-                remove_tree(path)
+                reg.layout.remove(path)
     return plan
 
 
@@ -132,12 +157,25 @@ def _orphans(reg: Registry, gone: set[str]) -> list[Path]:
         "SELECT a.name, l.alias, v.digest FROM alias l JOIN artifact a ON a.id = l.artifact_id "
         "JOIN version v ON v.id = l.version_id") if digest not in gone}
     layout = reg.layout
-    out = [p for p in layout.objects.glob("*/*") if p.parent.name + p.name not in live_blobs]
-    out += [p for p in layout.manifests.glob("*.json") if p.stem not in live_digests]
-    out += [p for p in layout.views.iterdir() if p.name not in live_digests]
-    out += [p for p in layout.refs.glob("*/*") if (p.parent.name, p.name) not in live_aliases]
-    out += [p for p in layout.tmp.iterdir() if _dead_scratch(p)]
+    out = [p for p in _two_levels(layout.objects) if p.parent.name + p.name not in live_blobs]
+    out += [p for p, _ in list_entries(layout.manifests) if p.suffix != ".json" or p.stem not in live_digests]
+    out += [p for p, _ in list_entries(layout.views) if p.name not in live_digests]
+    out += [p for p in _two_levels(layout.refs) if (p.parent.name, p.name) not in live_aliases]
+    out += [p for p, _ in list_entries(layout.tmp) if _dead_scratch(p)]
+    links = [p for p in out if p.is_symlink()]
+    if links:  # not s2s's: someone planted it, and a link is never followed, even to delete it
+        raise RegistryError(f"registry {reg.root}: {links[0].relative_to(reg.root)} is a symlink; gc refuses to "
+                            "run on a registry holding links (inspect and remove them by hand)")
     return sorted(out)
+
+
+def _two_levels(folder: Path) -> list[Path]:
+    """Entries of the real sub-folders of ``folder`` (``objects/sha256/ab/cdef…``, ``refs/name/alias``); an
+    entry that is not a real folder at the first level (a planted file or link) is listed itself."""
+    out = []
+    for path, is_dir in list_entries(folder):
+        out += [p for p, _ in list_entries(path)] if is_dir else [path]
+    return out
 
 
 def _dead_scratch(path: Path) -> bool:
@@ -201,10 +239,13 @@ def reindex(reg: Registry) -> ReindexReport:
             for record in numbered:
                 reg.insert(conn, artifact_id, record)
                 report.versions += 1
-        for alias_file in sorted(p for p in reg.layout.refs.glob("*/*") if p.is_file()):
+        for alias_file in _two_levels(reg.layout.refs):
             try:
-                digest = alias_file.read_text("utf-8").strip()
-            except (OSError, UnicodeDecodeError) as err:
+                digest = reg.layout.read(alias_file).decode("utf-8").strip()
+                if alias_file.parent == reg.layout.refs or not SHA256_RE.fullmatch(digest):
+                    raise ValueError("not a digest inside refs/<name>/")
+                reg.layout.alias_file(alias_file.parent.name, alias_file.name)  # a valid name and alias
+            except (OSError, UnicodeDecodeError, ValueError, RegistryError) as err:
                 report.skipped.append(f"refs/{alias_file.parent.name}/{alias_file.name}: unreadable ({err})")
                 continue
             cur = conn.execute(
@@ -241,15 +282,16 @@ def _set_aside_if_damaged(reg: Registry) -> None:
 
 def _read_manifests(reg: Registry, report: ReindexReport) -> list[dict[str, Any]]:
     records = []
-    for path in sorted(reg.layout.manifests.glob("*.json")):
+    for path, _ in list_entries(reg.layout.manifests):
         try:
-            record = check_record(json.loads(path.read_text("utf-8")), str(path))
-        except (OSError, ValueError, IntegrityError) as err:
+            record = _checked_manifest(reg, path)
+        except (OSError, ValueError, IntegrityError, RegistryError) as err:
             report.skipped.append(f"{path.name}: {err}")
             continue
-        missing = [f["path"] for f in record["manifest"]["files"] if not reg.layout.blob(f["sha256"]).exists()]
-        if record["digest"] != path.stem or missing:
-            report.skipped.append(f"{path.name}: " + (f"missing blobs for {missing}" if missing else "misnamed"))
+        missing = [f["path"] for f in record["manifest"]["files"]
+                   if reg.blob_problem(FileEntry(**f)) == "is missing from the object store"]
+        if missing:
+            report.skipped.append(f"{path.name}: missing blobs for {missing}")
             continue
         records.append(record)
     return records
@@ -278,7 +320,7 @@ def _numbered(group: list[dict[str, Any]], report: ReindexReport, reg: Registry)
         old = record["version"]
         record = {**record, "version": max(taken) + 1}
         taken.add(record["version"])
-        write_atomic(reg.layout.manifest(record["digest"]), pretty_json(record), reg.layout.tmp)
+        reg.layout.write(reg.layout.manifest(record["digest"]), pretty_json(record))
         report.renumbered.append(f"{record['manifest']['name']}: v{old} → v{record['version']}")
         out.append(record)
     return out

@@ -11,13 +11,18 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from s2s.core.errors import IntegrityError
+from s2s.core.registry.refs import KIND_RE, NAME_RE
 
 SCHEMA = 1
+SHA256_RE = re.compile(r"[0-9a-f]{64}")
+PARENT_RE = re.compile(rf"({NAME_RE.pattern})@sha256:[0-9a-f]{{64}}")
+MAX_PATH_CHARS = 1024
 
 
 def canonical_json(obj: Any) -> bytes:
@@ -114,6 +119,8 @@ class Version:
 
     @classmethod
     def from_record(cls, record: dict[str, Any], aliases: tuple[str, ...] = (), root: Path = Path()) -> Version:
+        """The version a record describes, once its structure is checked (:func:`check_structure`)."""
+        check_structure(record)
         m = record["manifest"]
         return cls(
             name=m["name"], kind=m["kind"], version=int(record["version"]), digest=record["digest"],
@@ -139,16 +146,65 @@ class Version:
 
 
 def check_record(record: Any, source: str) -> dict[str, Any]:
-    """Refuse a manifest file whose content does not hash to its recorded digest."""
+    """Refuse a record (a manifest file, an index row) that is malformed or does not hash to its digest."""
     try:
-        digest = record["digest"]
-        if digest_of(record["manifest"]) != digest:
-            raise IntegrityError(f"manifest {source}: content does not match its digest {digest[:12]}")
-        if not isinstance(record["version"], int) or isinstance(record["version"], bool) or record["version"] < 1:
-            raise ValueError(f"version {record['version']!r} is not a positive integer")
-        if not isinstance(record["created"], str):
-            raise ValueError(f"created {record['created']!r} is not a timestamp")
-        Version.from_record(record)
+        check_structure(record)
+        if digest_of(record["manifest"]) != record["digest"]:
+            raise IntegrityError(f"manifest {source}: content does not match its digest {record['digest'][:12]}")
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise IntegrityError(f"manifest {source}: malformed ({type(err).__name__}: {err})") from None
     return record
+
+
+def check_structure(record: Any) -> None:
+    """Raise ValueError unless ``record`` has the shape of a version record and names nothing a reader could
+    follow out of the registry: a valid name and kind, digests of 64 hex digits, file paths relative, with
+    no ``..``, each once. A registry copied from someone else is untrusted input; these are its paths."""
+    if not isinstance(record, dict) or not isinstance(record.get("manifest"), dict):
+        raise ValueError("not a version record")
+    m = record["manifest"]
+    _require(m.get("schema") == SCHEMA, f"schema {m.get('schema')!r} is not {SCHEMA}")
+    _require(_is(str, record.get("digest")) and SHA256_RE.fullmatch(record["digest"]),
+             f"digest {record.get('digest')!r} is not 64 hex digits")
+    _require(_is(int, record.get("version")) and record["version"] >= 1,
+             f"version {record.get('version')!r} is not a positive integer")
+    _require(_is(str, record.get("created")), f"created {record.get('created')!r} is not a timestamp")
+    _require(_is(str, m.get("name")) and NAME_RE.fullmatch(m["name"]), f"name {m.get('name')!r} is invalid")
+    _require(_is(str, m.get("kind")) and KIND_RE.fullmatch(m["kind"]), f"kind {m.get('kind')!r} is invalid")
+    _require(isinstance(m.get("config"), dict), "config is not an object")
+    for key in ("metrics", "metadata", "code"):
+        _require(isinstance(record.get(key, {}), dict), f"{key} is not an object")
+    _require(isinstance(m.get("parents"), list) and all(_is(str, p) and PARENT_RE.fullmatch(p)
+                                                        for p in m["parents"]),
+             "parents are not name@sha256:<64 hex digits> refs")
+    files = m.get("files")
+    _require(isinstance(files, list), "files is not a list")
+    for entry in files:
+        _require(isinstance(entry, dict) and set(entry) == {"path", "size", "sha256"},
+                 f"file entry {entry!r} is not {{path, size, sha256}}")
+        _require(_is(int, entry["size"]) and entry["size"] >= 0, f"file size {entry['size']!r} is invalid")
+        _require(_is(str, entry["sha256"]) and SHA256_RE.fullmatch(entry["sha256"]),
+                 f"file sha256 {entry['sha256']!r} is not 64 hex digits")
+        _require(is_safe_relpath(entry["path"]), f"file path {entry['path']!r} is not a plain relative path")
+    paths = [entry["path"] for entry in files]
+    _require(len(set(paths)) == len(paths), "a file path is listed twice")
+
+
+def is_safe_relpath(path: Any) -> bool:
+    """Whether ``path`` is a relative POSIX path that stays below the folder it is joined to: no leading
+    ``/``, no ``.``, ``..`` or empty parts, no backslash or control characters, at most 1024 characters."""
+    if not isinstance(path, str) or not path or len(path) > MAX_PATH_CHARS:
+        return False
+    if "\\" in path or any(ord(ch) < 32 or ord(ch) == 127 for ch in path):
+        return False
+    parts = path.split("/")
+    return all(part not in ("", ".", "..") for part in parts) and PurePosixPath(path).as_posix() == path
+
+
+def _is(kind: type, value: Any) -> bool:
+    return isinstance(value, kind) and not isinstance(value, bool)
+
+
+def _require(ok: Any, why: str) -> None:
+    if not ok:
+        raise ValueError(why)

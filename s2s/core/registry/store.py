@@ -19,6 +19,7 @@ import errno
 import json
 import os
 import sqlite3
+import stat
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -30,13 +31,13 @@ from s2s.core.errors import IntegrityError, RefError, RegistryError
 from s2s.core.provenance import code_version
 from s2s.core.registry import db
 from s2s.core.registry.files import (
-    Layout, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob, remove_tree, staged_files,
-    write_atomic,
+    FORMAT, MARKER, MARKER_PART, Layout, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob,
+    staged_files,
 )
 from s2s.core.registry.manifest import (
     FileEntry, Version, canonical_json, digest_of, make_manifest, parent_digest, pretty_json,
 )
-from s2s.core.registry.refs import LATEST, Ref, check_alias, check_kind, check_name, digest_ref
+from s2s.core.registry.refs import LATEST, NAME_RE, Ref, check_alias, check_kind, check_name, digest_ref
 
 ParentLike = Version | Ref | str
 NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # full disk, quota, file-size limit
@@ -56,6 +57,8 @@ class Registry:
     """An embedded artifact registry in one folder (layout in :mod:`s2s.core.registry.files`)."""
 
     def __init__(self, root: Path | str):
+        if not str(root).strip():
+            raise RegistryError("registry path is empty; name a folder (default: ./registry)")
         try:
             self.root = Path(root).expanduser().absolute()
         except RuntimeError as err:  # "~nosuchuser/…"
@@ -73,10 +76,34 @@ class Registry:
         return self.layout.db.exists()
 
     def check_folder(self) -> None:
-        if self.root.exists() and not self.root.is_dir():
+        """Refuse a path that is not a registry s2s may use: a file, an unreadable folder, a folder holding
+        something else (no marker; s2s never adopts and garbage-collects a stranger's folder), a marker of
+        another format, or a registry whose own folders are symlinks."""
+        if not self.root.exists():
+            return
+        if not self.root.is_dir():
             raise RegistryError(f"registry {self.root}: is a file, not a folder")
-        if self.root.exists() and not os.access(self.root, os.R_OK | os.X_OK):
+        if not os.access(self.root, os.R_OK | os.X_OK):
             raise RegistryError(f"registry {self.root}: folder is not readable")
+        self.layout.check_folders()
+        if self.layout.marker.exists():
+            self._check_marker()
+        elif any(not p.name.startswith(MARKER_PART) for p in self.root.iterdir()) and not self._is_unmarked_registry():
+            raise RegistryError(f"registry {self.root}: this folder is not an s2s registry (it has files but no "
+                                f"{MARKER}); name an empty or new folder")
+
+    def _check_marker(self) -> None:
+        try:
+            found = json.loads(self.layout.read(self.layout.marker)).get("format")
+        except (OSError, ValueError, AttributeError) as err:
+            raise RegistryError(f"registry {self.root}: {MARKER} is unreadable ({err})") from None
+        if found != FORMAT:
+            raise RegistryError(f"registry {self.root}: {MARKER} says format {found!r}; this s2s reads {FORMAT}")
+
+    def _is_unmarked_registry(self) -> bool:
+        """A registry written before the marker existed: an index and a manifests folder (marked on its
+        next write)."""
+        return self.layout.db.is_file() and self.layout.manifests.is_dir()
 
     def db(self) -> sqlite3.Connection:
         """The index connection, creating the registry on first use."""
@@ -174,13 +201,15 @@ class Registry:
 
     def blob_problem(self, entry: FileEntry) -> str | None:
         """Why a stored file is not what its version recorded ("is missing", "is corrupted …"), or None."""
-        blob = self.layout.blob(entry.sha256)
         try:
-            found = hash_file(blob)
+            found = hash_file(self.layout.inside(self.layout.blob(entry.sha256)))
         except FileNotFoundError:
             return "is missing from the object store"
+        except RegistryError:
+            return "is behind a symlink in the object store"
         except OSError as err:
-            return f"cannot be read ({err.strerror})"
+            return "is not a regular file in the object store" if err.errno in (errno.ELOOP, errno.EINVAL) \
+                else f"cannot be read ({err.strerror})"
         return None if found == (entry.sha256, entry.size) else "is corrupted (sha256 mismatch)"
 
     # --- writing ------------------------------------------------------------------------------------
@@ -188,12 +217,17 @@ class Registry:
     def run_folder(self, key: str) -> Path:
         """A folder for the resumable state of one stage run (``runs/<key>``), created on demand. A run
         that publishes removes it with :meth:`finish_run`."""
-        folder = self.layout.runs / key
+        folder = self._run_path(key)
         ensure_dir(folder)
         return folder
 
     def finish_run(self, key: str) -> None:
-        remove_tree(self.layout.runs / key)
+        self.layout.remove(self._run_path(key))
+
+    def _run_path(self, key: str) -> Path:
+        if not NAME_RE.fullmatch(key):
+            raise RegistryError(f"run key {key!r} is not a plain folder name")
+        return self.layout.inside(self.layout.runs / key)
 
     @contextlib.contextmanager
     def publish(
@@ -228,8 +262,8 @@ class Registry:
                 raise RegistryError(f"registry {self.root}: no room to write while publishing {name} ({err}); "
                                     "nothing was published") from None
             finally:
-                remove_tree(folder)
-                lock.unlink(missing_ok=True)
+                self.layout.remove(folder)
+                self.layout.remove(lock)
 
     @contextlib.contextmanager
     def stamped(self, kind: str, **metadata: Any) -> Iterator[None]:
@@ -252,6 +286,8 @@ class Registry:
         src = Path(path)
         if not src.exists():
             raise RegistryError(f"{src}: no such file or folder")
+        if not (src.is_file() or src.is_dir()):
+            raise RegistryError(f"{src}: is not a regular file or a folder (a FIFO, socket or device)")
         if not os.access(src, os.R_OK):
             raise RegistryError(f"{src}: is not readable")
         with self.publish(name, kind, parents=parents,
@@ -275,7 +311,7 @@ class Registry:
                          "SELECT artifact_id, ?, id FROM version WHERE digest = ?", (alias, target.digest))
             # Written last inside the transaction: a kill before COMMIT leaves the file ahead of the index,
             # which `verify` reports and `verify --repair` puts back.
-            write_atomic(self.layout.alias_file(target.name, alias), target.digest.encode(), self.layout.tmp)
+            self.layout.write(self.layout.alias_file(target.name, alias), target.digest.encode())
         found = self.by_digest(target.digest)
         assert found is not None
         return found
@@ -309,18 +345,18 @@ class Registry:
         for version in versions:
             conn.execute("DELETE FROM version WHERE digest = ?", (version.digest,))
         for version in versions:
-            self.layout.manifest(version.digest).unlink(missing_ok=True)
+            self.layout.remove(self.layout.manifest(version.digest))
             for alias in version.aliases:
-                self.layout.alias_file(version.name, alias).unlink(missing_ok=True)
+                self.layout.remove(self.layout.alias_file(version.name, alias))
 
     def delete_unreferenced_files(self, versions: list[Version]) -> None:
         """After their rows are gone (exclusive gc lock held): views, and blobs no other version uses."""
         conn = self.db()
         for version in versions:
-            remove_tree(self.layout.view(version.digest))
+            self.layout.remove(self.layout.view(version.digest))
             for entry in version.files:
                 if conn.execute("SELECT 1 FROM file WHERE sha256 = ? LIMIT 1", (entry.sha256,)).fetchone() is None:
-                    self.layout.blob(entry.sha256).unlink(missing_ok=True)
+                    self.layout.remove(self.layout.blob(entry.sha256))
 
     @staticmethod
     def insert(conn: sqlite3.Connection, artifact_id: int, record: dict[str, Any]) -> None:
@@ -362,7 +398,7 @@ class Registry:
                 record = {"digest": digest, "manifest": manifest, "version": vnum, "created": _now(),
                           "code": code_version(), "metrics": metrics, "metadata": metadata}
                 self.insert(conn, artifact_id, record)
-                write_atomic(self.layout.manifest(digest), pretty_json(record), self.layout.tmp)
+                self.layout.write(self.layout.manifest(digest), pretty_json(record))
         return Version.from_record(record, root=view)
 
     def _claim_version(self, name: str, kind: str) -> tuple[int, int]:
@@ -393,9 +429,13 @@ class Registry:
                 aliases.setdefault(version_id, []).append(alias)
         out = []
         for version_id, record_json in rows:
-            record = json.loads(record_json)
-            out.append(Version.from_record(record, aliases=tuple(aliases.get(version_id, ())),
-                                           root=self.layout.view(record["digest"])))
+            try:
+                record = json.loads(record_json)
+                out.append(Version.from_record(record, aliases=tuple(aliases.get(version_id, ())),
+                                               root=self.layout.view(record["digest"])))
+            except (ValueError, KeyError, TypeError, IntegrityError) as err:
+                raise IntegrityError(f"registry index {self.layout.db}: version row {version_id} is malformed "
+                                     f"({err}); run `s2s registry reindex`") from None
         return out
 
     def _parent_ref(self, parent: ParentLike) -> str:
@@ -405,11 +445,23 @@ class Registry:
     def _ensure_view(self, version: Version) -> None:
         """Rebuild the view if it is missing or one of its files no longer is the verified blob."""
         view = self.layout.view(version.digest)
-        stale = not view.is_dir() or any(not _same_content(view / f.path, self.layout.blob(f.sha256))
-                                         for f in version.files)
+        stale = not view.is_dir() or view.is_symlink() or any(not self._same_content(view / f.path, f.sha256)
+                                                              for f in version.files)
         if stale:
-            remove_tree(view)
+            self.layout.remove(view)
             build_view(self.layout, version.digest, [(f.path, f.sha256) for f in version.files])
+
+    def _same_content(self, view_file: Path, sha256: str) -> bool:
+        """Whether a view's file is (a hard link to, or a copy of) the blob, reached without symlinks."""
+        blob = self.layout.blob(sha256)
+        try:
+            self.layout.inside(view_file)
+            here, there = os.lstat(view_file), os.lstat(blob)
+            if stat.S_ISLNK(here.st_mode) or not stat.S_ISREG(here.st_mode):
+                return False
+            return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino) or hash_file(view_file) == hash_file(blob)
+        except (OSError, RegistryError):
+            return False
 
     def _why_unresolved(self, ref: Ref, text: str) -> str:
         if not self._rows("SELECT 1 FROM artifact WHERE name = ?", (ref.name,)):
@@ -457,11 +509,6 @@ def _json_ready(what: str, value: Any) -> dict[str, Any]:
         raise RegistryError(f"artifact {what} is not JSON-serialisable: {err}") from None
 
 
-def _same_content(view_file: Path, blob: Path) -> bool:
-    try:
-        return os.path.samefile(view_file, blob) or hash_file(view_file) == hash_file(blob)
-    except OSError:
-        return False
 
 
 def _out_of_space(err: OSError | sqlite3.OperationalError) -> bool:

@@ -1,0 +1,253 @@
+"""A registry from someone else is untrusted input: attacks through the real CLI on a real registry.
+
+Each test plants what a hostile or damaged registry could hold, runs the command a user would, and checks:
+exit code ≠ 0 with one line naming the input, nothing outside the registry read into it, written or deleted
+(contents and mtimes), and the registry's own versions still verifying.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import sqlite3
+import tempfile
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from s2s.core.errors import S2SError
+from s2s.core.registry.manifest import digest_of, pretty_json
+from tests.conftest import run_s2s
+
+
+def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
+    """Every file under ``folder`` (links not followed): its bytes and mtime."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and not path.is_symlink():
+            out[path.relative_to(folder).as_posix()] = (path.read_bytes(), path.stat().st_mtime_ns)
+    return out
+
+
+@pytest.fixture
+def world(tmp_path: Path) -> dict[str, Path]:
+    """A registry holding one real dataset (``data``), and a folder beside it that must stay untouched."""
+    source = tmp_path / "source"
+    (source / "sub").mkdir(parents=True)
+    (source / "a.txt").write_text("alpha")
+    (source / "sub" / "b.txt").write_text("beta")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "victim.txt").write_text("do not touch")
+    root = tmp_path / "registry"
+    assert s2s(root, "registry", "add", str(source), "--kind", "dataset", "--name", "data").returncode == 0
+    return {"root": root, "outside": outside, "tmp": tmp_path}
+
+
+def s2s(root: Path | str, *args: str):  # noqa: ANN201
+    return run_s2s("--registry", str(root), *args)
+
+
+def one_line(result, *fragments: str) -> None:  # noqa: ANN001
+    assert result.returncode != 0, result.stdout
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def assert_registry_whole(root: Path) -> None:
+    result = s2s(root, "registry", "verify", "data")
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def data_record(root: Path) -> dict:
+    (path,) = (root / "manifests").glob("*.json")
+    return json.loads(path.read_text())
+
+
+def plant_manifest(root: Path, name: str, files: list[dict]) -> str:
+    """A manifest file for a new version of ``name``, with a digest that matches its (hostile) content."""
+    record = data_record(root)
+    manifest = {**record["manifest"], "name": name, "files": files}
+    digest = digest_of(manifest)
+    planted = {**record, "manifest": manifest, "digest": digest, "version": 1}
+    (root / "manifests" / f"{digest}.json").write_bytes(pretty_json(planted))
+    return digest
+
+
+@pytest.mark.parametrize("bad_path", ["../../outside/victim.txt", "ABSOLUTE", "sub/../../../outside/victim.txt"])
+def test_a_manifest_path_out_of_the_root_is_never_indexed_or_served(world: dict[str, Path], bad_path: str) -> None:
+    root, outside = world["root"], world["outside"]
+    if bad_path == "ABSOLUTE":
+        bad_path = str(outside / "victim.txt")
+    blob = data_record(root)["manifest"]["files"][0]
+    digest = plant_manifest(root, "evil", [{**blob, "path": bad_path}])
+    before = snapshot(outside)
+    reindexed = s2s(root, "registry", "reindex", "--json")
+    (skipped,) = json.loads(reindexed.stdout)["skipped"]
+    assert reindexed.returncode == 3 and digest in skipped and "plain relative path" in skipped
+    one_line(s2s(root, "registry", "show", "evil"), "evil")
+    verified = s2s(root, "registry", "verify", "--json")
+    assert verified.returncode == 3 and json.loads(verified.stdout)["problems"][0].startswith(f"manifests/{digest}")
+    assert snapshot(outside) == before and sorted(os.listdir(outside)) == ["victim.txt"]
+    assert_registry_whole(root)
+
+
+def test_an_index_row_with_a_digest_that_is_a_path_cannot_make_rm_delete_outside(world: dict[str, Path]) -> None:
+    root, outside = world["root"], world["outside"]
+    record = data_record(root)
+    evil = {**record["manifest"]["files"][0], "sha256": "xx/../../../../outside/victim.txt"}
+    record["manifest"]["files"] = [evil]
+    with sqlite3.connect(root / "registry.db") as conn:  # a hand-edited index, as a copied registry may hold
+        conn.execute("UPDATE version SET record = ?", (json.dumps(record),))
+    before = snapshot(outside)
+    one_line(s2s(root, "registry", "rm", "data"), "malformed", "reindex")
+    assert snapshot(outside) == before
+    assert s2s(root, "registry", "reindex").returncode == 0  # the manifest file is the truth: rebuilt from it
+    assert_registry_whole(root)
+
+
+@pytest.mark.parametrize("planted", ["objects/sha256/zz", "refs/data", "tmp"])
+def test_gc_never_follows_a_planted_symlink(world: dict[str, Path], planted: str) -> None:
+    root, outside = world["root"], world["outside"]
+    link = root / planted
+    if link.is_dir():
+        link.rmdir()
+    link.symlink_to(outside, target_is_directory=True)
+    old = os.stat(outside / "victim.txt").st_mtime - 3600
+    os.utime(outside / "victim.txt", (old, old))  # older than gc's grace period for scratch files
+    before = snapshot(outside)
+    one_line(s2s(root, "registry", "gc", "--yes"), planted, "symlink")
+    assert snapshot(outside) == before
+    link.unlink()
+    if planted == "tmp":
+        link.mkdir()
+    assert_registry_whole(root)
+
+
+def test_add_refuses_links_and_special_files_inside_a_folder(world: dict[str, Path]) -> None:
+    root, tmp = world["root"], world["tmp"]
+    for name, make in [("passwd-link", lambda p: p.symlink_to(world["outside"] / "victim.txt")),
+                       ("zero-link", lambda p: p.symlink_to("/dev/zero")),
+                       ("fifo", os.mkfifo)]:
+        folder = tmp / f"with-{name}"
+        folder.mkdir()
+        (folder / "real.txt").write_text("real")
+        make(folder / name)
+        one_line(s2s(root, "registry", "add", str(folder), "--kind", "dataset", "--name", "mine"), name)
+    one_line(s2s(root, "registry", "add", "/dev/null", "--kind", "dataset", "--name", "mine"), "/dev/null")
+    os.mkfifo(tmp / "pipe")
+    one_line(s2s(root, "registry", "add", str(tmp / "pipe"), "--kind", "dataset", "--name", "mine"), "pipe")
+    listed = json.loads(s2s(root, "registry", "list", "--json").stdout)
+    assert [v["ref"] for v in listed] == ["data:v1"]
+    assert_registry_whole(root)
+
+
+def test_a_folder_that_is_not_a_registry_is_never_adopted(tmp_path: Path) -> None:
+    stranger = tmp_path / "notes"
+    (stranger / "tmp").mkdir(parents=True)
+    (stranger / "tmp" / "notes.txt").write_text("mine")
+    old = os.stat(stranger / "tmp" / "notes.txt").st_mtime - 3600
+    os.utime(stranger / "tmp" / "notes.txt", (old, old))
+    before = snapshot(stranger)
+    one_line(s2s(stranger, "registry", "gc", "--yes"), str(stranger), "not an s2s registry")
+    one_line(s2s(stranger, "registry", "list"), "not an s2s registry")
+    assert snapshot(stranger) == before and sorted(p.name for p in stranger.rglob("*")) == ["notes.txt", "tmp"]
+    one_line(s2s("", "registry", "list"), "registry path is empty")
+    source = tmp_path / "x.txt"
+    source.write_text("x")
+    deep = tmp_path / "no" / "such" / "registry"
+    one_line(s2s(deep, "registry", "add", str(source), "--kind", "dataset", "--name", "x"), "does not exist")
+    assert not (tmp_path / "no").exists()
+
+
+def test_a_registry_made_before_the_marker_is_still_read(world: dict[str, Path]) -> None:
+    root = world["root"]
+    (root / "s2s-registry.json").unlink()
+    assert json.loads(s2s(root, "registry", "list", "--json").stdout)[0]["ref"] == "data:v1"
+    assert_registry_whole(root)
+
+
+def test_a_marker_of_another_format_is_refused(world: dict[str, Path]) -> None:
+    root = world["root"]
+    (root / "s2s-registry.json").write_text(json.dumps({"format": "s2s.registry/9"}))
+    one_line(s2s(root, "registry", "list"), "s2s.registry/9")
+
+
+# --- fuzz: random hostile manifests and planted links ----------------------------------------------------
+
+PARTS = st.sampled_from(["..", ".", "", "a", "sub", "outside", "victim.txt", "x\\y", "\x00", "b.txt"])
+HOSTILE_PATHS = st.lists(PARTS, min_size=1, max_size=5).map("/".join) | st.just("/OUTSIDE/victim.txt")
+HOSTILE_SHAS = st.sampled_from(["REAL", "xx/../../../../OUTSIDE/victim.txt", "ab", "../" * 8 + "OUTSIDE"]) \
+    | st.text(alphabet="0123456789abcdef./", min_size=1, max_size=70)
+LINK_SPOTS = ["objects/sha256/zz", "refs/evil", "tmp/old", "manifests/" + "0" * 64 + ".json", "views/" + "1" * 64]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(path=HOSTILE_PATHS, sha=HOSTILE_SHAS,
+       name=st.sampled_from(["evil", "data", "bad name/../x", "..", ""]),
+       kind=st.sampled_from(["dataset", "nosuchkind", "Bad/../x"]),
+       links=st.sets(st.sampled_from(LINK_SPOTS), max_size=3))
+def test_no_registry_operation_touches_anything_outside_the_root(template: Path, path: str, sha: str, name: str,
+                                                                 kind: str, links: set[str]) -> None:
+    with tempfile.TemporaryDirectory() as scratch:
+        base = Path(scratch)
+        root, outside = base / "registry", base / "outside"
+        shutil.copytree(template, root, symlinks=True)
+        outside.mkdir()
+        (outside / "victim.txt").write_text("do not touch")
+        old = os.stat(outside / "victim.txt").st_mtime - 3600
+        os.utime(outside / "victim.txt", (old, old))
+        real = data_record(root)["manifest"]["files"][0]["sha256"]
+        entry = {"path": path.replace("/OUTSIDE", str(outside)), "size": 5,
+                 "sha256": real if sha == "REAL" else sha.replace("OUTSIDE", str(outside))}
+        record = data_record(root)
+        manifest = {**record["manifest"], "name": name, "kind": kind, "files": [entry]}
+        digest = digest_of(manifest)
+        (root / "manifests" / f"{digest}.json").write_bytes(
+            pretty_json({**record, "manifest": manifest, "digest": digest, "version": 2}))
+        for spot in links:
+            target = root / spot
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if not target.exists():
+                target.symlink_to(outside / ("victim.txt" if spot.endswith(".json") else ""))
+        before = snapshot(outside), sorted(os.listdir(base))
+        _every_operation(root)
+        assert (snapshot(outside), sorted(os.listdir(base))) == before
+        assert os.readlink(root / "tmp" / "old") if "tmp/old" in links else True
+
+
+def _every_operation(root: Path) -> None:
+    """Reindex, list, read, verify, repair, gc and remove — each may refuse, none may reach outside."""
+    from s2s.core.registry import Registry, gc, reindex, verify
+
+    reg = Registry(root)
+    steps = [lambda: reindex(reg), lambda: verify(reg, repair=True), lambda: gc(reg, apply=True)]
+    for step in steps:
+        with contextlib.suppress(S2SError):
+            step()
+    with contextlib.suppress(S2SError):
+        for version in reg.list():
+            with contextlib.suppress(S2SError):
+                for entry in reg.get(version.ref).files:
+                    reg.get(version.ref).path(entry.path).read_bytes()
+            with contextlib.suppress(S2SError):
+                reg.remove(version.ref, force=True)
+    reg.close()
+
+
+@pytest.fixture(scope="module")
+def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real registry (one dataset) that each fuzz example copies."""
+    base = tmp_path_factory.mktemp("template")
+    source = base / "source"
+    source.mkdir()
+    (source / "a.txt").write_text("alpha")
+    root = base / "registry"
+    assert s2s(root, "registry", "add", str(source), "--kind", "dataset", "--name", "data").returncode == 0
+    return root
