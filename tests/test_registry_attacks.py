@@ -251,3 +251,40 @@ def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = base / "registry"
     assert s2s(root, "registry", "add", str(source), "--kind", "dataset", "--name", "data").returncode == 0
     return root
+
+
+# --- readers verify what they read -------------------------------------------------------------------------
+
+
+def _dynamics_with_open_loop(root: Path) -> tuple[Path, Path]:
+    """A dynamics version holding ``open_loop.json`` (what the report's figure reads): its blob and view."""
+    from s2s.core.registry import Registry
+
+    reg = Registry(root)
+    curves = {"asphalt": {"model": [0.01, 0.02], "constant_velocity": [0.05, 0.1]}}
+    with reg.publish("dyn-x", "dynamics", metadata={"family": "bicycle"}) as out:
+        (out.path / "open_loop.json").write_text(json.dumps(curves))
+    (entry,) = out.version.files
+    reg.close()
+    return reg.layout.blob(entry.sha256), reg.layout.view(out.version.digest)
+
+
+@pytest.mark.parametrize("damage", ["flipped digit", "truncated", "view deleted"])
+def test_report_reads_only_verified_files(world: dict[str, Path], damage: str) -> None:
+    root = world["root"]
+    blob, view = _dynamics_with_open_loop(root)
+    os.chmod(blob, 0o644)
+    if damage == "flipped digit":
+        blob.write_bytes(blob.read_bytes().replace(b"0.02", b"0.92"))
+    elif damage == "truncated":
+        blob.write_bytes(blob.read_bytes()[:10])
+    else:
+        shutil.rmtree(view)
+    result = s2s(root, "report", "--table", "dynamics")
+    if damage == "view deleted":  # the view is only a convenience: rebuilt from the verified blob
+        assert result.returncode == 0, result.stderr
+        return
+    one_line(result, "dyn-x:v1", "open_loop.json")
+    assert result.returncode == 3
+    assert [v["name"] for v in json.loads(s2s(root, "registry", "list", "--json").stdout)] == ["data", "dyn-x"]
+

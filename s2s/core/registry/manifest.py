@@ -13,6 +13,7 @@ import hashlib
 import json
 import re
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -87,6 +88,9 @@ class Version:
     code: dict[str, Any] = field(default_factory=dict)
     aliases: tuple[str, ...] = ()
     root: Path = Path()
+    # Set by the registry that read this version: checks the stored bytes (once per process) and the view
+    # before any file is handed out, so no reader can take a file that was not verified.
+    checker: Callable[[Version], None] | None = field(default=None, compare=False, repr=False)
 
     @property
     def ref(self) -> str:
@@ -100,6 +104,8 @@ class Version:
         """Absolute path of one of the version's files; refuses a path the version does not hold."""
         if relpath not in {f.path for f in self.files}:
             raise IntegrityError(f"artifact {self.ref}: has no file {relpath!r}")
+        if self.checker is not None:
+            self.checker(self)
         return self.root / relpath
 
     def manifest(self) -> dict[str, Any]:
@@ -118,7 +124,8 @@ class Version:
         }
 
     @classmethod
-    def from_record(cls, record: dict[str, Any], aliases: tuple[str, ...] = (), root: Path = Path()) -> Version:
+    def from_record(cls, record: dict[str, Any], aliases: tuple[str, ...] = (), root: Path = Path(),
+                    checker: Callable[[Version], None] | None = None) -> Version:
         """The version a record describes, once its structure is checked (:func:`check_structure`)."""
         check_structure(record)
         m = record["manifest"]
@@ -127,6 +134,7 @@ class Version:
             created=record["created"], files=tuple(FileEntry(**f) for f in m["files"]),
             config=m["config"], parents=tuple(m["parents"]), metrics=record.get("metrics", {}),
             metadata=record.get("metadata", {}), code=record.get("code", {}), aliases=aliases, root=root,
+            checker=checker,
         )
 
     def summary(self) -> dict[str, Any]:

@@ -150,7 +150,15 @@ class Registry:
     def get(self, ref: Ref | str, kind: str | None = None, verify: bool = True) -> Version:
         """Resolve a ref and make its files readable under ``version.root``, checking every sha256."""
         version = self.resolve(ref, kind)
-        if verify and version.digest not in self._verified:
+        if verify:
+            self._check(version)
+        else:
+            self._ensure_view(version)
+        return version
+
+    def _check(self, version: Version) -> None:
+        """Every file of ``version`` hashed (once per process) and its view whole; IntegrityError if not."""
+        if version.digest not in self._verified:
             for entry in version.files:
                 problem = self.blob_problem(entry)
                 if problem:
@@ -158,7 +166,6 @@ class Registry:
                                          "run `s2s registry verify`")
             self._verified.add(version.digest)
         self._ensure_view(version)
-        return version
 
     def list(self, kind: str | None = None, name: str | None = None) -> list[Version]:
         """Every version, by name then version number."""
@@ -432,7 +439,7 @@ class Registry:
             try:
                 record = json.loads(record_json)
                 out.append(Version.from_record(record, aliases=tuple(aliases.get(version_id, ())),
-                                               root=self.layout.view(record["digest"])))
+                                               root=self.layout.view(record["digest"]), checker=self._check))
             except (ValueError, KeyError, TypeError, IntegrityError) as err:
                 raise IntegrityError(f"registry index {self.layout.db}: version row {version_id} is malformed "
                                      f"({err}); run `s2s registry reindex`") from None

@@ -103,6 +103,6 @@ def _copy(version: Version, folder: Path) -> None:
         for entry in version.files:
             target = folder / entry.path
             target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(version.root / entry.path, target)
+            shutil.copyfile(version.path(entry.path), target)
     except OSError as err:
         raise S2SError(f"--out {folder}: cannot write the report there ({err.strerror})") from None
