@@ -11,7 +11,10 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import sqlite3
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -21,7 +24,7 @@ from hypothesis import strategies as st
 
 from s2s.core.errors import S2SError
 from s2s.core.registry.manifest import digest_of, pretty_json
-from tests.conftest import run_s2s
+from tests.conftest import REPO, run_s2s
 
 
 def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
@@ -288,3 +291,23 @@ def test_report_reads_only_verified_files(world: dict[str, Path], damage: str) -
     assert result.returncode == 3
     assert [v["name"] for v in json.loads(s2s(root, "registry", "list", "--json").stdout)] == ["data", "dyn-x"]
 
+
+
+# --- interrupts around the commit --------------------------------------------------------------------------
+
+
+def test_a_sigterm_during_the_commit_waits_for_it_and_says_the_version_was_published(tmp_path: Path) -> None:
+    root = tmp_path / "registry"
+    source = tmp_path / "x.txt"
+    source.write_text("x")
+    proc = subprocess.Popen([sys.executable, "-m", "tests.helpers.slow_commit", "--registry", str(root),
+                             "registry", "add", str(source), "--kind", "dataset", "--name", "x"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "committing"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip() == "s2s: interrupted after publishing x:v1"
+    assert [v["ref"] for v in json.loads(s2s(root, "registry", "list", "--json").stdout)] == ["x:v1"]
+    assert list((root / "tmp").iterdir()) == [], "a staging folder or lock was left behind"
+    assert s2s(root, "registry", "verify").returncode == 0

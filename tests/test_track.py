@@ -144,7 +144,7 @@ def test_csv_tracks_load_in_the_s2s_and_the_tumftm_layouts(tmp_path: Path) -> No
     ("x_m,y_m,w_left_m,w_right_m\n0,0,1,1\n10,0,1,1\n", "need at least 4"),
     ("x_m,y_m,w_left_m,w_right_m\n" + "".join(f"{i * 30},0,1,1\n" for i in range(4)) + "nan,0,1,1\n",
      "NaN or infinite"),
-    ("x_m,y_m,w_left_m,w_right_m\n" + "".join(f"{i * 30},0,-1,1\n" for i in range(5)), "w_left must be > 0"),
+    ("x_m,y_m,w_left_m,w_right_m\n" + "".join(f"{i * 30},0,-1,1\n" for i in range(5)), "w_left must be in"),
     ("", "no header row"),
 ])
 def test_bad_track_files_get_one_line_errors(tmp_path: Path, text: str, message: str) -> None:

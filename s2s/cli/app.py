@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from typing import Annotated, Optional
 
 import typer
@@ -12,7 +11,8 @@ import s2s
 from s2s.cli import logs, registry, scenes, stages, track
 from s2s.cli.common import DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt
 from s2s.core.errors import EXIT_INTERRUPTED, S2SError
-from s2s.core.signals import terminate_as_interrupt
+from s2s.core.registry.store import PUBLISHED
+from s2s.core.signals import settle, terminate_as_interrupt
 
 
 class _Group(TyperGroup):
@@ -23,10 +23,13 @@ class _Group(TyperGroup):
         try:
             return super().invoke(ctx)
         except S2SError as err:
+            settle()
             typer.echo(f"s2s: error: {err}", err=True)
             raise typer.Exit(err.exit_code) from None
         except KeyboardInterrupt:
-            typer.echo("s2s: interrupted", err=True)
+            settle()
+            done = f" after publishing {', '.join(PUBLISHED)}" if PUBLISHED else "; nothing was published"
+            typer.echo(f"s2s: interrupted{done}", err=True)
             raise typer.Exit(EXIT_INTERRUPTED) from None
 
 
@@ -71,4 +74,7 @@ def root(
 
 def main() -> None:
     terminate_as_interrupt()  # `kill PID` unwinds like Ctrl-C: staging folders removed, logs finished
-    sys.exit(app())
+    try:
+        app()
+    finally:
+        settle()  # a signal during shutdown must not turn the exit code into 143

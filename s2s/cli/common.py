@@ -14,6 +14,7 @@ from rich.console import Console
 
 from s2s.core import strict_json
 from s2s.core.config import Config, load_config, to_toml
+from s2s.core.errors import S2SError
 from s2s.core.registry import Registry
 
 C = TypeVar("C", bound=Config)
@@ -80,6 +81,19 @@ def print_config(s: AppState, config: Config) -> None:
         emit_json(config.to_dict())
     else:
         sys.stdout.write(to_toml(config))
+
+
+def png_out(path: Path) -> Path:
+    """Where a drawing asked for with ``--out PATH`` goes: PATH, with ``.png`` added when it has no suffix;
+    refused (one line) when it names a folder or its folder does not exist, before any work is done."""
+    target = path if path.suffix else path.with_name(path.name + ".png")
+    if path.is_dir() or target.is_dir():
+        raise S2SError(f"--out {path}: is a folder; name the PNG file to write")
+    if not target.parent.is_dir():
+        raise S2SError(f"--out {path}: folder {target.parent} does not exist")
+    if target.suffix.lower() != ".png":
+        raise S2SError(f"--out {path}: a drawing is written as PNG; name a .png file")
+    return target
 
 
 def console() -> Console:

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from s2s.cli.common import JsonOpt, console, emit, state
+from s2s.cli.common import JsonOpt, console, emit, png_out, state
 
 app = typer.Typer(help="Inspect, draw and convert race tracks.", no_args_is_help=True)
 
@@ -30,6 +30,7 @@ def show(
     from s2s.core.transfer.outputs import plot_paths
 
     s = state(ctx, json_flag)
+    out = png_out(out) if out is not None else None
     loaded = load_track(track)
     v = loaded.v_ref if loaded.v_ref is not None else speed_profile(loaded, SpeedProfileConfig())
     turns = loaded.turns()

@@ -34,6 +34,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 from s2s.core.errors import ConfigError, S2SError
 
 C = TypeVar("C", bound="Config")
+INT_LIMIT = 2**63 - 1  # what SQLite, torch seeds and int64 tensors hold
 _MISSING = dataclasses.MISSING
 
 
@@ -96,7 +97,7 @@ class Config:
             try:
                 check(value)
             except (S2SError, ValueError) as err:
-                raise ConfigError(f"{type(self).__name__}.{name} = {value!r}: {err}") from None
+                raise ConfigError(f"{type(self).__name__}.{name} = {_short(value)}: {err}") from None
 
 
 def load_config(
@@ -114,7 +115,7 @@ def load_config(
     if file is not None:
         _merge(merged, _coerce_table(cls, read_toml(file), str(file), prefix=""))
     for item in sets:
-        _merge(merged, _coerce_table(cls, parse_set(item), f"--set {item}", prefix=""))
+        _merge(merged, _coerce_table(cls, parse_set(item), f"--set {_clip(item)}", prefix=""))
     given = {k: v for k, v in (flags or {}).items() if v is not None}
     _merge(merged, _coerce_table(cls, given, "command-line option", prefix=""))
     return cls(**_build_nested(cls, merged))
@@ -129,8 +130,10 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"config file {path}: not found") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"config file {path}: cannot be read ({err})") from None
-    except tomllib.TOMLDecodeError as err:
+    except (tomllib.TOMLDecodeError, ValueError) as err:
         raise ConfigError(f"config file {path}: invalid TOML ({err})") from None
+    except RecursionError:
+        raise ConfigError(f"config file {path}: nested too deeply") from None
 
 
 def parse_set(item: str) -> dict[str, Any]:
@@ -142,7 +145,7 @@ def parse_set(item: str) -> dict[str, Any]:
     raw = raw.strip()
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):  # ValueError: an integer of 4,300+ digits
         value = raw
     nested: dict[str, Any] = {}
     cursor = nested
@@ -234,17 +237,17 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
                 return _coerce(value, arm, name)
             except ConfigError:
                 continue
-        raise ConfigError(f"{name} = {value!r}: expected {_type_name(hint)}")
+        raise ConfigError(f"{name} = {_short(value)}: expected {_type_name(hint)}")
     if origin is Literal:
         if not any(value == a and type(value) is type(a) for a in args):  # 1.0 and True are not 1
-            raise ConfigError(f"{name} = {value!r}: must be one of {', '.join(map(repr, args))}")
+            raise ConfigError(f"{name} = {_short(value)}: must be one of {', '.join(map(repr, args))}")
         return value
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{name} = {value!r}: expected a list")
+            raise ConfigError(f"{name} = {_short(value)}: expected a list")
         if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):
             if len(value) != len(args):
-                raise ConfigError(f"{name} = {value!r}: expected {len(args)} items")
+                raise ConfigError(f"{name} = {_short(value)}: expected {len(args)} items")
             items = [_coerce(v, a, f"{name}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
         else:
             arm = args[0] if args else Any
@@ -255,7 +258,7 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
             return value
         if isinstance(value, dict):
             return hint.from_dict(value, source=name)
-        raise ConfigError(f"{name} = {value!r}: expected a table of {hint.__name__}")
+        raise ConfigError(f"{name} = {_short(value)}: expected a table of {hint.__name__}")
     return _coerce_scalar(value, hint, name)
 
 
@@ -265,10 +268,12 @@ def _coerce_scalar(value: Any, hint: Any, name: str) -> Any:
             return value
     elif hint is int:
         if isinstance(value, int) and not isinstance(value, bool):
+            if abs(value) > INT_LIMIT:
+                raise ConfigError(f"{name} = {_short(value)}: out of range (at most {INT_LIMIT} in magnitude)")
             return value
     elif hint is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+            return _finite(value, name)
     elif hint is str:
         if isinstance(value, str):
             return value
@@ -279,7 +284,28 @@ def _coerce_scalar(value: Any, hint: Any, name: str) -> Any:
         return value
     else:
         raise TypeError(f"config field {name} has an unsupported type {hint!r}")
-    raise ConfigError(f"{name} = {value!r}: expected {_type_name(hint)}")
+    raise ConfigError(f"{name} = {_short(value)}: expected {_type_name(hint)}")
+
+
+def _finite(value: float, name: str) -> float:
+    """A float field's value; infinities and NaN are refused (no field means them, and one would train
+    on NaN losses or publish non-strict JSON)."""
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number):
+        raise ConfigError(f"{name} = {_short(value)}: must be a finite number")
+    return number
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, clipped: an error line quotes the value, not 100,000 digits of it."""
+    return _clip(repr(value))
+
+
+def _clip(text: str) -> str:
+    return text if len(text) <= 40 else f"{text[:20]}…({len(text)} characters)"
 
 
 def _check_bounds(value: Any, meta: typing.Mapping[str, Any], name: str) -> None:
@@ -287,18 +313,18 @@ def _check_bounds(value: Any, meta: typing.Mapping[str, Any], name: str) -> None
         return
     choices = meta.get("choices")
     if choices is not None and value not in choices:
-        raise ConfigError(f"{name} = {value!r}: must be one of {', '.join(map(repr, choices))}")
+        raise ConfigError(f"{name} = {_short(value)}: must be one of {', '.join(map(repr, choices))}")
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return
     if isinstance(value, float) and math.isnan(value):
-        raise ConfigError(f"{name} = {value!r}: must be a number, not NaN")
+        raise ConfigError(f"{name} = {_short(value)}: must be a number, not NaN")
     for key, ok, word in (
         ("gt", lambda v, b: v > b, ">"), ("ge", lambda v, b: v >= b, ">="),
         ("lt", lambda v, b: v < b, "<"), ("le", lambda v, b: v <= b, "<="),
     ):
         bound = meta.get(key)
         if bound is not None and not ok(value, bound):
-            raise ConfigError(f"{name} = {value!r}: must be {word} {bound}")
+            raise ConfigError(f"{name} = {_short(value)}: must be {word} {bound}")
 
 
 def _is_config_type(hint: Any) -> bool:

@@ -28,7 +28,8 @@ MAX_PATH_CHARS = 1024
 
 def canonical_json(obj: Any) -> bytes:
     """Deterministic JSON: sorted keys, no whitespace, UTF-8."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      allow_nan=False).encode("utf-8")
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ def parent_digest(parent_ref: str) -> str:
 
 def pretty_json(record: dict[str, Any]) -> bytes:
     """How a record is written to ``manifests/<digest>.json`` (indented for people; digests use canonical JSON)."""
-    return (json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False) + "\n").encode("utf-8")
+    return (json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False, allow_nan=False) + "\n").encode("utf-8")
 
 
 @dataclass(frozen=True)

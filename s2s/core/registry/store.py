@@ -27,8 +27,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from s2s.core import strict_json
 from s2s.core.errors import IntegrityError, RefError, RegistryError
 from s2s.core.provenance import code_version
+from s2s.core.signals import held_interrupts
 from s2s.core.registry import db
 from s2s.core.registry.files import (
     FORMAT, MARKER, MARKER_PART, Layout, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob,
@@ -40,6 +42,7 @@ from s2s.core.registry.manifest import (
 from s2s.core.registry.refs import LATEST, NAME_RE, Ref, check_alias, check_kind, check_name, digest_ref
 
 ParentLike = Version | Ref | str
+PUBLISHED: list[str] = []  # refs this process published, in order (an interrupted command names them)
 NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # full disk, quota, file-size limit
 
 
@@ -248,9 +251,7 @@ class Registry:
         metadata: dict[str, Any] | None = None,
     ) -> Iterator[Staging]:
         """Stage files for a new version of ``name``; committed only if the block exits cleanly."""
-        check_name(name)
-        check_kind(kind)
-        self._check_kind_of(name, kind)  # before the caller does any work, not after
+        self.check_publishable(name, kind)
         parent_refs = [self._parent_ref(p) for p in parents]
         self.db()
         stage_id = uuid.uuid4().hex
@@ -262,15 +263,35 @@ class Registry:
             staging = Staging(folder, dict(metrics or {}), {**self._stamps.get(kind, {}), **(metadata or {})})
             try:
                 yield staging
-                staging.version = self._commit(staging, name, kind, config or {}, parent_refs)
-            except (OSError, sqlite3.OperationalError) as err:
-                if not _out_of_space(err):
-                    raise
-                raise RegistryError(f"registry {self.root}: no room to write while publishing {name} ({err}); "
-                                    "nothing was published") from None
-            finally:
-                self.layout.remove(folder)
-                self.layout.remove(lock)
+            except BaseException:
+                with held_interrupts():
+                    self._discard(folder, lock)
+                raise
+            # An interrupt during the commit waits for it and the cleanup, then acts: the version is either
+            # published (and said so) or not, and no staging lock is left behind.
+            with held_interrupts():
+                try:
+                    staging.version = self._commit(staging, name, kind, config or {}, parent_refs)
+                    PUBLISHED.append(staging.version.ref)
+                except (OSError, sqlite3.OperationalError) as err:
+                    if not _out_of_space(err):
+                        raise
+                    raise RegistryError(f"registry {self.root}: no room to write while publishing {name} ({err}); "
+                                        "nothing was published") from None
+                finally:
+                    self._discard(folder, lock)
+
+    def _discard(self, folder: Path, lock: Path) -> None:
+        self.layout.remove(folder)
+        self.layout.remove(lock)
+
+    def check_publishable(self, name: str, kind: str) -> str:
+        """Refuse, before a stage does any work, a name it could not publish under: malformed, or already
+        an artifact of another kind."""
+        check_name(name)
+        check_kind(kind)
+        self._check_kind_of(name, kind)
+        return name
 
     @contextlib.contextmanager
     def stamped(self, kind: str, **metadata: Any) -> Iterator[None]:
@@ -511,7 +532,7 @@ def _now() -> str:
 def _json_ready(what: str, value: Any) -> dict[str, Any]:
     """The value as JSON will read it back (string keys, lists), so digests survive a round trip."""
     try:
-        return json.loads(canonical_json(value))
+        return json.loads(canonical_json(strict_json.finite(value)))  # NaN and infinities become null
     except (TypeError, ValueError) as err:
         raise RegistryError(f"artifact {what} is not JSON-serialisable: {err}") from None
 

@@ -103,6 +103,8 @@ def _read_json(path: Path) -> dict:
         raise SceneError(f"unreadable ({err.strerror or err})") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise SceneError(f"not valid JSON ({err})") from None
+    except RecursionError:
+        raise SceneError("nested too deeply to be a scenario") from None
     if not isinstance(data, dict):
         raise SceneError(f"top level is {_show(data)}, expected a JSON object")
     return data

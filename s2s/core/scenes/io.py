@@ -61,7 +61,7 @@ def read_scenes(folder: Path, source: str | None = None) -> list[Scene]:
         return [_one_scene(i, entry, arrays, edge_arrays) for i, entry in enumerate(index)]
     except SceneError as err:
         raise SceneError(f"scene set {source}: {err}") from None
-    except (OSError, KeyError, TypeError, ValueError, pa.ArrowException, json.JSONDecodeError) as err:
+    except (OSError, KeyError, TypeError, ValueError, RecursionError, pa.ArrowException) as err:
         raise SceneError(f"scene set {source}: unreadable ({type(err).__name__}: {err})") from None
 
 

@@ -94,6 +94,7 @@ class CollectConfig(Config):
 
 
 def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> Version:
+    registry.check_publishable(cfg.dataset_name, "dataset")
     spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz)
     with registry.publish(cfg.dataset_name, "dataset", config=cfg.to_dict()) as out:
         # 1. Plan: each layout's steps split into one slice per worker, each slice seeded on its own. The

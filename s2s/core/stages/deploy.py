@@ -134,8 +134,8 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     # 2. Who drives, and the car it drives.
     driver = _driver(cfg, registry, reference, surface)
     # 3. The runs, then what they showed.
-    name = cfg.name or f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}"
-    check_name(name)
+    name = registry.check_publishable(cfg.name or f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}",
+                                      "evaluation")
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=driver.parents) as out:
         log = DeployLog(out.path / FILES["log"], {"controller": driver.ref, "track": track.name,
                                                   "ice_patches": str(cfg.ice_patches)}, track, surface) \

@@ -16,13 +16,14 @@ constant-velocity baseline (``cv_*``), and per surface (``asphalt``/``ice``) for
 
 from __future__ import annotations
 
-import json
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from s2s.core import conventions as cv
+from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.data.dataset import PARQUET_FILE, read_parquet
 from s2s.core.dynamics.base import ModelSpec, VehicleConstants
@@ -92,6 +93,7 @@ class DistillConfig(Config):
 
 
 def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> Version:
+    registry.check_publishable(cfg.artifact_name, "dynamics")
     seed_everything(cfg.seed)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -118,6 +120,9 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     progress = Progress(f"distill {cfg.model}", cfg.epochs, "epochs", enabled=show_progress)
     with progress.running():
         result = fit(model, train, val, _fit_settings(cfg), device, on_epoch=lambda r: progress.advance(1))
+    if not math.isfinite(result.best_val_loss):
+        raise S2SError(f"distill {cfg.model} on {dataset.ref}: the validation loss was never finite in "
+                       f"{result.epochs_run} epochs (learning rate {cfg.lr:g}); nothing was published")
     # 3. Open-loop evaluation on held-out asphalt windows, beside the constant-velocity baseline.
     metrics, by_step = _evaluate(model, windows, val_eps, cfg, dt, device)
     metrics.update(best_val_loss=result.best_val_loss, epochs=result.epochs_run, train_windows=len(train),
@@ -126,11 +131,11 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     with registry.publish(cfg.artifact_name, "dynamics", config=cfg.to_dict(), parents=[dataset],
                           metrics=metrics) as out:
         save_model(model.cpu(), out.path)
-        (out.path / "training.json").write_text(json.dumps({
+        (out.path / "training.json").write_text(strict_json.dumps({
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
             "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
-        }, indent=1) + "\n")
-        (out.path / "open_loop.json").write_text(json.dumps(by_step, indent=1) + "\n")
+        }))
+        (out.path / "open_loop.json").write_text(strict_json.dumps(by_step))
         out.metadata.update(family=cfg.model, horizon=cfg.horizon, dt=dt, conditional=model.conditional,
                             subset=cfg.training_subset, dataset=dataset.ref)
     assert out.version is not None

@@ -75,6 +75,7 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
     policy = load_policy(policy_version.root, "cpu", policy_version.ref)
     dynamics = registry.get(policy.info["dynamics"], kind="dynamics")
+    name = registry.check_publishable(cfg.name or f"efficiency-{policy_version.name}", "evaluation")
     learned = _learned(cfg, registry, policy_version, dynamics, device)
     pybullet = _pybullet(cfg, registry, policy, dynamics)
     ppo_sps = float(policy_version.metrics.get("sps", float("nan")))
@@ -83,7 +84,6 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
                "hours_150m_ppo": PAPER_BUDGET / ppo_sps / 3600,
                "hours_150m_pybullet": PAPER_BUDGET / pybullet["sps"] / 3600,
                "learned_rows": learned["rows"]}
-    name = cfg.name or f"efficiency-{policy_version.name}"
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics],
                           metrics=metrics) as out:
         (out.path / SUMMARY_FILE).write_text(json.dumps({

@@ -71,6 +71,8 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     scenes = scene_set(registry, cfg.scenes) if cfg.scenes in SETS else registry.get(cfg.scenes, kind="scenes")
     ice_from = scenes.metadata.get("ice_from_s")
     surface = cfg.surface or (f"ice-from-{ice_from:g}s" if ice_from is not None else "asphalt")
+    name = registry.check_publishable(
+        cfg.name or f"eval-{policy_version.name}-{scenes.name.removeprefix('scenes-')}", "evaluation")
     bank = SceneBank.from_scenes(load_scene_artifact(scenes), device)
     settings = EnvSettings.of_policy(policy.info, source=f"policy {policy_version.ref}")
     episodes = evaluate_in_env(policy.net, load_model(dynamics.root, device), bank, settings, policy.observation,
@@ -79,7 +81,6 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
         raise S2SError(f"scenes {scenes.ref}: no vehicle to control")
     table = _episode_table(episodes, bank.names)
     metrics = summarize(table)
-    name = cfg.name or f"eval-{policy_version.name}-{scenes.name.removeprefix('scenes-')}"
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics, scenes],
                           metrics=metrics) as out:
         pq.write_table(table, out.path / EPISODES_FILE, compression="zstd")

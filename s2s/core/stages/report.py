@@ -51,6 +51,9 @@ class ReportConfig(Config):
 
 
 def run(cfg: ReportConfig, registry: Registry, show_progress: bool = True) -> Version:
+    registry.check_publishable(cfg.name, "report")
+    if cfg.out and Path(cfg.out).exists() and not Path(cfg.out).is_dir():
+        raise S2SError(f"--out {cfg.out}: is a file; name a folder for the tables and figures")
     tables = TABLES if cfg.table == "all" else (BY_KEY[cfg.table],)
     built = [build(registry, table) for table in tables]
     used = {v.digest: v for b in built for group in b.groups for v in group}

@@ -72,11 +72,13 @@ class ImportConfig(Config):
 
 
 def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Version:
+    registry.check_publishable(cfg.artifact_name, "scenes")
     return generated_set(registry, cfg.set, cfg.count, cfg.seed, cfg.steps, cfg.vehicles, name=cfg.artifact_name,
                          config=cfg.to_dict(), road_courses=cfg.road_courses)
 
 
 def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Version:
+    registry.check_publishable(cfg.name, "scenes")
     scenes = load_gpudrive_dir([Path(p) for p in cfg.paths])
     # Imported logs start at their first step: control starts where the generator's scenes start it.
     scenes = [sc.with_controlled(sc.controlled & controllable(sc, FIRST_STEP)) for sc in scenes]

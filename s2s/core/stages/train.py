@@ -18,12 +18,12 @@ through artifacts).
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 
 import torch
 
+from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import ConfigError, Interrupted
@@ -108,7 +108,10 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # 1. Inputs: the dynamics model and the training scenes.
+    if cfg.name:
+        registry.check_publishable(cfg.name, "policy")  # before even looking for the inputs
     dynamics = _dynamics(registry, cfg)
+    name = registry.check_publishable(_policy_name(cfg, dynamics), "policy")
     model = load_model(dynamics.root, device)
     scenes = registry.get(cfg.scenes, kind="scenes") if cfg.scenes else \
         scene_set(registry, "train", cfg.train_scenes, cfg.seed)
@@ -129,17 +132,22 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
     # 3. PPO.
     progress = Progress(f"train {model.spec.family}", cfg.steps, "steps", enabled=show_progress)
     progress.done = state.frames
-    with deferred_stop() as stop, progress.running():  # SIGINT / SIGTERM: finish the iteration, checkpoint
-        state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
-                          save_checkpoint=lambda s: save_training(checkpoint, net, optimizer, s, env),
-                          on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)),
-                          max_seconds=60 * cfg.max_minutes, stop=lambda: stop.requested)
+    try:
+        with deferred_stop() as stop, progress.running():  # SIGINT / SIGTERM: finish the iteration, checkpoint
+            state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
+                              save_checkpoint=lambda s: save_training(checkpoint, net, optimizer, s, env),
+                              on_iteration=lambda row: progress.advance(row["frames"] - progress.done, _note(row)),
+                              max_seconds=60 * cfg.max_minutes, stop=lambda: stop.requested)
+    except BaseException:
+        if not checkpoint.exists():  # nothing to resume from: leave no empty run folder behind
+            registry.finish_run(run_key)
+        raise
     if stop.requested:
         raise Interrupted(f"train stopped by {stop.signal_name} at iteration {state.iteration} ({state.frames:,} "
                           f"of {cfg.steps:,} steps); checkpoint written: run the same command with --resume")
     # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
     kept = _keep(cfg, net, state)
-    version = _publish(registry, cfg, net.cpu(), state, dynamics, scenes, bank.dt, kept, env.envelope)
+    version = _publish(registry, name, cfg, net.cpu(), state, dynamics, scenes, bank.dt, kept, env.envelope)
     registry.finish_run(run_key)
     return version
 
@@ -178,11 +186,15 @@ def _keep(cfg: TrainConfig, net: ActorCritic, state: TrainingState) -> dict:
     return {"kept_iteration": state.iteration, "kept_success_rate": None}
 
 
-def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: TrainingState, dynamics: Version,
-             scenes: Version, dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
+def _policy_name(cfg: TrainConfig, dynamics: Version) -> str:
     family = dynamics.metadata.get("family", "model")
-    name = cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "") \
+    return cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "") \
         + ("" if cfg.last_action else "-no-last-action")
+
+
+def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, state: TrainingState,
+             dynamics: Version, scenes: Version, dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
+    family = dynamics.metadata.get("family", "model")
     tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
     metrics = {"steps": state.frames, "agent_steps": state.agent_steps, "iterations": state.iteration,
                "train_minutes": round(state.wall_s / 60, 2), "sps": state.frames / max(state.wall_s, 1e-9),
@@ -193,7 +205,7 @@ def _publish(registry: Registry, cfg: TrainConfig, net: ActorCritic, state: Trai
         save_policy(out.path, net, cfg.observation, dt, {
             "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
             "env": cfg.env.to_dict(), "steering": envelope.to_dict()})
-        (out.path / "training.json").write_text(json.dumps({"curve": state.curve}, indent=1) + "\n")
+        (out.path / "training.json").write_text(strict_json.dumps({"curve": state.curve}))
         out.metadata.update(family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs,
                             oracle_label=cfg.oracle_label, last_action=cfg.last_action, train_seed=cfg.seed,
                             dynamics=dynamics.ref)

@@ -67,6 +67,8 @@ def _from_json(text: str, path: Path) -> Track:
         doc = json.loads(text)
     except json.JSONDecodeError as err:
         raise TrackError(f"track file {path}: not JSON ({err.msg} at line {err.lineno})") from None
+    except RecursionError:
+        raise TrackError(f"track file {path}: nested too deeply to be a track") from None
     if not isinstance(doc, dict):
         raise TrackError(f"track file {path}: expected a JSON object, got {type(doc).__name__}")
     if doc.get("format", FORMAT) != FORMAT:

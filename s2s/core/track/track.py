@@ -18,6 +18,9 @@ from s2s.core.geometry import arc_length
 
 MIN_POINTS = 4
 MIN_LENGTH_M = 50.0
+MAX_COORDINATE_M = 1e6  # a local metric frame: 1000 km from its origin is already not one
+MAX_WIDTH_M = 100.0
+MAX_SPEED_MPS = 150.0  # 540 km/h: above any road car's top speed
 
 
 class TrackError(S2SError):
@@ -55,6 +58,9 @@ class Track:
 
     def __post_init__(self) -> None:
         xy = _column(self.xy, "centre-line x, y", self.name, width=2)
+        if not (np.abs(xy) <= MAX_COORDINATE_M).all():
+            raise TrackError(f"track {self.name!r}: centre-line coordinates beyond ±{MAX_COORDINATE_M:g} m; a track "
+                             "is given in a local metric frame (metres from a point near it)")
         n = len(xy)
         if n < MIN_POINTS:
             raise TrackError(f"track {self.name!r}: {n} centre-line points; need at least {MIN_POINTS}")
@@ -63,10 +69,14 @@ class Track:
             if value is None:
                 continue
             value = _column(value, label, self.name, length=n)
-            if label.startswith("w") and not (value > 0).all():
-                raise TrackError(f"track {self.name!r}: {label} must be > 0 m everywhere (min {value.min():g})")
-            if label == "v_ref" and not (value > 0).all():
-                raise TrackError(f"track {self.name!r}: v_ref must be > 0 m/s everywhere (min {value.min():g})")
+            if label.startswith("w") and not ((value > 0) & (value <= MAX_WIDTH_M)).all():
+                raise TrackError(f"track {self.name!r}: {label} must be in (0, {MAX_WIDTH_M:g}] m everywhere "
+                                 f"(found {value.min():g} to {value.max():g})")
+            if label == "v_ref" and not ((value > 0) & (value <= MAX_SPEED_MPS)).all():
+                raise TrackError(f"track {self.name!r}: v_ref must be in (0, {MAX_SPEED_MPS:g}] m/s everywhere "
+                                 f"(found {value.min():g} to {value.max():g})")
+            if label == "z" and not (np.abs(value) <= MAX_COORDINATE_M).all():
+                raise TrackError(f"track {self.name!r}: z beyond ±{MAX_COORDINATE_M:g} m")
             object.__setattr__(self, label, value)
         object.__setattr__(self, "xy", xy)
         loop = np.vstack([xy, xy[:1]]) if self.closed else xy
@@ -75,6 +85,10 @@ class Track:
         object.__setattr__(self, "s", arc_length(loop))
         if self.length < MIN_LENGTH_M:
             raise TrackError(f"track {self.name!r}: {self.length:.1f} m long; need at least {MIN_LENGTH_M:g} m")
+        crossing = _self_crossing(loop, self.closed)
+        if crossing is not None:
+            raise TrackError(f"track {self.name!r}: the centre-line crosses itself (at s = {self.s[crossing[0]]:.0f} "
+                             f"m and {self.s[crossing[1]]:.0f} m); tracks with bridges are not supported")
 
     # --- geometry ------------------------------------------------------------------------------
     @property
@@ -203,6 +217,34 @@ def _column(value: object, label: str, name: str, length: int | None = None, wid
     if not np.isfinite(array).all():
         raise TrackError(f"track {name!r}: {label} holds NaN or infinite values")
     return array
+
+
+def _self_crossing(loop: np.ndarray, closed: bool) -> tuple[int, int] | None:
+    """Indices ``(i, j)`` of two non-adjacent segments of the polyline ``loop [M, 2]`` that intersect, or None.
+    A sweep along x: pairs whose x-extents overlap (found by sorting), then their y-extents, then exactly."""
+    a, b = loop[:-1], loop[1:]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    count = len(a)
+    order = np.argsort(lo[:, 0], kind="stable")
+    sorted_lo = lo[order, 0]
+    reach = np.searchsorted(sorted_lo, hi[order, 0], side="right")  # later segments starting before mine ends
+    span = reach - np.arange(count) - 1
+    first = np.repeat(np.arange(count), np.maximum(span, 0))
+    second = first + 1 + (np.arange(len(first)) - np.repeat(np.cumsum(np.maximum(span, 0)) - np.maximum(span, 0),
+                                                            np.maximum(span, 0)))
+    i, j = np.minimum(order[first], order[second]), np.maximum(order[first], order[second])
+    keep = (j > i + 1) & ~(closed & (i == 0) & (j == count - 1)) \
+        & (lo[i, 1] <= hi[j, 1]) & (hi[i, 1] >= lo[j, 1])
+    i, j = i[keep], j[keep]
+    hit = np.flatnonzero(_segments_cross(a[i], b[i], a[j], b[j]))
+    return (int(i[hit[0]]), int(j[hit[0]])) if len(hit) else None
+
+
+def _segments_cross(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Whether segments p1–p2 and q1–q2 (``[K, 2]`` each) properly intersect."""
+    def side(o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.sign(np.cross(u - o, v - o))
+    return (side(p1, p2, q1) * side(p1, p2, q2) < 0) & (side(q1, q2, p1) * side(q1, q2, p2) < 0)
 
 
 def _split_runs(sign: np.ndarray, magnitude: np.ndarray, ratio: float) -> list[tuple[int, int]]:

@@ -81,7 +81,7 @@ def read_zaggy(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
         lon = np.array([p["lon"] for p in pts], dtype=np.float64) * 1e-7
         elev = np.array([p.get("elev", 0) for p in pts], dtype=np.float64) * 1e-3
         lat0, lon0 = float(sf["lat"]) * 1e-7, float(sf["lon"]) * 1e-7
-    except (OSError, ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as err:
         raise TrackError(f"zaggy track file {path}: cannot be read ({type(err).__name__}: {err})") from None
     xy = local_metres(lat, lon, lat0, lon0)
     if len(xy) > 1 and np.linalg.norm(xy[-1] - xy[0]) < 0.5:

@@ -1,0 +1,110 @@
+"""Inputs from someone else — names, configs, JSON and TOML files, tracks, output paths — through the real
+CLI: refused in one line naming the input, with exit code ≠ 0, before any work and with nothing written."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import run_s2s
+
+DEEP = 100_000
+
+
+def one_line(result, *fragments: str) -> str:  # noqa: ANN001
+    assert result.returncode != 0, result.stdout
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert len(lines[0]) < 400, f"the line is {len(lines[0])} characters"
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture
+def reg(tmp_path: Path) -> Path:
+    """A registry with one small artifact, ``taken`` (a dataset)."""
+    root = tmp_path / "registry"
+    (tmp_path / "notes.txt").write_text("x")
+    assert run_s2s("--registry", str(root), "registry", "add", str(tmp_path / "notes.txt"), "--kind", "dataset",
+                   "--name", "taken").returncode == 0
+    return root
+
+
+def versions(root: Path) -> list[str]:
+    return [v["ref"] for v in json.loads(run_s2s("--registry", str(root), "registry", "list", "--json").stdout)]
+
+
+@pytest.mark.parametrize(("args", "named"), [
+    (("distill", "--name", "../../x"), "../../x"),
+    (("distill", "--name", "taken"), "is a dataset"),
+    (("train", "--name", "taken"), "is a dataset"),
+    (("collect", "--name", "bad name"), "bad name"),
+    (("report", "--set", "name=taken"), "is a dataset"),
+])
+def test_names_are_checked_before_any_work(reg: Path, args: tuple[str, ...], named: str) -> None:
+    start = time.monotonic()
+    one_line(run_s2s("--registry", str(reg), *args), named)
+    assert time.monotonic() - start < 60, "refused only after working"
+    assert versions(reg) == ["taken:v1"] and not (reg / "runs").exists() or not any((reg / "runs").iterdir())
+
+
+@pytest.mark.parametrize(("override", "named"), [
+    ("lr=1e400", "must be a finite number"), ("lr=inf", "must be a finite number"),
+    ("lr=nan", "must be a finite number"), ("epochs=" + "9" * DEEP, "epochs"),
+    ("seed=18446744073709551616", "out of range"),
+])
+def test_non_finite_and_huge_config_values_are_refused(reg: Path, override: str, named: str) -> None:
+    one_line(run_s2s("--registry", str(reg), "distill", "--set", override), named)
+    assert versions(reg) == ["taken:v1"]
+
+
+def test_a_seed_too_large_for_the_generators_is_refused(reg: Path) -> None:
+    one_line(run_s2s("--registry", str(reg), "distill", "--seed", str(2**64), "--print-config"), "out of range")
+
+
+@pytest.mark.parametrize("command", ["track show", "scenes import", "track import-zaggy", "--config"])
+def test_documents_nested_too_deeply_are_one_line(reg: Path, tmp_path: Path, command: str) -> None:
+    deep = tmp_path / ("deep.toml" if command == "--config" else "deep.json")
+    deep.write_text(("v = " if command == "--config" else "") + "[" * DEEP + "]" * DEEP + "\n")
+    args = {"track show": ["track", "show", str(deep)], "scenes import": ["scenes", "import", str(deep)],
+            "track import-zaggy": ["track", "import-zaggy", str(deep), "--out", str(tmp_path / "t.json")],
+            "--config": ["distill", "--config", str(deep)]}[command]
+    one_line(run_s2s("--registry", str(reg), *args), str(deep))
+    assert versions(reg) == ["taken:v1"]
+
+
+def _track(tmp_path: Path, **changes: object) -> Path:
+    doc = {"format": "s2s.track/1", "name": "t", "closed": True, "x_m": [0, 100, 100, 0], "y_m": [0, 0, 100, 100],
+           "w_left_m": [5] * 4, "w_right_m": [5] * 4, **changes}
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+@pytest.mark.parametrize(("changes", "named"), [
+    ({"x_m": [0, 1e308, 1e308, 0]}, "coordinates beyond"),
+    ({"x_m": [0, 100, 0, 100]}, "crosses itself"),
+    ({"v_ref_mps": [1e9] * 4}, "v_ref must be in"),
+    ({"w_left_m": [1e6] * 4}, "w_left must be in"),
+])
+def test_tracks_a_car_could_not_drive_are_refused(tmp_path: Path, changes: dict, named: str) -> None:
+    one_line(run_s2s("track", "show", str(_track(tmp_path, **changes))), named)
+
+
+def test_track_show_out_is_checked_and_reported_as_written(tmp_path: Path) -> None:
+    one_line(run_s2s("track", "show", "putnam", "--out", str(tmp_path / "no" / "such" / "x.png")), "does not exist")
+    (tmp_path / "dir").mkdir()
+    one_line(run_s2s("track", "show", "putnam", "--out", str(tmp_path / "dir")), "is a folder")
+    shown = json.loads(run_s2s("track", "show", "putnam", "--out", str(tmp_path / "drawing"), "--json").stdout)
+    assert shown["png"] == str(tmp_path / "drawing.png") and (tmp_path / "drawing.png").stat().st_size > 1000
+
+
+def test_report_out_onto_a_file_publishes_nothing(reg: Path, tmp_path: Path) -> None:
+    existing = tmp_path / "results.md"
+    existing.write_text("mine")
+    one_line(run_s2s("--registry", str(reg), "report", "--out", str(existing)), str(existing))
+    assert versions(reg) == ["taken:v1"] and existing.read_text() == "mine"
