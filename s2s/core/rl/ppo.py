@@ -259,7 +259,9 @@ def save_training(path: Path, net: ActorCritic, optimizer: torch.optim.Optimizer
 
 def load_training(path: Path, net: ActorCritic, optimizer: torch.optim.Optimizer,
                   env: LearnedDynamicsEnv) -> TrainingState:
-    data = torch.load(path, map_location="cpu", weights_only=False)
+    """Resume from a checkpoint; it lives in a registry that may be someone else's, so it is read as
+    tensors and plain containers only (``weights_only``: no pickled code runs)."""
+    data = torch.load(path, map_location="cpu", weights_only=True)
     net.load_state_dict(data["net"])
     optimizer.load_state_dict(data["optimizer"])
     env.generator.set_state(data["env_generator"])
