@@ -311,3 +311,31 @@ def test_a_sigterm_during_the_commit_waits_for_it_and_says_the_version_was_publi
     assert [v["ref"] for v in json.loads(s2s(root, "registry", "list", "--json").stdout)] == ["x:v1"]
     assert list((root / "tmp").iterdir()) == [], "a staging folder or lock was left behind"
     assert s2s(root, "registry", "verify").returncode == 0
+
+
+# --- a registry that cannot be written ---------------------------------------------------------------------
+
+
+def test_a_read_only_registry_is_read_without_writing_and_refuses_writes_in_one_line(world: dict[str, Path],
+                                                                                       monkeypatch) -> None:
+    from s2s.core.errors import RegistryError
+    from s2s.core.registry import Registry, gc, verify
+    from s2s.core.registry import store
+
+    root = world["root"]
+    before = snapshot(root), sorted(p.relative_to(root).as_posix() for p in root.rglob("*"))
+    real_access = os.access
+    # Tests run as root, which no permission bit stops; a read-only mount answers os.access like this.
+    monkeypatch.setattr(store.os, "access", lambda path, mode: False if mode & os.W_OK and Path(path) == root
+                        else real_access(path, mode))
+    reg = Registry(root)
+    assert reg.read_only
+    version = reg.get("data")
+    assert version.path("a.txt").read_text() == "alpha"
+    assert verify(reg) == (1, []) and gc(reg).versions == []
+    for write in (lambda: reg.add(world["tmp"] / "source", "more", "dataset"), lambda: reg.alias("data", "best"),
+                  lambda: reg.remove("data"), lambda: gc(reg, apply=True)):
+        with pytest.raises(RegistryError, match="is read-only"):
+            write()
+    reg.close()
+    assert (snapshot(root), sorted(p.relative_to(root).as_posix() for p in root.rglob("*"))) == before

@@ -14,6 +14,7 @@ import sqlite3
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from urllib.parse import quote
 
 from s2s.core.errors import RegistryError
 from s2s.core.registry.files import file_lock
@@ -74,6 +75,19 @@ def connect(db_path: Path, lock_path: Path) -> sqlite3.Connection:
     except sqlite3.DatabaseError as err:  # not a database any more
         raise RegistryError(f"registry index {db_path}: is damaged ({err}); `s2s registry reindex` rebuilds it "
                             "from the manifest files") from None
+    return conn
+
+
+def connect_read_only(db_path: Path) -> sqlite3.Connection:
+    """Open the index of a registry that cannot be written (a read-only mount, an archive): immutable, so
+    SQLite neither locks nor writes its WAL files."""
+    try:
+        conn = sqlite3.connect(f"file:{quote(str(db_path))}?mode=ro&immutable=1", uri=True, isolation_level=None)
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+    except sqlite3.DatabaseError as err:
+        raise RegistryError(f"registry index {db_path}: cannot be read ({err})") from None
+    if version != SCHEMA_VERSION:
+        raise RegistryError(f"registry index {db_path}: schema v{version}, this s2s reads v{SCHEMA_VERSION}")
     return conn
 
 

@@ -82,6 +82,7 @@ def _record_problems(reg: Registry, version: Version, repair: bool) -> list[str]
         if not ok:
             problems.append(f"{version.ref}: alias file refs/{version.name}/{alias} disagrees with the index")
     if problems and repair:
+        reg.require_writable("verify --repair")
         reg.layout.write(path, pretty_json(version.record()))
         for alias in version.aliases:
             reg.layout.write(reg.layout.alias_file(version.name, alias), version.digest.encode())
@@ -114,6 +115,8 @@ def gc(reg: Registry, keep_last: int = 1, apply: bool = False) -> GcPlan:
     """
     if not reg.exists():
         return GcPlan(applied=apply)
+    if apply:
+        reg.require_writable("gc --yes")
     conn = reg.db()
     # Exclusive: no publisher is between blob and commit, no alias or rm is changing the keep set.
     with file_lock(reg.layout.gc_lock):
@@ -224,6 +227,7 @@ def reindex(reg: Registry) -> ReindexReport:
     if not reg.layout.manifests.is_dir():
         raise RegistryError(f"registry {reg.root}: has no manifests folder; nothing to rebuild from")
     report = ReindexReport()
+    reg.require_writable("reindex")
     _set_aside_if_damaged(reg)
     conn = reg.db()
     # Files are read under the exclusive lock inside the transaction: nothing can publish meanwhile.

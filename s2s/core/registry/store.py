@@ -109,12 +109,25 @@ class Registry:
         return self.layout.db.is_file() and self.layout.manifests.is_dir()
 
     def db(self) -> sqlite3.Connection:
-        """The index connection, creating the registry on first use."""
+        """The index connection, creating the registry on first use (read-only when the folder cannot be
+        written: reading a mounted snapshot or an archive writes nothing)."""
         if self._conn is None:
             self.check_folder()
-            self.layout.create()
-            self._conn = db.connect(self.layout.db, self.layout.init_lock)
+            if self.read_only:
+                self._conn = db.connect_read_only(self.layout.db)
+            else:
+                self.layout.create()
+                self._conn = db.connect(self.layout.db, self.layout.init_lock)
         return self._conn
+
+    @property
+    def read_only(self) -> bool:
+        """An existing registry this process may not write to."""
+        return self.layout.db.is_file() and not os.access(self.root, os.W_OK)
+
+    def require_writable(self, what: str) -> None:
+        if self.read_only:
+            raise RegistryError(f"registry {self.root}: is read-only; {what} needs to write to it")
 
     def close(self) -> None:
         if self._conn is not None:
@@ -253,6 +266,7 @@ class Registry:
         """Stage files for a new version of ``name``; committed only if the block exits cleanly."""
         self.check_publishable(name, kind)
         parent_refs = [self._parent_ref(p) for p in parents]
+        self.require_writable(f"publishing {name}")
         self.db()
         stage_id = uuid.uuid4().hex
         folder = self.layout.tmp / f"stage-{stage_id}"
@@ -263,9 +277,10 @@ class Registry:
             staging = Staging(folder, dict(metrics or {}), {**self._stamps.get(kind, {}), **(metadata or {})})
             try:
                 yield staging
-            except BaseException:
+            except BaseException as err:
                 with held_interrupts():
                     self._discard(folder, lock)
+                _raise_out_of_space(err, self.root, name)
                 raise
             # An interrupt during the commit waits for it and the cleanup, then acts: the version is either
             # published (and said so) or not, and no staging lock is left behind.
@@ -273,11 +288,9 @@ class Registry:
                 try:
                     staging.version = self._commit(staging, name, kind, config or {}, parent_refs)
                     PUBLISHED.append(staging.version.ref)
-                except (OSError, sqlite3.OperationalError) as err:
-                    if not _out_of_space(err):
-                        raise
-                    raise RegistryError(f"registry {self.root}: no room to write while publishing {name} ({err}); "
-                                        "nothing was published") from None
+                except BaseException as err:
+                    _raise_out_of_space(err, self.root, name)
+                    raise
                 finally:
                     self._discard(folder, lock)
 
@@ -331,6 +344,7 @@ class Registry:
         """Point ``name:<alias>`` at the version ``ref`` names (moving it if it pointed elsewhere)."""
         check_alias(alias)
         target = self.resolve(ref)  # a bad ref fails here, before anything is created
+        self.require_writable("an alias")
         conn = self.db()
         with file_lock(self.layout.gc_lock, shared=True), db.transaction(conn):
             if self.by_digest(target.digest) is None:
@@ -347,6 +361,7 @@ class Registry:
     def remove(self, ref: Ref | str, force: bool = False) -> Version:
         """Delete one version; refused while another version lists it as a parent unless ``force``."""
         target = self.resolve(ref)
+        self.require_writable("rm")
         conn = self.db()
         with file_lock(self.layout.gc_lock):  # exclusive: no publisher is placing blobs meanwhile
             with db.transaction(conn):
@@ -476,6 +491,7 @@ class Registry:
         stale = not view.is_dir() or view.is_symlink() or any(not self._same_content(view / f.path, f.sha256)
                                                               for f in version.files)
         if stale:
+            self.require_writable(f"rebuilding the missing or damaged view of {version.ref}")
             self.layout.remove(view)
             build_view(self.layout, version.digest, [(f.path, f.sha256) for f in version.files])
 
@@ -539,7 +555,10 @@ def _json_ready(what: str, value: Any) -> dict[str, Any]:
 
 
 
-def _out_of_space(err: OSError | sqlite3.OperationalError) -> bool:
-    if isinstance(err, OSError):
-        return err.errno in NO_SPACE
-    return "disk is full" in str(err)  # SQLite's SQLITE_FULL
+def _raise_out_of_space(err: BaseException, root: Path, name: str) -> None:
+    """A full disk, quota or file-size limit while publishing becomes one line saying nothing was published."""
+    full = (isinstance(err, OSError) and err.errno in NO_SPACE) or \
+        (isinstance(err, sqlite3.OperationalError) and "disk is full" in str(err))  # SQLite's SQLITE_FULL
+    if full:
+        raise RegistryError(f"registry {root}: no room to write while publishing {name} ({err}); "
+                            "nothing was published") from None
