@@ -209,6 +209,36 @@ def test_the_deploy_log_opens_with_the_track_the_ice_and_every_step(deployed) ->
     assert topics["/track"] == 1 and topics["/surface"] == 1 and topics["/episode"] == 4
 
 
+def _strict(text: str):  # noqa: ANN202
+    """JSON as an independent reader takes it: NaN and Infinity are not JSON."""
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{constant} is not JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_every_file_of_a_deployment_is_read_unchanged_by_outside_readers(deployed) -> None:
+    import duckdb
+
+    reg, summary, *_ = deployed
+    version = reg.get(summary["ref"])
+    for entry in version.files:
+        if entry.path.endswith(".json"):
+            _strict(version.path(entry.path).read_text())
+    from mcap.reader import make_reader
+
+    with open(version.path("deploy.mcap"), "rb") as fh:
+        raw = [message.data for _, _, message in make_reader(fh).iter_messages()]
+    for data in raw:
+        _strict(data.decode("utf-8"))
+    assert len(raw) > 100
+    runs, trace = (str(version.path(f)) for f in ("runs.parquet", "trace.parquet"))
+    lap_nulls, lap_nans = duckdb.sql(f"SELECT count(*) FILTER (lap_time_s IS NULL), "
+                                     f"count(*) FILTER (isnan(lap_time_s)) FROM '{runs}'").fetchall()[0]
+    assert lap_nans == 0 and lap_nulls == sum(1 for r in pq.read_table(runs).to_pylist() if not r["lap_completed"])
+    run_types = {pq.read_schema(path).field("run").type for path in (runs, trace)}
+    assert run_types == {pq.read_schema(trace).field("run").type} and str(run_types.pop()) == "int32"
+
+
 def test_deploy_is_repeatable_for_a_seed(deployed) -> None:
     from typer.testing import CliRunner
 

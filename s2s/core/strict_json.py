@@ -21,6 +21,9 @@ def finite(value: Any) -> Any:
     return value
 
 
-def dumps(data: Any, indent: int = 1, default: Any = float) -> str:
-    """Strict JSON text of ``data`` ending in a newline; ``default`` converts what json cannot (numpy scalars)."""
-    return json.dumps(finite(data), indent=indent, ensure_ascii=False, default=default, allow_nan=False) + "\n"
+def dumps(data: Any, indent: int | None = 1, default: Any = float, sort_keys: bool = False) -> str:
+    """Strict JSON text of ``data`` ending in a newline; ``default`` converts what json cannot (numpy scalars);
+    ``indent=None`` writes it compact, on one line."""
+    separators = (",", ":") if indent is None else None
+    return json.dumps(finite(data), indent=indent, ensure_ascii=False, default=default, allow_nan=False,
+                      sort_keys=sort_keys, separators=separators) + "\n"

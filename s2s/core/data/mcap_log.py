@@ -31,6 +31,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
+from s2s.core import strict_json
 from s2s.core.errors import S2SError
 
 PARTIAL_SUFFIX = ".partial"
@@ -142,15 +143,28 @@ class RawLogWriter:
     def write(self, topic: str, time_ns: int, message: dict[str, Any]) -> None:
         self._sequence += 1
         self._writer.add_message(self._channels[topic], log_time=time_ns, publish_time=time_ns,
-                                 sequence=self._sequence, data=json.dumps(message, separators=(",", ":")).encode())
+                                 sequence=self._sequence, data=strict_json.dumps(message, indent=None).encode())
 
     def write_state(self, time_ns: int, episode: int, state: Any) -> None:
         w = state.wheels
         values = (episode, *(getattr(state, k) for k in _STATE_FIELDS), *w.fz, *w.fx, *w.fy, *w.slip_ratio,
                   *w.slip_angle, *w.omega, *w.mu, *w.surface)
+        if not math.isfinite(math.fsum(values)):  # the template would write "nan": strict JSON has null
+            self.write("/vehicle/state", time_ns, self._state_message(values))
+            return
         self._sequence += 1
         self._writer.add_message(self._channels["/vehicle/state"], log_time=time_ns, publish_time=time_ns,
                                  sequence=self._sequence, data=(_STATE_TEMPLATE % values).encode())
+
+    @staticmethod
+    def _state_message(values: tuple) -> dict[str, Any]:
+        """The template's message as a dict (for a state holding a non-finite value, written as null)."""
+        episode, rest = values[0], list(values[1:])
+        message: dict[str, Any] = {"episode": episode}
+        for key in _STATE_FIELDS:
+            message[key] = rest.pop(0)
+        message["wheels"] = {key: [rest.pop(0) for _ in range(4)] for key in _WHEEL_PRECISION}
+        return message
 
     def write_pose(self, time_ns: int, state: Any) -> None:
         stamp = {"sec": time_ns // 1_000_000_000, "nsec": time_ns % 1_000_000_000}

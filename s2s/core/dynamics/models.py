@@ -7,6 +7,7 @@ from pathlib import Path
 
 import torch
 
+from s2s.core import strict_json
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec
 from s2s.core.dynamics.physics import DeepDynamics, KinematicBicycle
 from s2s.core.dynamics.transformer import ResidualDynamics, TransformerDynamics
@@ -37,7 +38,7 @@ def make_model(spec: ModelSpec) -> DynamicsModel:
 def save_model(model: DynamicsModel, folder: Path) -> None:
     """``model.pt`` (the state dict of the unwrapped module, buffers included) and ``model.json`` (its spec)."""
     torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / WEIGHTS_FILE)
-    (folder / SPEC_FILE).write_text(json.dumps(model.spec.to_dict(), indent=1, sort_keys=True) + "\n")
+    (folder / SPEC_FILE).write_text(strict_json.dumps(model.spec.to_dict(), sort_keys=True))
 
 
 def load_model(folder: Path, device: str | torch.device = "cpu") -> DynamicsModel:

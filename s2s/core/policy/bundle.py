@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from s2s.core import strict_json
 from s2s.core import conventions as cv
 from s2s.core.errors import S2SError
 from s2s.core.policy.network import ActorCritic, PolicySpec
@@ -44,7 +45,7 @@ def save_policy(folder: Path, net: ActorCritic, observation: ObservationSpec, dt
     torch.save({k: v.detach().cpu() for k, v in net.state_dict().items()}, folder / WEIGHTS_FILE)
     spec = {"format": FORMAT, "network": net.spec.to_dict(), "observation": observation.to_dict(),
             "action": cv.ACTION.as_dict(), "dt": dt, **extra}
-    (folder / SPEC_FILE).write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
+    (folder / SPEC_FILE).write_text(strict_json.dumps(spec, sort_keys=True))
 
 
 def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = "") -> Policy:

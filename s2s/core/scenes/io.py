@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from s2s.core import strict_json
 from s2s.core.scenes.scene import Scene, SceneError
 
 FORMAT = "s2s.scene-set/1"
@@ -46,7 +47,7 @@ def write_scenes(folder: Path, scenes: list[Scene]) -> None:
                    compression="zstd")
     index = [{"name": sc.name, "steps": sc.steps, "agents": sc.agents, "dt": sc.dt, "tags": list(sc.tags)}
              for sc in scenes]
-    (folder / INDEX_FILE).write_text(json.dumps({"format": FORMAT, "scenes": index}, indent=1) + "\n")
+    (folder / INDEX_FILE).write_text(strict_json.dumps({"format": FORMAT, "scenes": index}))
 
 
 def read_scenes(folder: Path, source: str | None = None) -> list[Scene]:

@@ -14,7 +14,6 @@ Published artifact (kind ``dataset``, default name ``pybullet-<layouts>``, e.g. 
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import time
@@ -24,6 +23,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from s2s.core import strict_json
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.data.dataset import PARQUET_FILE, SCHEMA, SCHEMA_ID, schema_json, summarize, write_parquet
@@ -169,4 +169,4 @@ def _merge(tables: list[pa.Table]) -> tuple[pa.Table, list[int]]:
 
 
 def _write_json(path: Path, data: object) -> None:
-    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    path.write_text(strict_json.dumps(data, sort_keys=True))

@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
@@ -60,7 +59,7 @@ from s2s.core.transfer.lap import (
     run_lap,
 )
 from s2s.core.transfer.metrics import run_metrics, summarize
-from s2s.core.transfer.outputs import DeployLog, plot_paths, trace_table
+from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_table
 from s2s.core.transfer.reference import LapReference
 
 SPEED_SOURCES = ("auto", "computed", "track")
@@ -143,7 +142,7 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
         results, runs, lengths = _drive_runs(cfg, driver, reference, surface, log, show_progress)
         metrics = summarize(runs)
         pq.write_table(trace_table(results), out.path / FILES["trace"], compression="zstd")
-        pq.write_table(pa.Table.from_pylist(runs), out.path / FILES["runs"])
+        pq.write_table(runs_table(runs), out.path / FILES["runs"])
         save_track(track, out.path / FILES["track"])
         plot_paths(track, sites, surface, results, f"{driver.ref} on {track.name}: {cfg.ice_patches} ice "
                    f"patches, {metrics['laps_completed']}/{cfg.runs} laps", out.path / FILES["figure"])

@@ -21,7 +21,6 @@ PyBullet), ``hours_150m_ppo`` / ``hours_150m_pybullet`` (150 M steps, the paper'
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.policy.bundle import Policy, load_policy, policy_traits
@@ -86,9 +86,9 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
                "learned_rows": learned["rows"]}
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics],
                           metrics=metrics) as out:
-        (out.path / SUMMARY_FILE).write_text(json.dumps({
+        (out.path / SUMMARY_FILE).write_text(strict_json.dumps({
             "policy": policy_version.ref, "dynamics": dynamics.ref, "learned": learned, "pybullet": pybullet,
-            "ppo_sps": ppo_sps, "machine": _machine(device), "metrics": metrics}, indent=1) + "\n")
+            "ppo_sps": ppo_sps, "machine": _machine(device), "metrics": metrics}))
         out.metadata.update(measure="efficiency", backend="learned+pybullet", policy=policy_version.ref,
 device=device.type, **policy_traits(policy_version.metadata))
     assert out.version is not None

@@ -18,7 +18,6 @@ log, averaged over the episode) equals PTE here; FDE is the displacement at the 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
+from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import S2SError
@@ -84,9 +84,9 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics, scenes],
                           metrics=metrics) as out:
         pq.write_table(table, out.path / EPISODES_FILE, compression="zstd")
-        (out.path / SUMMARY_FILE).write_text(json.dumps({
+        (out.path / SUMMARY_FILE).write_text(strict_json.dumps({
             "policy": policy_version.ref, "dynamics": dynamics.ref, "scenes": scenes.ref, "surface": surface,
-            "metrics": metrics}, indent=1) + "\n")
+            "metrics": metrics}))
         out.metadata.update(backend="learned", policy=policy_version.ref, scenes=scenes.ref,
                             set=scenes.metadata.get("set"), surface=surface, **policy_traits(policy_version.metadata))
     assert out.version is not None

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from s2s.core import strict_json
 from s2s.core.track.track import Track, TrackError
 
 FORMAT = "s2s.track/1"
@@ -59,7 +60,7 @@ def save_track(track: Track, path: Path) -> None:
     columns = {"x_m": track.xy[:, 0], "y_m": track.xy[:, 1], "w_left_m": track.w_left, "w_right_m": track.w_right,
                "z_m": track.z, "v_ref_mps": track.v_ref}
     doc.update({key: np.round(v, 3).tolist() for key, v in columns.items() if v is not None})
-    path.write_text(json.dumps(doc, separators=(",", ":")) + "\n", encoding="utf-8")
+    path.write_text(strict_json.dumps(doc, indent=None), encoding="utf-8")
 
 
 def _from_json(text: str, path: Path) -> Track:

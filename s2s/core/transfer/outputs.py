@@ -44,8 +44,16 @@ def trace_table(results: list[LapResult]) -> pa.Table:
         columns["step"].extend(range(steps))
         for key, values in result.trace.items():
             columns.setdefault(key, []).extend(values)
-    types = {"run": pa.int16(), "step": pa.int32(), "surface": pa.int8()}
+    types = {"run": pa.int32(), "step": pa.int32(), "surface": pa.int8()}
     # NaN (the first step's steer change, which has no previous command) is stored as null.
+    return pa.table({k: pa.array(v, type=types.get(k, pa.float64()), from_pandas=True) for k, v in columns.items()})
+
+
+def runs_table(runs: list[dict]) -> pa.Table:
+    """``runs.parquet``: one row per run; ``run`` int32 as in the trace, ``outcome`` a string, every other
+    column float64 with null where the value is missing (a lap time of a run that did not finish), never NaN."""
+    columns = {key: [row[key] for row in runs] for key in (runs[0] if runs else {})}
+    types = {"run": pa.int32(), "outcome": pa.string()}
     return pa.table({k: pa.array(v, type=types.get(k, pa.float64()), from_pandas=True) for k, v in columns.items()})
 
 
