@@ -99,12 +99,23 @@ def test_vehicles_only_demeaned_and_experts_not_controlled(tmp_path: Path) -> No
 def test_missing_name_falls_back_to_the_file_stem_and_err_val_steps_are_invalid(tmp_path: Path) -> None:
     data = straight_scene()
     del data["name"]
-    data["objects"][0]["position"][5] = {"x": -10000.0, "y": -10000.0}
+    data["objects"][0]["position"][15] = {"x": -10000.0, "y": -10000.0}
     scene = load_gpudrive_scene(write(tmp_path, data, "womd_17.json"))
     assert scene.name == "womd_17"
-    assert not scene.valid[0, 5] and scene.valid[0].sum() == 30
-    assert not scene.controlled[0]  # no longer valid at every step
+    assert not scene.valid[0, 15] and scene.valid[0].sum() == 30
+    assert not scene.controlled[0]  # invalid after the first control step: not controlled
     assert np.abs(scene.traj[scene.valid][:, :2]).max() < 100.0  # the fill did not enter the mean
+
+
+def test_a_vehicle_that_appears_before_the_first_control_step_is_controlled_with_a_filled_history(
+        tmp_path: Path) -> None:
+    data = straight_scene()
+    for k in range(4):  # appears in the log at step 4, before control starts (step 10)
+        data["objects"][0]["valid"][k] = False
+    scene = load_gpudrive_scene(write(tmp_path, data))
+    assert scene.controlled[0] and not scene.valid[0, :4].any()
+    steps = np.diff(scene.traj[0, :12, 0])  # the filled steps continue the log at its 10 m/s
+    assert steps == pytest.approx(np.full(11, 1.0), abs=0.05)
 
 
 def _malformed() -> dict[str, object]:
@@ -207,3 +218,24 @@ def test_render_writes_a_png(tmp_path: Path) -> None:
     out = tmp_path / "figs" / "scenes.png"
     render_scenes(scenes, out, paths={(0, 0): driven}, title="GPUDrive scenes")
     assert out.stat().st_size > 1000 and out.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_a_folder_import_skips_scenes_with_nothing_to_control_and_says_which(tmp_path: Path) -> None:
+    from tests.conftest import run_s2s
+
+    folder = tmp_path / "scenes"
+    folder.mkdir()
+    write(folder, straight_scene(), "a.json")
+    parked = straight_scene()
+    parked["name"] = "parked"
+    for obj in parked["objects"]:
+        obj["position"] = [obj["position"][0]] * len(obj["position"])
+    write(folder, parked, "b.json")
+    root = tmp_path / "registry"
+    done = run_s2s("--registry", str(root), "--json", "scenes", "import", str(folder), "--name", "mine")
+    assert done.returncode == 0, done.stderr
+    assert "skipped 1 of 2 scenes with nothing to control: parked" in done.stderr
+    shown = json.loads(run_s2s("--registry", str(root), "registry", "show", "mine", "--json").stdout)
+    assert shown["metrics"]["scenes"] == 1 and shown["metadata"]["skipped"] == ["parked"]
+    alone = run_s2s("--registry", str(root), "scenes", "import", str(folder / "b.json"), "--name", "only")
+    assert alone.returncode != 0 and "nothing to control" in alone.stderr

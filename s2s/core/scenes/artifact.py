@@ -13,15 +13,16 @@ PREVIEW_SCENES = 12
 
 
 def publish_scenes(registry: Registry, name: str, scenes: list[Scene], config: dict, set_name: str,
-                   ice_from_s: float | None) -> Version:
-    """Publish ``scenes`` with a preview; metadata ``set``, ``count``, ``steps``, ``ice_from_s``."""
+                   ice_from_s: float | None, skipped: list[str] = ()) -> Version:
+    """Publish ``scenes`` with a preview; metadata ``set``, ``count``, ``steps``, ``ice_from_s`` (and the
+    names of ``skipped`` input scenes, which had nothing to control)."""
     metrics = {"scenes": len(scenes), "vehicles": int(sum(sc.agents for sc in scenes)),
-               "controlled": int(sum(sc.controlled.sum() for sc in scenes))}
+               "controlled": int(sum(sc.controlled.sum() for sc in scenes)), "skipped": len(skipped)}
     with registry.publish(name, "scenes", config=config, metrics=metrics) as out:
         write_scenes(out.path, scenes)
         render_scenes(scenes[:PREVIEW_SCENES], out.path / PREVIEW_FILE, title=name)
         out.metadata.update(set=set_name, count=len(scenes), ice_from_s=ice_from_s,
-                            steps=max(sc.steps for sc in scenes))
+                            steps=max(sc.steps for sc in scenes), **({"skipped": list(skipped)} if skipped else {}))
     assert out.version is not None
     return out.version
 

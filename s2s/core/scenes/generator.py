@@ -24,9 +24,8 @@ from s2s.core import conventions as cv
 from s2s.core.geometry import boxes_overlap
 from s2s.core.scenes.motion import Drive, drive_along, speed_cap
 from s2s.core.scenes.roads import Corridor, Path, build_path, from_points, join, union_edges
-from s2s.core.scenes.scene import Scene, SceneError, controllable
+from s2s.core.scenes.scene import FIRST_STEP, Scene, SceneError, controllable
 
-FIRST_STEP = 10  # control starts here; earlier steps seed the dynamics history (WOMD logs 1.1 s of past)
 KINDS = {"intersection": 0.4, "curvy": 0.25, "highway": 0.25, "uturn": 0.1}
 ROAD_COURSE = "road-course"  # mixed into the train set only (scenes.sets)
 TURNING_KINDS = {"intersection-turn": 0.75, "uturn": 0.25}

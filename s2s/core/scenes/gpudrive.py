@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from s2s.core.conventions import wrap_angle
-from s2s.core.scenes.scene import Scene, SceneError, controllable
+from s2s.core.scenes.scene import FIRST_STEP, Scene, SceneError, controllable
 
 DT = 0.1
 ERR_VAL = -1e4  # GPUDrive's fill for the position, heading and velocity of an invalid step
@@ -34,7 +34,8 @@ def load_gpudrive_scene(path: Path) -> Scene:
     Keeps the objects of type ``"vehicle"`` in file order. ``traj`` holds the smoothed log (:func:`smooth_track`)
     with invalid steps zeroed; the frame is the file's frame shifted by the mean of the vehicles' valid positions
     and the road-edge points, so coordinates stay small. An agent is controlled when it is not
-    ``mark_as_expert``, valid at every step, and its smoothed path is at least ``scene.MIN_PATH_M`` long.
+    ``mark_as_expert``, valid from ``scene.FIRST_STEP`` to the end (the steps before seed the dynamics
+    history), and its smoothed path is at least ``scene.MIN_PATH_M`` long.
     """
     path = Path(path)
     try:
@@ -128,7 +129,7 @@ def _scene_from_json(data: dict, stem: str) -> Scene:
     scene = Scene(name, traj, valid, size, np.zeros(len(vehicles), bool), edges - np.tile(offset, 2), DT,
                   ("gpudrive",))
     expert = np.array([v["expert"] for v in vehicles])
-    return scene.with_controlled(controllable(scene, first_step=0) & ~expert)
+    return scene.with_controlled(controllable(scene, FIRST_STEP) & ~expert)
 
 
 def _mean_point(points: np.ndarray) -> np.ndarray:
@@ -143,7 +144,22 @@ def _smoothed_traj(xy: np.ndarray, yaw: np.ndarray, speed: np.ndarray, valid: np
         sxy, syaw, sspeed = smooth_track(xy[a], yaw[a], speed[a], valid[a], DT)
         traj[a] = np.column_stack([sxy, syaw, sspeed])
     traj[~valid] = 0.0
-    return traj
+    return _backfilled_history(traj, valid)
+
+
+def _backfilled_history(traj: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``traj [A, T, 4]`` with the invalid steps before ``FIRST_STEP`` of every agent that is valid from
+    there to the end filled in: constant velocity backwards from the first step of that valid run. Those
+    steps only seed the dynamics history of a controlled vehicle (control starts at ``FIRST_STEP``), and a
+    car that appeared in the log a little late is still a car to control; ``valid`` stays as logged."""
+    out = traj.copy()
+    for a in np.flatnonzero(valid[:, FIRST_STEP:].all(axis=1) & ~valid[:, :FIRST_STEP].all(axis=1)):
+        first = int(np.flatnonzero(~valid[a, :FIRST_STEP + 1])[-1]) + 1  # the valid run reaching FIRST_STEP
+        x, y, yaw, speed = traj[a, first]
+        back = (first - np.arange(first)) * DT
+        out[a, :first] = np.column_stack([x - speed * back * np.cos(yaw), y - speed * back * np.sin(yaw),
+                                          np.full(first, yaw), np.full(first, speed)])
+    return out
 
 
 def _vehicles(objects: list) -> list[dict[str, Any]]:

@@ -14,6 +14,7 @@ from s2s.core.errors import S2SError
 
 # GPUDrive's static threshold is 0.2 m; a car that moves less than this is scenery, not a tracking task.
 MIN_PATH_M = 5.0
+FIRST_STEP = 10  # control starts here; earlier steps seed the dynamics history (WOMD logs 1.1 s of past)
 
 
 class SceneError(S2SError):

@@ -16,6 +16,7 @@ evaluation on this set uses by default).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,9 +25,8 @@ from s2s.core.errors import ConfigError, S2SError
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.scenes.artifact import generated_set, publish_scenes
-from s2s.core.scenes.generator import FIRST_STEP
 from s2s.core.scenes.gpudrive import load_gpudrive_dir
-from s2s.core.scenes.scene import controllable
+from s2s.core.scenes.scene import FIRST_STEP
 from s2s.core.scenes.sets import ROAD_COURSE_SHARE, SETS
 
 
@@ -79,11 +79,14 @@ def run(cfg: ScenesConfig, registry: Registry, show_progress: bool = True) -> Ve
 
 def run_import(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Version:
     registry.check_publishable(cfg.name, "scenes")
-    scenes = load_gpudrive_dir([Path(p) for p in cfg.paths])
-    # Imported logs start at their first step: control starts where the generator's scenes start it.
-    scenes = [sc.with_controlled(sc.controlled & controllable(sc, FIRST_STEP)) for sc in scenes]
-    if not any(sc.controlled.any() for sc in scenes):
+    loaded = load_gpudrive_dir([Path(p) for p in cfg.paths])
+    scenes = [sc for sc in loaded if sc.controlled.any()]
+    if not scenes:
         raise S2SError(f"scenes {', '.join(cfg.paths)}: no vehicle is valid from step {FIRST_STEP} to the end "
                        f"and moves at least 5 m; nothing to control")
+    skipped = [sc.name for sc in loaded if not sc.controlled.any()]
+    if skipped:  # a folder may mix scenes with and without a controllable vehicle: say which were left out
+        print(f"scenes import: skipped {len(skipped)} of {len(loaded)} scenes with nothing to control: "
+              f"{', '.join(skipped[:5])}{' …' if len(skipped) > 5 else ''}", file=sys.stderr)
     ice = cfg.ice_from_s if cfg.ice_from_s >= 0 else None
-    return publish_scenes(registry, cfg.name, scenes, cfg.to_dict(), "imported", ice)
+    return publish_scenes(registry, cfg.name, scenes, cfg.to_dict(), "imported", ice, skipped=skipped)
