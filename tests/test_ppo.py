@@ -80,3 +80,36 @@ def test_keep_best_remembers_the_weights_after_the_best_stretch_of_training_succ
     best = max((w, -i) for i, w in windows.items() if np.isfinite(w))
     assert state.best_iteration == -best[1] and state.best_success == best[0]
     assert state.best_weights is not None and set(state.best_weights) == set(net.state_dict())
+
+
+def test_gae_matches_a_hand_worked_five_step_rollout() -> None:
+    """γ = 0.9, λ = 0.8; step 2 is truncated (bootstraps, no carry), step 4 terminated (no bootstrap)."""
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from s2s.core.rl.ppo import PPOSettings, advantages
+
+    values = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]  # V(s_0) … V(s_5): the observation is its own value
+    rewards = [1.0, 0.0, 2.0, 1.0, -1.0]
+    truncated = [False, False, True, False, False]
+    terminated = [False, False, False, False, True]
+    col = lambda xs, dtype=torch.float32: torch.tensor(xs, dtype=dtype).reshape(1, 5, 1)  # noqa: E731
+    data = TensorDict({
+        "obs": col(values[:5]),
+        "next": {"obs": col(values[1:]), "reward": col(rewards), "terminated": col(terminated, torch.bool),
+                 "truncated": col(truncated, torch.bool),
+                 "done": col([a or b for a, b in zip(truncated, terminated)], torch.bool)},
+    }, batch_size=[1, 5])
+    value = TensorDictModule(torch.nn.Identity(), in_keys=["obs"], out_keys=["state_value"])
+    advantages(value, PPOSettings(gamma=0.9, lmbda=0.8))(data)
+    # δ_t = r + γ (1 − term) V' − V:  1 + 1.8 − 1, 0 + 2.7 − 2, 2 + 3.6 − 3, 1 + 4.5 − 4, −1 + 0 − 5
+    delta = [1.8, 0.7, 2.6, 1.5, -6.0]
+    gl = 0.9 * 0.8
+    a4 = delta[4]
+    a3 = delta[3] + gl * a4
+    a2 = delta[2]  # done (truncated): no carry from step 3
+    a1 = delta[1] + gl * a2
+    a0 = delta[0] + gl * a1
+    expected = torch.tensor([a0, a1, a2, a3, a4]).reshape(1, 5, 1)
+    assert torch.allclose(data["advantage"], expected, atol=1e-5)
+    assert torch.allclose(data["value_target"], expected + col(values[:5]), atol=1e-5)

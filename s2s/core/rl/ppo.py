@@ -134,7 +134,7 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
         return state
     collector = Collector(env, modules.actor, frames_per_batch=batch, total_frames=-(-remaining // batch) * batch,
                           device=env.device, track_traj_ids=False, auto_register_policy_transforms=False)
-    gae = GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=modules.value, shifted=True)
+    gae = advantages(modules.value, settings)
     loss_fn = ppo_loss(modules, settings)
     try:
         started = time.monotonic()
@@ -165,6 +165,18 @@ def train_ppo(env: LearnedDynamicsEnv, net: ActorCritic, settings: PPOSettings, 
     finally:
         collector.shutdown()
     return state
+
+
+def advantages(value: TensorDictModule, settings: PPOSettings) -> GAE:
+    """GAE over a rollout ``[N, T]``: δ_t = r_t + γ·(1 − terminated_t)·V(s_{t+1}) − V(s_t), accumulated
+    backwards with γλ and cut at every ``done`` — a truncated step still bootstraps from V(s_{t+1}), a
+    terminated one does not.
+
+    V(s_{t+1}) comes from a second pass over ``("next", …)``, not torchrl's single-pass ``shifted=True``:
+    that path fits one truncation per row and window and marks the samples it displaces in a
+    ``shifted_valid`` mask that ClipPPOLoss ignores — here every row whose scene ended inside the window
+    lost its last sample (advantage 0; ``test_gae_matches_a_hand_worked_five_step_rollout``)."""
+    return GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=value, shifted=False)
 
 
 def ppo_loss(modules: PolicyModules, settings: PPOSettings) -> ClipPPOLoss:
