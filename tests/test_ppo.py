@@ -1,4 +1,5 @@
-"""PPO plumbing: the shared-trunk loss computes exactly what the two-pass loss computes."""
+"""PPO plumbing: the shared-trunk loss equals the two-pass loss; GAE and the clipped objective match
+hand-worked values."""
 
 from __future__ import annotations
 
@@ -113,3 +114,25 @@ def test_gae_matches_a_hand_worked_five_step_rollout() -> None:
     expected = torch.tensor([a0, a1, a2, a3, a4]).reshape(1, 5, 1)
     assert torch.allclose(data["advantage"], expected, atol=1e-5)
     assert torch.allclose(data["value_target"], expected + col(values[:5]), atol=1e-5)
+
+
+def test_the_clipped_objective_matches_hand_worked_values_on_two_samples() -> None:
+    """Sample 0: ratio 1.5 with advantage +1 (clipped to 1.2); sample 1: ratio 0.5 with advantage −1
+    (clipped to 0.8, so the pessimistic min keeps −0.8·Â). Advantages are normalised: ±1/√2."""
+    torch.manual_seed(0)
+    bank = SceneBank.from_scenes(generate_set("mini-val", 1), torch.device("cpu"))
+    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=1, agents_per_world=2))
+    net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
+    modules = torchrl_modules(net, env)
+    with torch.no_grad():
+        data = env.rollout(1, modules.actor, break_when_any_done=False).reshape(-1)[:2]
+        log_prob_now = modules.actor.get_dist(data.clone()).log_prob(data["action"])
+    key = next(k for k in data.keys() if isinstance(k, str) and "log_prob" in k)
+    ratios = torch.tensor([1.5, 0.5])
+    data[key] = (log_prob_now - ratios.log()).reshape(data[key].shape)  # old log-prob: ratio = exp(new − old)
+    data["advantage"] = torch.tensor([[1.0], [-1.0]])
+    data["value_target"] = torch.zeros(2, 1)
+    loss = ppo_loss(modules, PPOSettings(clip=0.2))(data.exclude(HIDDEN, ("next", HIDDEN)))
+    normalised = torch.tensor([1.0, -1.0]) / torch.tensor([1.0, -1.0]).std()
+    expected = -torch.stack([torch.minimum(r * a, r.clamp(0.8, 1.2) * a) for r, a in zip(ratios, normalised)]).mean()
+    assert torch.allclose(loss["loss_objective"], expected, atol=1e-4), (loss["loss_objective"], expected)
