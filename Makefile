@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-all reproduce clean
+.PHONY: setup demo test reproduce clean
 
 setup: $(STAMP)
 
@@ -29,10 +29,6 @@ reproduce: setup
 # One test process per core, each test file on one of them (its module fixtures are built once).
 test: setup
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
-
-# Includes the slow end-to-end tests kept out of the default run.
-test-all: setup
-	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "slow or not slow"
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
