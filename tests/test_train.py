@@ -54,6 +54,21 @@ def test_train_publishes_a_complete_policy_bundle(trained: Registry) -> None:
     assert {p.split("@")[0] for p in policy.parents} == {"dyn-bicycle", "scenes-train"}
 
 
+def test_a_run_started_from_a_policy_continues_its_weights_and_lists_it_as_a_parent(trained: Registry, cli) -> None:
+    cli.registry_path = trained.root
+    start = trained.get("policy-bicycle-asphalt-full")
+    result = cli("train", "--steps", "256", *TINY, "--set", f"init={start.ref}", "--name", "fine-tuned",
+                 "--set", "evaluate=false", "--set", "ppo.lr=1e-9")
+    assert result.exit_code == 0, result.output
+    tuned = trained.get("fine-tuned")
+    assert any(p.startswith(f"{start.name}@sha256:{start.digest}") for p in tuned.parents)
+    before, after = (load_policy(v.root).net.state_dict() for v in (start, tuned))
+    weights = [k for k in before if "norm" not in k]
+    assert all(torch.allclose(before[k], after[k], atol=1e-5) for k in weights), "a fresh network, not the init"
+    refused = cli("train", "--steps", "256", *TINY, "--set", f"init={start.ref}", "--obs", "speed")
+    assert refused.exit_code != 0 and "needs" in refused.output
+
+
 def test_the_bundle_runs_without_training_code_and_carries_its_normalisation(trained: Registry) -> None:
     policy = load_policy(trained.get("policy-bicycle-asphalt-full").root)
     assert float(policy.net.ego_norm.count) > 0  # statistics from the rollouts travel with the weights

@@ -27,7 +27,7 @@ from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import ConfigError, Interrupted
-from s2s.core.policy.bundle import save_policy
+from s2s.core.policy.bundle import load_policy, save_policy
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
@@ -80,6 +80,9 @@ class TrainConfig(Config):
     mean_ice_s: float = option(3.0, "Mixed schedule: mean stay on ice, s.", gt=0)
     evaluate: bool = option(True, "`s2s train` then evaluates the policy on mini-val (`s2s evaluate`).")
     name: str = option("", "Policy name; empty = policy-<family>-<schedule>-<obs>[-oracle].")
+    init: str = option("", "Start from this policy's weights and observation statistics (a ref) instead of a "
+                           "fresh network: a fine-tuning or curriculum stage. Its observation and network "
+                           "sizes must be this run's; it becomes a parent.")
     env: EnvSettings = option(default_factory=EnvSettings, doc="Env size and rules.")
     ppo: PPOSettings = option(default_factory=PPOSettings, doc="PPO hyper-parameters.")
     policy: PolicySizes = option(default_factory=PolicySizes, doc="Network sizes.")
@@ -121,8 +124,9 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
     net = ActorCritic(PolicySpec(cfg.observation.ego_dim, cfg.waypoints, d_model=cfg.policy.d_model,
                                  heads=cfg.policy.heads, layers=cfg.policy.layers,
                                  ego_hidden=cfg.policy.ego_hidden, backbone=cfg.policy.backbone)).to(device)
+    init = _warm_start(registry, cfg, net)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.ppo.lr)
-    run_key = _run_key(cfg, dynamics, scenes)
+    run_key = _run_key(cfg, dynamics, scenes, init)
     checkpoint = registry.run_folder(run_key) / CHECKPOINT_FILE
     state = TrainingState()
     if resume and checkpoint.is_file():
@@ -147,7 +151,8 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
                           f"of {cfg.steps:,} steps); checkpoint written: run the same command with --resume")
     # 4. The bundle (the CLI then evaluates it on mini-val, see `evaluate`).
     kept = _keep(cfg, net, state)
-    version = _publish(registry, name, cfg, net.cpu(), state, dynamics, scenes, bank.dt, kept, env.envelope)
+    parents = [dynamics, scenes, *([init] if init else [])]
+    version = _publish(registry, name, cfg, net.cpu(), state, dynamics, parents, bank.dt, kept, env.envelope)
     registry.finish_run(run_key)
     return version
 
@@ -163,12 +168,27 @@ def _dynamics(registry: Registry, cfg: TrainConfig) -> Version:
     return version
 
 
-def _run_key(cfg: TrainConfig, dynamics: Version, scenes: Version) -> str:
+def _warm_start(registry: Registry, cfg: TrainConfig, net: ActorCritic) -> Version | None:
+    """With ``cfg.init``, load that policy's weights into ``net`` (refused unless it is the same network over
+    the same observation) and return its version."""
+    if not cfg.init:
+        return None
+    version = registry.get(cfg.init, kind="policy")
+    start = load_policy(version.root, "cpu", version.ref)
+    if start.net.spec != net.spec or start.observation != cfg.observation:
+        raise ConfigError(f"--set init={cfg.init}: {version.ref} has network {start.net.spec.to_dict()} over "
+                          f"observation {start.observation.to_dict()}; this run needs {net.spec.to_dict()} over "
+                          f"{cfg.observation.to_dict()}")
+    net.load_state_dict(start.net.state_dict())
+    return version
+
+
+def _run_key(cfg: TrainConfig, dynamics: Version, scenes: Version, init: Version | None) -> str:
     """Same config and inputs → same key, so ``--resume`` finds the checkpoint of the run it continues."""
     import hashlib
 
     identity = {"config": cfg.replace(device="auto", threads=0).to_dict(), "dynamics": dynamics.digest,
-                "scenes": scenes.digest}
+                "scenes": scenes.digest, **({"init": init.digest} if init else {})}
     return "train-" + hashlib.sha256(canonical_json(identity)).hexdigest()[:16]
 
 
@@ -193,7 +213,7 @@ def _policy_name(cfg: TrainConfig, dynamics: Version) -> str:
 
 
 def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, state: TrainingState,
-             dynamics: Version, scenes: Version, dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
+             dynamics: Version, parents: list[Version], dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
     family = dynamics.metadata.get("family", "model")
     tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
     metrics = {"steps": state.frames, "agent_steps": state.agent_steps, "iterations": state.iteration,
@@ -201,7 +221,7 @@ def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, 
                "agent_sps": state.agent_steps / max(state.wall_s, 1e-9),
                "final_success_rate": sum(r["success_rate"] for r in tail) / len(tail) if tail else 0.0,
                "final_return": sum(r["return"] for r in tail) / len(tail) if tail else 0.0, **kept}
-    with registry.publish(name, "policy", config=cfg.to_dict(), parents=[dynamics, scenes], metrics=metrics) as out:
+    with registry.publish(name, "policy", config=cfg.to_dict(), parents=parents, metrics=metrics) as out:
         save_policy(out.path, net, cfg.observation, dt, {
             "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
             "env": cfg.env.to_dict(), "steering": envelope.to_dict()})
