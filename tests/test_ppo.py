@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from torchrl.objectives.value import GAE
 
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
-from s2s.core.rl.ppo import HIDDEN, PPOSettings, ppo_loss, torchrl_modules
+from s2s.core.rl.ppo import HIDDEN, PPOSettings, advantages, ppo_loss, torchrl_modules
 from s2s.core.scenes.sets import generate_set
 from tests.helpers.models import Kinematic
 
@@ -23,7 +22,7 @@ def test_shared_trunk_loss_has_the_gradients_of_running_the_trunk_twice() -> Non
     modules = torchrl_modules(net, env)
     with torch.no_grad():
         data = env.rollout(8, modules.actor, break_when_any_done=False)
-        GAE(gamma=0.99, lmbda=0.95, value_network=modules.value, shifted=True)(data)
+        advantages(modules.value, PPOSettings())(data)
     batch = data.reshape(-1).exclude(HIDDEN, ("next", HIDDEN))
     settings = PPOSettings()
     grads = []

@@ -176,7 +176,9 @@ def advantages(value: TensorDictModule, settings: PPOSettings) -> GAE:
     that path fits one truncation per row and window and marks the samples it displaces in a
     ``shifted_valid`` mask that ClipPPOLoss ignores — here every row whose scene ended inside the window
     lost its last sample (advantage 0; ``test_gae_matches_a_hand_worked_five_step_rollout``)."""
-    return GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=value, shifted=False)
+    # deactivate_vmap: the two passes run one after the other; vmap has no batching rule for the
+    # waypoint encoder's attention on CPU and falls back to a slow per-sample loop.
+    return GAE(gamma=settings.gamma, lmbda=settings.lmbda, value_network=value, shifted=False, deactivate_vmap=True)
 
 
 def ppo_loss(modules: PolicyModules, settings: PPOSettings) -> ClipPPOLoss:
