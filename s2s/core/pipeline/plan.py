@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from s2s.core.policy.naming import PREFIX, policy_name
 from s2s.core.transfer.expert import EXPERTS
 
 PROFILES = ("smoke", "default", "paper")
@@ -143,5 +144,5 @@ def _seeded(step_id: str, run: int, first: int) -> str:
 
 
 def _policy(family: str, schedule: str, obs: str, oracle: bool) -> str:
-    """The name ``s2s train`` gives this policy (``policy-`` dropped)."""
-    return f"{family}-{schedule}-{obs}" + ("-oracle" if oracle else "")
+    """The name ``s2s train`` gives this policy, ``policy-`` dropped (step ids and seeded names add to it)."""
+    return policy_name(family, schedule, obs, oracle).removeprefix(PREFIX)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from s2s.core.policy.naming import policy_name
+
 LABELS = {"bicycle": "Bicycle", "ddm": "DDM", "trans": "Trans", "trans-c": "Trans C", "ddm-re-c": "DDM + Re-C"}
 SCHEDULES = {"asphalt": "Asphalt", "mixed": "Asphalt + Ice"}
 
@@ -46,16 +48,12 @@ def _train(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bo
     return "s2s train " + " ".join(flags)
 
 
-def _policy(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
-    return f"policy-{family}-{schedule}-{obs}" + ("-oracle" if oracle else "")
-
-
 def _traits(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> dict:
     return {"family": family, "surface_schedule": schedule, "obs": obs, "oracle_label": oracle}
 
 
 def _deploy(family: str, patches: int, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
-    policy = _policy(family, schedule, obs, oracle)
+    policy = policy_name(family, schedule, obs, oracle)
     return f"s2s deploy --policy {policy} --track putnam --ice-patches {patches} --runs 10"
 
 
@@ -94,7 +92,7 @@ TABLES: tuple[Table, ...] = (
           "training environment.", "evaluation", ("Model", "Training Env"),
           (*_CLOSED_LOOP, Column("Success (%)", "success_pct")),
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s),
-                    f"{_train(f, s)}; s2s evaluate --policy {_policy(f, s)} --scenes turning")
+                    f"{_train(f, s)}; s2s evaluate --policy {policy_name(f, s)} --scenes turning")
                 for f in ("trans-c", "ddm-re-c") for s in ("asphalt", "mixed")),
           {"backend": "learned", "set": "turning", "surface": "ice-from-3s"}),
     Table("tracking", "Tracking, steering smoothness and inference latency on Putnam Park under nominal asphalt, "
@@ -128,7 +126,7 @@ TABLES: tuple[Table, ...] = (
            Column("PyBullet SPS", "pybullet_sps", 0), Column("Rollout ×", "speedup", 0),
            Column("PPO ×", "ppo_speedup", 0), Column("150 M steps, PPO (h)", "hours_150m_ppo", 1),
            Column("150 M steps, PyBullet (h)", "hours_150m_pybullet", 0)),
-          tuple(Row((LABELS[f],), _traits(f), f"{_train(f)}; s2s efficiency --policy {_policy(f)}")
+          tuple(Row((LABELS[f],), _traits(f), f"{_train(f)}; s2s efficiency --policy {policy_name(f)}")
                 for f in ("bicycle", "ddm", "trans")),
           {"measure": "efficiency"}),
 )

@@ -42,6 +42,7 @@ from s2s.core.scenes.artifact import load_scene_artifact, scene_set
 from s2s.core.signals import deferred_stop
 from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import KINDS as OBS_KINDS, ObservationSpec
+from s2s.core.policy.naming import policy_name
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVE_TAIL = 5  # iterations averaged for the final success rate in the metrics
@@ -207,9 +208,8 @@ def _keep(cfg: TrainConfig, net: ActorCritic, state: TrainingState) -> dict:
 
 
 def _policy_name(cfg: TrainConfig, dynamics: Version) -> str:
-    family = dynamics.metadata.get("family", "model")
-    return cfg.name or f"policy-{family}-{cfg.surface_schedule}-{cfg.obs}" + ("-oracle" if cfg.oracle_label else "") \
-        + ("" if cfg.last_action else "-no-last-action")
+    return cfg.name or policy_name(dynamics.metadata.get("family", "model"), cfg.surface_schedule, cfg.obs,
+                                   cfg.oracle_label, cfg.last_action)
 
 
 def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, state: TrainingState,
