@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import numpy as np
 import pytest
 import torch
@@ -125,6 +126,15 @@ def test_a_damaged_scene_set_is_one_clear_error(tmp_path, scenes) -> None:
     (tmp_path / "agents.parquet").write_bytes(b"not parquet")
     with pytest.raises(SceneError, match="unreadable"):
         read_scenes(tmp_path, source="my-scenes:v1")
+
+
+def test_a_scene_set_of_an_unknown_format_is_refused(tmp_path, scenes) -> None:
+    write_scenes(tmp_path, scenes[:2])
+    index = json.loads((tmp_path / "scenes.json").read_text())
+    index["format"] = "s2s.scene-set/9"
+    (tmp_path / "scenes.json").write_text(json.dumps(index))
+    with pytest.raises(SceneError, match=r"scene set .*format 's2s.scene-set/9'; this s2s reads s2s.scene-set/1"):
+        read_scenes(tmp_path)
 
 
 def test_one_scene_generates_fast_enough_for_thousand_scene_sets() -> None:

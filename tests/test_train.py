@@ -91,6 +91,17 @@ def test_a_bundle_from_before_the_last_action_loads_and_a_forged_layout_does_not
         load_policy(tmp_path)
 
 
+@pytest.mark.parametrize("fmt", ["s2s.policy-bundle/2", None])
+def test_a_bundle_of_an_unknown_format_is_refused_in_one_line(tmp_path: Path, fmt: str | None) -> None:
+    observation = ObservationSpec()
+    save_policy(tmp_path, ActorCritic(PolicySpec(observation.ego_dim)), observation, 0.1, {})
+    spec = json.loads((tmp_path / "policy.json").read_text())
+    spec["format"] = fmt
+    (tmp_path / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(PolicyError, match=r"cannot be loaded .*format .*this s2s reads s2s.policy-bundle/1"):
+        load_policy(tmp_path)
+
+
 @pytest.mark.parametrize("steering", [{"lateral_g": -1.0}, {"max_steer_rad": 1e9, "lateral_g": 2.0}, {"gain": 2.0}])
 def test_a_forged_steering_envelope_is_refused_when_the_bundle_loads(tmp_path: Path, steering: dict) -> None:
     observation = ObservationSpec()

@@ -52,6 +52,8 @@ def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = 
     """The bundle in ``folder`` on ``device``; ``source`` (its ref) names it in errors."""
     try:
         spec = json.loads((folder / SPEC_FILE).read_text())
+        if spec.get("format") != FORMAT:
+            raise ValueError(f"format {spec.get('format')!r}; this s2s reads {FORMAT}")
         observation = ObservationSpec.from_dict(spec["observation"])
         SteeringEnvelope.from_bundle(spec)  # refused here, not at the first step of a deployment
         net = ActorCritic(PolicySpec(**spec["network"]))

@@ -54,7 +54,10 @@ def read_scenes(folder: Path, source: str | None = None) -> list[Scene]:
     """Read a set written by :func:`write_scenes`; any damage raises :class:`SceneError` naming ``source``."""
     source = source or str(folder)
     try:
-        index = json.loads((folder / INDEX_FILE).read_text())["scenes"]
+        document = json.loads((folder / INDEX_FILE).read_text())
+        if document.get("format") != FORMAT:
+            raise SceneError(f"format {document.get('format')!r}; this s2s reads {FORMAT}")
+        index = document["scenes"]
         agents = pq.read_table(folder / AGENTS_FILE).to_pydict()
         edges = pq.read_table(folder / EDGES_FILE).to_pydict()
         arrays = {k: np.asarray(v) for k, v in agents.items()}
