@@ -108,3 +108,9 @@ def test_report_out_onto_a_file_publishes_nothing(reg: Path, tmp_path: Path) -> 
     existing.write_text("mine")
     one_line(run_s2s("--registry", str(reg), "report", "--out", str(existing)), str(existing))
     assert versions(reg) == ["taken:v1"] and existing.read_text() == "mine"
+
+
+@pytest.mark.parametrize("command", [["collect"], ["scenes", "generate"], ["report"]])
+def test_a_device_the_command_cannot_use_is_refused_not_ignored(reg: Path, command: list[str]) -> None:
+    one_line(run_s2s("--registry", str(reg), "--device", "cuda", *command), "takes no --device")
+    assert versions(reg) == ["taken:v1"]

@@ -14,7 +14,7 @@ from rich.console import Console
 
 from s2s.core import strict_json
 from s2s.core.config import Config, load_config, to_toml
-from s2s.core.errors import S2SError
+from s2s.core.errors import ConfigError, S2SError
 from s2s.core.registry import Registry
 
 C = TypeVar("C", bound=Config)
@@ -72,8 +72,13 @@ def stage_state(ctx: typer.Context, *, json_flag: bool, config: Path | None, set
 def resolve_config(s: AppState, cls: type[C], flags: dict[str, Any]) -> C:
     """The stage config: defaults < --config < --set < flags (``--seed``/``--device`` included)."""
     names = {f.name for f in dataclasses.fields(cls)}
-    run_flags = {k: v for k, v in (("seed", s.seed), ("device", s.device)) if k in names}
-    return load_config(cls, file=s.config, sets=s.sets, flags={**run_flags, **flags})
+    given = {k: v for k, v in (("seed", s.seed), ("device", s.device)) if v is not None}
+    ignored = sorted(set(given) - names)
+    if ignored:  # a flag the stage has no use for is an error, not silently dropped
+        raise ConfigError(f"--{ignored[0]} {given[ignored[0]]}: this command takes no --{ignored[0]} "
+                          f"({cls.__name__} has no {ignored[0]}; it runs on the CPU)" if ignored[0] == "device"
+                          else f"--{ignored[0]}: this command takes no --{ignored[0]}")
+    return load_config(cls, file=s.config, sets=s.sets, flags={**given, **flags})
 
 
 def print_config(s: AppState, config: Config) -> None:
