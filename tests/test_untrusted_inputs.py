@@ -57,23 +57,41 @@ def test_names_are_checked_before_any_work(reg: Path, args: tuple[str, ...], nam
     ("lr=nan", "must be a finite number"), ("epochs=" + "9" * DEEP, "epochs"),
     ("seed=18446744073709551616", "out of range"),
 ])
-def test_non_finite_and_huge_config_values_are_refused(reg: Path, override: str, named: str) -> None:
-    one_line(run_s2s("--registry", str(reg), "distill", "--set", override), named)
-    assert versions(reg) == ["taken:v1"]
+def test_non_finite_and_huge_config_values_are_refused(override: str, named: str) -> None:
+    from s2s.core.config import load_config
+    from s2s.core.errors import ConfigError
+    from s2s.core.stages.distill import DistillConfig
+
+    with pytest.raises(ConfigError, match=named) as err:
+        load_config(DistillConfig, sets=[override])
+    assert len(str(err.value)) < 400 and "\n" not in str(err.value)
 
 
-def test_a_seed_too_large_for_the_generators_is_refused(reg: Path) -> None:
+def test_a_seed_too_large_for_the_generators_is_refused_by_the_cli(reg: Path) -> None:
     one_line(run_s2s("--registry", str(reg), "distill", "--seed", str(2**64), "--print-config"), "out of range")
 
 
-@pytest.mark.parametrize("command", ["track show", "scenes import", "track import-zaggy", "--config"])
-def test_documents_nested_too_deeply_are_one_line(reg: Path, tmp_path: Path, command: str) -> None:
-    deep = tmp_path / ("deep.toml" if command == "--config" else "deep.json")
-    deep.write_text(("v = " if command == "--config" else "") + "[" * DEEP + "]" * DEEP + "\n")
-    args = {"track show": ["track", "show", str(deep)], "scenes import": ["scenes", "import", str(deep)],
-            "track import-zaggy": ["track", "import-zaggy", str(deep), "--out", str(tmp_path / "t.json")],
-            "--config": ["distill", "--config", str(deep)]}[command]
-    one_line(run_s2s("--registry", str(reg), *args), str(deep))
+@pytest.mark.parametrize("loader", ["track", "scene", "zaggy", "toml"])
+def test_documents_nested_too_deeply_are_one_error(tmp_path: Path, loader: str) -> None:
+    from s2s.core.config import read_toml
+    from s2s.core.errors import S2SError
+    from s2s.core.scenes.gpudrive import load_gpudrive_scene
+    from s2s.core.track.io import load_track
+    from s2s.core.track.zaggy import Layout, convert
+
+    deep = tmp_path / ("deep.toml" if loader == "toml" else "deep.json")
+    deep.write_text(("v = " if loader == "toml" else "") + "[" * DEEP + "]" * DEEP + "\n")
+    load = {"track": lambda: load_track(str(deep)), "scene": lambda: load_gpudrive_scene(deep),
+            "zaggy": lambda: convert(deep, Layout(name="z")), "toml": lambda: read_toml(deep)}[loader]
+    with pytest.raises(S2SError, match="deep|depth") as err:
+        load()
+    assert "\n" not in str(err.value)
+
+
+def test_a_deep_document_through_the_cli_is_one_line(reg: Path, tmp_path: Path) -> None:
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * DEEP + "]" * DEEP + "\n")
+    one_line(run_s2s("--registry", str(reg), "scenes", "import", str(deep)), str(deep))
     assert versions(reg) == ["taken:v1"]
 
 
@@ -92,14 +110,25 @@ def _track(tmp_path: Path, **changes: object) -> Path:
     ({"w_left_m": [1e6] * 4}, "w_left must be in"),
 ])
 def test_tracks_a_car_could_not_drive_are_refused(tmp_path: Path, changes: dict, named: str) -> None:
-    one_line(run_s2s("track", "show", str(_track(tmp_path, **changes))), named)
+    from s2s.core.track.io import load_track
+    from s2s.core.track.track import TrackError
+
+    with pytest.raises(TrackError, match=named):
+        load_track(str(_track(tmp_path, **changes)))
 
 
 def test_track_show_out_is_checked_and_reported_as_written(tmp_path: Path) -> None:
-    one_line(run_s2s("track", "show", "putnam", "--out", str(tmp_path / "no" / "such" / "x.png")), "does not exist")
+    from s2s.cli.common import png_out
+    from s2s.core.errors import S2SError
+
+    with pytest.raises(S2SError, match="does not exist"):
+        png_out(tmp_path / "no" / "such" / "x.png")
     (tmp_path / "dir").mkdir()
-    one_line(run_s2s("track", "show", "putnam", "--out", str(tmp_path / "dir")), "is a folder")
-    shown = json.loads(run_s2s("track", "show", "putnam", "--out", str(tmp_path / "drawing"), "--json").stdout)
+    with pytest.raises(S2SError, match="is a folder"):
+        png_out(tmp_path / "dir")
+    with pytest.raises(S2SError, match="PNG"):
+        png_out(tmp_path / "x.jpg")
+    shown = json.loads(run_s2s("track", "show", "dev-circuit", "--out", str(tmp_path / "drawing"), "--json").stdout)
     assert shown["png"] == str(tmp_path / "drawing.png") and (tmp_path / "drawing.png").stat().st_size > 1000
 
 
