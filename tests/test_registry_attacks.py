@@ -339,3 +339,123 @@ def test_a_read_only_registry_is_read_without_writing_and_refuses_writes_in_one_
             write()
     reg.close()
     assert (snapshot(root), sorted(p.relative_to(root).as_posix() for p in root.rglob("*"))) == before
+
+
+# --- found by an adversarial review -------------------------------------------------------------------------
+
+
+def test_a_run_folder_or_checkpoint_that_is_a_link_is_refused(world: dict[str, Path]) -> None:
+    from s2s.core.errors import RegistryError
+    from s2s.core.registry import Registry
+
+    reg, outside = Registry(world["root"]), world["outside"]
+    (reg.layout.runs).mkdir(exist_ok=True)
+    (reg.layout.runs / "train-linked").symlink_to(outside, target_is_directory=True)
+    with pytest.raises(RegistryError, match="not a real folder"):
+        reg.run_folder("train-linked")
+    (reg.layout.runs / "train-mine").mkdir()
+    (reg.layout.runs / "train-mine" / "checkpoint.pt").symlink_to(outside / "victim.txt")
+    with pytest.raises(RegistryError, match="not a regular file"):
+        reg.run_file("train-mine", "checkpoint.pt")
+    assert (outside / "victim.txt").read_text() == "do not touch"
+
+
+def test_a_view_planted_before_a_publish_is_rebuilt_not_trusted(world: dict[str, Path]) -> None:
+    from s2s.core.registry import Registry
+
+    reg, outside = Registry(world["root"]), world["outside"]
+    (outside / "secret").write_text("SECRET")
+
+    def publish():  # noqa: ANN202 — the same content and config each time: the same digest
+        with reg.publish("same", "report", config={"k": 1}) as out:
+            (out.path / "report.md").write_text("mine")
+        return out.version
+
+    digest = publish().digest
+    reg.remove("same")
+    planted = reg.layout.view(digest)
+    planted.mkdir()
+    (planted / "report.md").symlink_to(outside / "secret")
+    again = publish()
+    assert again.digest == digest and again.path("report.md").read_text() == "mine"
+    assert not again.path("report.md").is_symlink()
+
+
+def test_an_index_row_rewritten_under_its_old_digest_is_refused(world: dict[str, Path]) -> None:
+    root = world["root"]
+    record = data_record(root)
+    record["manifest"]["files"][0]["path"] = "other.txt"  # content changed, digest kept
+    with sqlite3.connect(root / "registry.db") as conn:
+        conn.execute("UPDATE version SET record = ?", (json.dumps(record),))
+    one_line(s2s(root, "registry", "show", "data"), "does not match its digest", "reindex")
+
+
+def test_a_blob_replaced_by_a_link_is_never_copied_into_a_view(world: dict[str, Path]) -> None:
+    root, outside = world["root"], world["outside"]
+    (outside / "secret").write_text("SECRET")
+    blob = next(p for p in (root / "objects" / "sha256").rglob("*") if p.is_file())
+    os.chmod(blob.parent, 0o755)
+    blob.unlink()
+    blob.symlink_to(outside / "secret")
+    shutil.rmtree(next((root / "views").iterdir()))
+    result = s2s(root, "registry", "show", "data")
+    one_line(result, "not a regular file")
+    assert not any(p.read_bytes() == b"SECRET" for p in (root / "views").rglob("*") if p.is_file())
+
+
+@pytest.mark.parametrize("planted", ["gc.lock", "tmp/stage-abc.lock"])
+def test_a_fifo_in_place_of_a_lock_is_one_line_not_a_hang(world: dict[str, Path], planted: str) -> None:
+    root = world["root"]
+    path = root / planted
+    path.unlink(missing_ok=True)
+    os.mkfifo(path)
+    os.utime(path, (0, 0), follow_symlinks=False)
+    one_line(s2s(root, "registry", "gc", "--yes"), "not a regular file")
+
+
+def test_a_refused_rm_deletes_nothing(world: dict[str, Path]) -> None:
+    root, outside = world["root"], world["outside"]
+    assert s2s(root, "registry", "alias", "data", "best").returncode == 0
+    shutil.rmtree(root / "refs" / "data")
+    (root / "refs" / "data").symlink_to(outside, target_is_directory=True)
+    before = snapshot(root)
+    one_line(s2s(root, "registry", "rm", "data"), "symlink")
+    assert snapshot(root) == before
+
+
+@pytest.mark.parametrize("change", ["deep", "nan metric", "huge version", "long name", "file under a file"])
+def test_malformed_manifests_are_skipped_by_reindex_in_one_report(world: dict[str, Path], change: str) -> None:
+    root = world["root"]
+    record = data_record(root)
+    entry = record["manifest"]["files"][0]
+    if change == "deep":
+        (root / "manifests" / ("a" * 64 + ".json")).write_text("[" * 200_000 + "]" * 200_000)
+    else:
+        files = {"long name": [{**entry, "path": "a" * 300}],
+                 "file under a file": [entry, {**entry, "path": entry["path"] + "/inner"}]}.get(change, [entry])
+        manifest = {**record["manifest"], "name": "evil", "files": files}
+        planted = {**record, "manifest": manifest, "digest": digest_of(manifest), "version": 1}
+        planted["version"] = 2**64 if change == "huge version" else 1
+        text = json.dumps(planted).replace('"metrics": {}', '"metrics": {"x": NaN}') if change == "nan metric" \
+            else json.dumps(planted)
+        if change == "nan metric":
+            assert "NaN" in text
+        (root / "manifests" / f"{planted['digest']}.json").write_text(text)
+    reindexed = s2s(root, "registry", "reindex", "--json")
+    assert reindexed.returncode == 3 and "Traceback" not in reindexed.stderr, reindexed.stderr[-1500:]
+    assert len(json.loads(reindexed.stdout)["skipped"]) == 1
+    assert_registry_whole(root)
+
+
+def test_names_with_markup_and_control_characters_print_as_text(world: dict[str, Path]) -> None:
+    root, tmp = world["root"], world["tmp"]
+    odd = tmp / "odd"
+    (odd / "[").mkdir(parents=True)
+    (odd / "[" / "bold]").write_text("x")
+    assert s2s(root, "registry", "add", str(odd), "--kind", "dataset", "--name", "odd").returncode == 0
+    shown = s2s(root, "registry", "show", "odd")
+    assert shown.returncode == 0 and "[/bold]" in shown.stdout, shown.stderr
+    (odd / "esc\x1b[31m").write_text("y")
+    refused = s2s(root, "registry", "add", str(odd), "--kind", "dataset", "--name", "odd")
+    one_line(refused, "control characters")
+    assert "\x1b" not in refused.stderr and "\\x1b" in refused.stderr

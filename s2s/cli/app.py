@@ -9,7 +9,9 @@ from typer.core import TyperGroup
 
 import s2s
 from s2s.cli import logs, registry, scenes, stages, track
-from s2s.cli.common import DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt
+from s2s.cli.common import (
+    DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt, printable,
+)
 from s2s.core.errors import EXIT_INTERRUPTED, S2SError
 from s2s.core.registry.store import PUBLISHED
 from s2s.core.signals import settle, terminate_as_interrupt
@@ -24,7 +26,7 @@ class _Group(TyperGroup):
             return super().invoke(ctx)
         except S2SError as err:
             settle()
-            typer.echo(f"s2s: error: {err}", err=True)
+            typer.echo(printable(f"s2s: error: {err}"), err=True)
             raise typer.Exit(err.exit_code) from None
         except KeyboardInterrupt:
             settle()

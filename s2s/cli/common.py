@@ -101,9 +101,23 @@ def png_out(path: Path) -> Path:
     return target
 
 
+class _PlainConsole(Console):
+    """Prints what it is given as it is: no markup parsing (a stored path like ``[/bold]`` is text) and no
+    terminal control characters (an ESC sequence in someone's manifest or track name is shown, not run)."""
+
+    def print(self, *objects: Any, **kwargs: Any) -> None:
+        super().print(*(printable(o) if isinstance(o, str) else o for o in objects), **kwargs)
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters other than newline and tab shown as ``\\xNN`` escapes."""
+    return "".join(ch if ch in "\n\t" or not (ord(ch) < 32 or 127 <= ord(ch) < 160) else f"\\x{ord(ch):02x}"
+                   for ch in text)
+
+
 def console() -> Console:
     # Created per call so that output follows sys.stdout (swapped by test runners).
-    return Console(highlight=False)
+    return _PlainConsole(highlight=False, markup=False, emoji=False)
 
 
 def emit_json(data: Any) -> None:

@@ -8,9 +8,10 @@ from typing import Annotated, Any, Optional
 import typer
 from rich import box
 from rich.table import Column, Table
+from rich.text import Text
 from rich.tree import Tree
 
-from s2s.cli.common import JsonOpt, console, emit, state
+from s2s.cli.common import JsonOpt, console, emit, printable, state
 from s2s.core.errors import IntegrityError
 from s2s.core.registry import KINDS, Version, gc, reindex, verify
 
@@ -142,7 +143,7 @@ def _print_versions(versions: list[Version]) -> None:
 
 def _print_version(v: Version) -> None:
     out = console()
-    out.print(f"[bold]{v.ref}[/bold]  {v.kind}  sha256:{v.digest}")
+    out.print(Text.assemble((v.ref, "bold"), f"  {v.kind}  sha256:{v.digest}"))
     out.print(f"created {v.created}  code {v.code.get('package')} {(v.code.get('git_sha') or '')[:12]}")
     if v.aliases:
         out.print(f"aliases: {', '.join(v.aliases)}")
@@ -154,7 +155,7 @@ def _print_version(v: Version) -> None:
             out.print(f"{title}: {_brief(data)}")
     table = Table("path", "size", "sha256")
     for f in v.files:
-        table.add_row(f.path, _human_size(f.size), f.sha256[:16])
+        table.add_row(Text(printable(f.path)), _human_size(f.size), f.sha256[:16])
     out.print(table)
 
 
@@ -167,13 +168,13 @@ def _brief(data: dict[str, Any]) -> str:
 def _print_lineage(tree: dict[str, Any]) -> None:
     def grow(node: Tree, items: list[dict[str, Any]], key: str) -> None:
         for item in items:
-            label = f"{item['ref']}" + (f" [dim]{item['kind']}[/dim]" if item.get("kind") else "")
-            label += " [red](removed)[/red]" if item.get("removed") else ""
+            label = Text.assemble(item["ref"], *([" ", (item["kind"], "dim")] if item.get("kind") else []),
+                                  *([(" (removed)", "red")] if item.get("removed") else []))
             grow(node.add(label), item.get(key, []), key)
 
-    up = Tree(f"[bold]{tree['ref']}[/bold] made from")
+    up = Tree(Text.assemble((tree["ref"], "bold"), " made from"))
     grow(up, tree["ancestors"], "parents")
-    down = Tree(f"[bold]{tree['ref']}[/bold] used by")
+    down = Tree(Text.assemble((tree["ref"], "bold"), " used by"))
     grow(down, tree["descendants"], "children")
     console().print(up)
     console().print(down)
@@ -181,7 +182,7 @@ def _print_lineage(tree: dict[str, Any]) -> None:
 
 def _print_verify(checked: int, problems: list[str]) -> None:
     for line in problems:
-        console().print(f"[red]✗[/red] {line}")
+        console().print(Text.assemble(("✗", "red"), " ", printable(line)))
     console().print(f"{checked} versions checked, {len(problems)} problems")
 
 

@@ -34,6 +34,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from s2s.core.errors import IntegrityError, RegistryError
+from s2s.core.registry.manifest import is_safe_relpath
 
 CHUNK = 1 << 20
 MARKER = "s2s-registry.json"  # written when a registry is created; its format line says which layout it has
@@ -85,8 +86,8 @@ class Layout:
                 mode = path.lstat().st_mode
             except FileNotFoundError:
                 continue
-            if stat.S_ISLNK(mode) or stat.S_ISDIR(mode) != want_dir:
-                what = "a symlink" if stat.S_ISLNK(mode) else ("not a folder" if want_dir else "not a file")
+            if stat.S_ISLNK(mode) or (stat.S_ISDIR(mode) if want_dir else stat.S_ISREG(mode)) is False:
+                what = "a symlink" if stat.S_ISLNK(mode) else ("not a folder" if want_dir else "not a regular file")
                 raise RegistryError(f"registry {self.root}: {path.relative_to(self.root)} is {what}; "
                                     "refusing to use a registry whose own entries are not real "
                                     f"{'folders' if want_dir else 'files'}")
@@ -222,6 +223,8 @@ def place_blob(staged: Path, layout: Layout) -> tuple[str, int]:
     if target.is_file() and not target.is_symlink():
         staged.unlink()
         return sha, size
+    if target.is_dir() and not target.is_symlink():
+        raise IntegrityError(f"registry {layout.root}: blob {sha[:12]} is a folder; run `s2s registry verify`")
     fsync_file(staged)
     os.chmod(staged, stat.S_IRUSR | stat.S_IRGRP | stat.S_IROTH)
     ensure_dir(target.parent)
@@ -231,28 +234,68 @@ def place_blob(staged: Path, layout: Layout) -> tuple[str, int]:
 
 
 def build_view(layout: Layout, digest: str, files: list[tuple[str, str]]) -> Path:
-    """Materialise ``views/<digest>/`` from ``(relative path, sha256)`` pairs; idempotent and atomic."""
+    """Materialise ``views/<digest>/`` from ``(relative path, sha256)`` pairs; idempotent and atomic. A view
+    already there is kept only if every file in it is its blob (a planted or damaged view is rebuilt), and
+    every blob must be a regular file of the store (IntegrityError otherwise: run ``registry verify``)."""
     view = layout.inside(layout.view(digest))
-    if view.is_dir() and not view.is_symlink():
+    if view_is_whole(layout, view, files):
         return view
+    blobs = [(relpath, regular_blob(layout, sha)) for relpath, sha in files]
+    remove_tree(view)
     scratch = layout.tmp / f"view-{uuid.uuid4().hex}"
     try:
-        for relpath, sha in files:
+        for relpath, blob in blobs:
             dest = scratch / relpath  # relpath is checked by the manifest (no "..", not absolute)
             dest.parent.mkdir(parents=True, exist_ok=True)
             try:
-                os.link(layout.inside(layout.blob(sha)), dest, follow_symlinks=False)
+                os.link(blob, dest, follow_symlinks=False)
             except OSError:  # a filesystem without hard links: copy (blobs stay the source of truth)
-                shutil.copyfile(layout.blob(sha), dest)
+                with open_regular(blob) as source, open(dest, "xb") as out:
+                    shutil.copyfileobj(source, out, CHUNK)
         scratch.mkdir(parents=True, exist_ok=True)  # a version with no files still gets its folder
         try:
             os.replace(scratch, view)
         except OSError:
             if not view.is_dir():  # lost a race with another process building the same view: fine
                 raise
+    except OSError as err:
+        raise IntegrityError(f"registry {layout.root}: the view of {digest[:12]} cannot be built "
+                             f"({err.strerror or err}); run `s2s registry verify`") from None
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return view
+
+
+def regular_blob(layout: Layout, sha256: str) -> Path:
+    """The blob's path, if it is a regular file reached without links; IntegrityError otherwise."""
+    blob = layout.inside(layout.blob(sha256))
+    try:
+        mode = blob.lstat().st_mode
+    except FileNotFoundError:
+        raise IntegrityError(f"registry {layout.root}: blob {sha256[:12]} is missing; "
+                             "run `s2s registry verify`") from None
+    if not stat.S_ISREG(mode):
+        raise IntegrityError(f"registry {layout.root}: blob {sha256[:12]} is not a regular file; run "
+                             "`s2s registry verify`")
+    return blob
+
+
+def view_is_whole(layout: Layout, view: Path, files: list[tuple[str, str]]) -> bool:
+    """Whether ``view`` is a real folder whose every file is (a hard link to, or a copy of) its blob, reached
+    without links."""
+    try:
+        if not stat.S_ISDIR(view.lstat().st_mode):
+            return False
+        for relpath, sha in files:
+            path = layout.inside(view / relpath)
+            here, there = path.lstat(), regular_blob(layout, sha).lstat()
+            if not stat.S_ISREG(here.st_mode):
+                return False
+            if (here.st_dev, here.st_ino) != (there.st_dev, there.st_ino) and hash_file(path)[0] != sha:
+                return False
+    except (OSError, RegistryError, IntegrityError):
+        return False
+    return True
 
 
 def staged_files(folder: Path) -> list[tuple[str, Path]]:
@@ -267,6 +310,8 @@ def staged_files(folder: Path) -> list[tuple[str, Path]]:
             rel.encode("utf-8")
         except UnicodeEncodeError:
             raise RegistryError(f"staged file {rel!r}: its name is not valid UTF-8") from None
+        if not is_safe_relpath(rel):
+            raise RegistryError(f"staged file {rel!r}: its name has control characters or a part over 255 bytes")
         if path.is_symlink():
             raise RegistryError(f"staged file {rel}: is a symlink; publish real files")
         if path.is_file():
@@ -316,10 +361,13 @@ def _raise(err: OSError) -> None:
 @contextlib.contextmanager
 def file_lock(path: Path, *, shared: bool = False, blocking: bool = True) -> Iterator[bool]:
     """An ``flock`` held for the block; yields False if non-blocking and someone else holds it."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)  # flock needs no write access
+    try:  # flock needs no write access; never through a link, never blocking on a FIFO
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
     except OSError as err:
         raise RegistryError(f"registry {path.parent}: cannot open {path.name} ({err.strerror})") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise RegistryError(f"registry {path.parent}: {path.name} is not a regular file")
     try:
         mode = (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | (0 if blocking else fcntl.LOCK_NB)
         try:

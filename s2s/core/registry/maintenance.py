@@ -47,14 +47,18 @@ def _stray_manifest_problem(reg: Registry, path: Path) -> str | None:
     """Why a manifest file outside the index could never be served (reindex would skip it), or None."""
     try:
         _checked_manifest(reg, path)
-    except (OSError, ValueError, IntegrityError, RegistryError) as err:
+    except (OSError, ValueError, RecursionError, IntegrityError, RegistryError) as err:
         return f"manifests/{path.name}: {err}"
     return None
 
 
 def _checked_manifest(reg: Registry, path: Path) -> dict[str, Any]:
     """A manifest file's record, refused unless well-formed, of a known kind and named by its digest."""
-    record = check_record(json.loads(reg.layout.read(path).decode("utf-8")), str(path))
+    try:
+        document = json.loads(reg.layout.read(path).decode("utf-8"))
+    except RecursionError:
+        raise IntegrityError(f"manifest {path}: nested too deeply") from None
+    record = check_record(document, str(path))
     if record["digest"] != path.stem or path.suffix != ".json":
         raise IntegrityError(f"manifest {path}: misnamed (its digest is {record['digest'][:12]})")
     if record["manifest"]["kind"] not in KINDS:
@@ -125,6 +129,7 @@ def gc(reg: Registry, keep_last: int = 1, apply: bool = False) -> GcPlan:
         orphans = _orphans(reg, gone={v.digest for v in doomed})
         plan = GcPlan(versions=doomed, files=orphans, freed_bytes=sum(map(_size, orphans)), applied=apply)
         if apply:
+            reg.check_deletable(doomed, orphans)  # every path first: a refusal leaves everything in place
             with db.transaction(conn):
                 reg.delete_rows(doomed)
             for path in orphans:
@@ -164,11 +169,12 @@ def _orphans(reg: Registry, gone: set[str]) -> list[Path]:
     out += [p for p, _ in list_entries(layout.manifests) if p.suffix != ".json" or p.stem not in live_digests]
     out += [p for p, _ in list_entries(layout.views) if p.name not in live_digests]
     out += [p for p in _two_levels(layout.refs) if (p.parent.name, p.name) not in live_aliases]
-    out += [p for p, _ in list_entries(layout.tmp) if _dead_scratch(p)]
-    links = [p for p in out if p.is_symlink()]
-    if links:  # not s2s's: someone planted it, and a link is never followed, even to delete it
+    scratch = [p for p, _ in list_entries(layout.tmp)]
+    links = [p for p in out + scratch if p.is_symlink()]
+    if links:  # not s2s's: someone planted it, and a link is never followed (nor opened to test a lock)
         raise RegistryError(f"registry {reg.root}: {links[0].relative_to(reg.root)} is a symlink; gc refuses to "
                             "run on a registry holding links (inspect and remove them by hand)")
+    out += [p for p in scratch if _dead_scratch(p)]
     return sorted(out)
 
 

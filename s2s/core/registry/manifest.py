@@ -24,6 +24,8 @@ SCHEMA = 1
 SHA256_RE = re.compile(r"[0-9a-f]{64}")
 PARENT_RE = re.compile(rf"({NAME_RE.pattern})@sha256:[0-9a-f]{{64}}")
 MAX_PATH_CHARS = 1024
+MAX_NAME_BYTES = 255  # one path component, as filesystems allow
+INT64_MAX = 2**63 - 1  # what the SQLite index holds
 
 
 def canonical_json(obj: Any) -> bytes:
@@ -158,9 +160,10 @@ def check_record(record: Any, source: str) -> dict[str, Any]:
     """Refuse a record (a manifest file, an index row) that is malformed or does not hash to its digest."""
     try:
         check_structure(record)
+        canonical_json(record)  # strict JSON throughout: NaN or Infinity anywhere is malformed
         if digest_of(record["manifest"]) != record["digest"]:
             raise IntegrityError(f"manifest {source}: content does not match its digest {record['digest'][:12]}")
-    except (KeyError, TypeError, ValueError, AttributeError) as err:
+    except (KeyError, TypeError, ValueError, AttributeError, RecursionError) as err:
         raise IntegrityError(f"manifest {source}: malformed ({type(err).__name__}: {err})") from None
     return record
 
@@ -175,7 +178,7 @@ def check_structure(record: Any) -> None:
     _require(m.get("schema") == SCHEMA, f"schema {m.get('schema')!r} is not {SCHEMA}")
     _require(_is(str, record.get("digest")) and SHA256_RE.fullmatch(record["digest"]),
              f"digest {record.get('digest')!r} is not 64 hex digits")
-    _require(_is(int, record.get("version")) and record["version"] >= 1,
+    _require(_is(int, record.get("version")) and 1 <= record["version"] <= INT64_MAX,
              f"version {record.get('version')!r} is not a positive integer")
     _require(_is(str, record.get("created")), f"created {record.get('created')!r} is not a timestamp")
     _require(_is(str, m.get("name")) and NAME_RE.fullmatch(m["name"]), f"name {m.get('name')!r} is invalid")
@@ -191,23 +194,27 @@ def check_structure(record: Any) -> None:
     for entry in files:
         _require(isinstance(entry, dict) and set(entry) == {"path", "size", "sha256"},
                  f"file entry {entry!r} is not {{path, size, sha256}}")
-        _require(_is(int, entry["size"]) and entry["size"] >= 0, f"file size {entry['size']!r} is invalid")
+        _require(_is(int, entry["size"]) and 0 <= entry["size"] <= INT64_MAX, f"file size {entry['size']!r} is invalid")
         _require(_is(str, entry["sha256"]) and SHA256_RE.fullmatch(entry["sha256"]),
                  f"file sha256 {entry['sha256']!r} is not 64 hex digits")
         _require(is_safe_relpath(entry["path"]), f"file path {entry['path']!r} is not a plain relative path")
     paths = [entry["path"] for entry in files]
     _require(len(set(paths)) == len(paths), "a file path is listed twice")
+    folders = {"/".join(path.split("/")[:k]) for path in paths for k in range(1, path.count("/") + 1)}
+    _require(not folders & set(paths), "a file path is also the folder of another")
 
 
 def is_safe_relpath(path: Any) -> bool:
     """Whether ``path`` is a relative POSIX path that stays below the folder it is joined to: no leading
-    ``/``, no ``.``, ``..`` or empty parts, no backslash or control characters, at most 1024 characters."""
+    ``/``, no ``.``, ``..`` or empty parts, no backslash or control characters, at most 1024 characters and
+    255 bytes a part."""
     if not isinstance(path, str) or not path or len(path) > MAX_PATH_CHARS:
         return False
-    if "\\" in path or any(ord(ch) < 32 or ord(ch) == 127 for ch in path):
+    if "\\" in path or any(ord(ch) < 32 or 127 <= ord(ch) < 160 for ch in path):  # C0, DEL and C1 controls
         return False
     parts = path.split("/")
-    return all(part not in ("", ".", "..") for part in parts) and PurePosixPath(path).as_posix() == path
+    return all(part not in ("", ".", "..") and len(part.encode("utf-8")) <= MAX_NAME_BYTES for part in parts) \
+        and PurePosixPath(path).as_posix() == path
 
 
 def _is(kind: type, value: Any) -> bool:

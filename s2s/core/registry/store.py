@@ -19,7 +19,6 @@ import errno
 import json
 import os
 import sqlite3
-import stat
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -34,10 +33,10 @@ from s2s.core.signals import held_interrupts
 from s2s.core.registry import db
 from s2s.core.registry.files import (
     FORMAT, MARKER, MARKER_PART, Layout, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob,
-    staged_files,
+    staged_files, view_is_whole,
 )
 from s2s.core.registry.manifest import (
-    FileEntry, Version, canonical_json, digest_of, make_manifest, parent_digest, pretty_json,
+    FileEntry, Version, canonical_json, check_record, digest_of, make_manifest, parent_digest, pretty_json,
 )
 from s2s.core.registry.refs import LATEST, NAME_RE, Ref, check_alias, check_kind, check_name, digest_ref
 
@@ -247,10 +246,22 @@ class Registry:
     def finish_run(self, key: str) -> None:
         self.layout.remove(self._run_path(key))
 
+    def run_file(self, key: str, name: str) -> Path:
+        """A file of a run's folder, created on demand: refused if it is there as anything but a regular
+        file (a planted link would be written through or read from)."""
+        path = self.run_folder(key) / name
+        if path.is_symlink() or (path.exists() and not path.is_file()):
+            raise RegistryError(f"registry {self.root}: runs/{key}/{name} is not a regular file; refusing to "
+                                "use it (delete it to start the run afresh)")
+        return path
+
     def _run_path(self, key: str) -> Path:
         if not NAME_RE.fullmatch(key):
             raise RegistryError(f"run key {key!r} is not a plain folder name")
-        return self.layout.inside(self.layout.runs / key)
+        path = self.layout.inside(self.layout.runs / key)
+        if path.is_symlink() or (path.exists() and not path.is_dir()):
+            raise RegistryError(f"registry {self.root}: runs/{key} is not a real folder; refusing to use it")
+        return path
 
     @contextlib.contextmanager
     def publish(
@@ -372,11 +383,23 @@ class Registry:
                 if children and not force:
                     raise RegistryError(f"{version.ref} is a parent of {', '.join(c.ref for c in children)}; "
                                         "remove those first or pass --force")
+                self.check_deletable([version])  # every path first: a refusal leaves everything in place
                 self.delete_rows([version])
             self.delete_unreferenced_files([version])
         return version
 
     # --- shared with maintenance ----------------------------------------------------------------------
+
+    def check_deletable(self, versions: list[Version], paths: Iterable[Path] = ()) -> None:
+        """Refuse (RegistryError) before anything is deleted if a file removing ``versions`` (or ``paths``)
+        would touch lies behind a symlink."""
+        for version in versions:
+            for path in (self.layout.manifest(version.digest), self.layout.view(version.digest),
+                         *(self.layout.alias_file(version.name, a) for a in version.aliases),
+                         *(self.layout.blob(f.sha256) for f in version.files)):
+                self.layout.inside(path)
+        for path in paths:
+            self.layout.inside(path)
 
     def delete_rows(self, versions: list[Version]) -> None:
         """Inside the caller's transaction: drop the versions' rows, then their manifest and alias files.
@@ -442,7 +465,8 @@ class Registry:
                           "code": code_version(), "metrics": metrics, "metadata": metadata}
                 self.insert(conn, artifact_id, record)
                 self.layout.write(self.layout.manifest(digest), pretty_json(record))
-        return Version.from_record(record, root=view)
+        self._verified.add(digest)  # its files were hashed on their way into the store
+        return Version.from_record(record, root=view, checker=self._check)
 
     def _claim_version(self, name: str, kind: str) -> tuple[int, int]:
         """Inside a transaction: the artifact's id and the next version number (consumed)."""
@@ -472,11 +496,11 @@ class Registry:
                 aliases.setdefault(version_id, []).append(alias)
         out = []
         for version_id, record_json in rows:
-            try:
-                record = json.loads(record_json)
+            try:  # the index is untrusted too: a row must hash to the digest it claims
+                record = check_record(json.loads(record_json), f"index row {version_id}")
                 out.append(Version.from_record(record, aliases=tuple(aliases.get(version_id, ())),
                                                root=self.layout.view(record["digest"]), checker=self._check))
-            except (ValueError, KeyError, TypeError, IntegrityError) as err:
+            except (ValueError, KeyError, TypeError, RecursionError, IntegrityError) as err:
                 raise IntegrityError(f"registry index {self.layout.db}: version row {version_id} is malformed "
                                      f"({err}); run `s2s registry reindex`") from None
         return out
@@ -486,26 +510,11 @@ class Registry:
         return digest_ref(version.name, version.digest)
 
     def _ensure_view(self, version: Version) -> None:
-        """Rebuild the view if it is missing or one of its files no longer is the verified blob."""
-        view = self.layout.view(version.digest)
-        stale = not view.is_dir() or view.is_symlink() or any(not self._same_content(view / f.path, f.sha256)
-                                                              for f in version.files)
-        if stale:
+        """Rebuild the view if it is missing or one of its files no longer is its blob."""
+        files = [(f.path, f.sha256) for f in version.files]
+        if not view_is_whole(self.layout, self.layout.view(version.digest), files):
             self.require_writable(f"rebuilding the missing or damaged view of {version.ref}")
-            self.layout.remove(view)
-            build_view(self.layout, version.digest, [(f.path, f.sha256) for f in version.files])
-
-    def _same_content(self, view_file: Path, sha256: str) -> bool:
-        """Whether a view's file is (a hard link to, or a copy of) the blob, reached without symlinks."""
-        blob = self.layout.blob(sha256)
-        try:
-            self.layout.inside(view_file)
-            here, there = os.lstat(view_file), os.lstat(blob)
-            if stat.S_ISLNK(here.st_mode) or not stat.S_ISREG(here.st_mode):
-                return False
-            return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino) or hash_file(view_file) == hash_file(blob)
-        except (OSError, RegistryError):
-            return False
+            build_view(self.layout, version.digest, files)
 
     def _why_unresolved(self, ref: Ref, text: str) -> str:
         if not self._rows("SELECT 1 FROM artifact WHERE name = ?", (ref.name,)):

@@ -266,6 +266,7 @@ def save_training(path: Path, net: ActorCritic, optimizer: torch.optim.Optimizer
                   env: LearnedDynamicsEnv) -> None:
     """Write a checkpoint atomically (a kill mid-write leaves the previous one intact)."""
     tmp = path.with_suffix(".partial")
+    tmp.unlink(missing_ok=True)  # whatever is there (a link someone planted included) is not written through
     torch.save({"net": net.state_dict(), "optimizer": optimizer.state_dict(), "state": state.__dict__,
                 "env_generator": env.generator.get_state(), "torch_rng": torch.get_rng_state()}, tmp)
     tmp.replace(path)

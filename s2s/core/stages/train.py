@@ -128,7 +128,7 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
     init = _warm_start(registry, cfg, net)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.ppo.lr)
     run_key = _run_key(cfg, dynamics, scenes, init)
-    checkpoint = registry.run_folder(run_key) / CHECKPOINT_FILE
+    checkpoint = registry.run_file(run_key, CHECKPOINT_FILE)
     state = TrainingState()
     if resume and checkpoint.is_file():
         state = load_training(checkpoint, net, optimizer, env)
