@@ -243,7 +243,8 @@ def _self_crossing(loop: np.ndarray, closed: bool) -> tuple[int, int] | None:
 def _segments_cross(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     """Whether segments p1–p2 and q1–q2 (``[K, 2]`` each) properly intersect."""
     def side(o: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.sign(np.cross(u - o, v - o))
+        a, b = u - o, v - o
+        return np.sign(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
     return (side(p1, p2, q1) * side(p1, p2, q2) < 0) & (side(q1, q2, p1) * side(q1, q2, p2) < 0)
 
 
