@@ -14,12 +14,17 @@ from s2s.core.scenes.sets import generate_set
 from tests.helpers.models import Kinematic
 
 
-def test_shared_trunk_loss_has_the_gradients_of_running_the_trunk_twice() -> None:
+def _policy_in_env(scenes: int, worlds: int, agents: int) -> tuple[LearnedDynamicsEnv, ActorCritic, object]:
+    """A fresh network as torchrl modules over a kinematic env of ``scenes`` mini-val scenes (seed 0)."""
     torch.manual_seed(0)
-    bank = SceneBank.from_scenes(generate_set("mini-val", 4), torch.device("cpu"))
-    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=4, agents_per_world=4))
+    bank = SceneBank.from_scenes(generate_set("mini-val", scenes), torch.device("cpu"))
+    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=worlds, agents_per_world=agents))
     net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
-    modules = torchrl_modules(net, env)
+    return env, net, torchrl_modules(net, env)
+
+
+def test_shared_trunk_loss_has_the_gradients_of_running_the_trunk_twice() -> None:
+    env, net, modules = _policy_in_env(4, 4, 4)
     with torch.no_grad():
         data = env.rollout(8, modules.actor, break_when_any_done=False)
         advantages(modules.value, PPOSettings())(data)
@@ -118,11 +123,7 @@ def test_gae_matches_a_hand_worked_five_step_rollout() -> None:
 def test_the_clipped_objective_matches_hand_worked_values_on_two_samples() -> None:
     """Sample 0: ratio 1.5 with advantage +1 (clipped to 1.2); sample 1: ratio 0.5 with advantage −1
     (clipped to 0.8, so the pessimistic min keeps −0.8·Â). Advantages are normalised: ±1/√2."""
-    torch.manual_seed(0)
-    bank = SceneBank.from_scenes(generate_set("mini-val", 1), torch.device("cpu"))
-    env = LearnedDynamicsEnv(Kinematic(), bank, EnvSettings(worlds=1, agents_per_world=2))
-    net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
-    modules = torchrl_modules(net, env)
+    env, _, modules = _policy_in_env(1, 1, 2)
     with torch.no_grad():
         data = env.rollout(1, modules.actor, break_when_any_done=False).reshape(-1)[:2]
         log_prob_now = modules.actor.get_dist(data.clone()).log_prob(data["action"])
