@@ -35,6 +35,7 @@ from pathlib import Path
 
 from s2s.core.errors import IntegrityError, RegistryError
 from s2s.core.registry.manifest import is_safe_relpath
+from s2s.core.registry.refs import check_alias, check_name
 
 CHUNK = 1 << 20
 MARKER = "s2s-registry.json"  # written when a registry is created; its format line says which layout it has
@@ -86,7 +87,7 @@ class Layout:
                 mode = path.lstat().st_mode
             except FileNotFoundError:
                 continue
-            if stat.S_ISLNK(mode) or (stat.S_ISDIR(mode) if want_dir else stat.S_ISREG(mode)) is False:
+            if stat.S_ISLNK(mode) or not (stat.S_ISDIR(mode) if want_dir else stat.S_ISREG(mode)):
                 what = "a symlink" if stat.S_ISLNK(mode) else ("not a folder" if want_dir else "not a regular file")
                 raise RegistryError(f"registry {self.root}: {path.relative_to(self.root)} is {what}; "
                                     "refusing to use a registry whose own entries are not real "
@@ -117,8 +118,6 @@ class Layout:
         return self.views / _hex64(digest)
 
     def alias_file(self, name: str, alias: str) -> Path:
-        from s2s.core.registry.refs import check_alias, check_name
-
         return self.refs / check_name(name) / check_alias(alias)
 
     def remove(self, path: Path) -> None:
