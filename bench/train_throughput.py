@@ -74,8 +74,9 @@ def rollout(family: str, bank: SceneBank, rows: int, batches: int) -> dict:
     env = make_env(family, bank, rows)
     net = ActorCritic(PolicySpec(env.obs_spec.ego_dim))
     frames = rows * 32
-    collector = Collector(env, torchrl_modules(net, env).actor, frames_per_batch=frames, total_frames=frames * (batches + 1),
-                          track_traj_ids=False, auto_register_policy_transforms=False)
+    collector = Collector(env, torchrl_modules(net, env).actor, frames_per_batch=frames,
+                          total_frames=frames * (batches + 1), track_traj_ids=False,
+                          auto_register_policy_transforms=False)
     times, start = [], time.perf_counter()
     for i, _ in enumerate(collector):
         if i:  # the first batch warms up

@@ -15,8 +15,9 @@ import argparse
 import numpy as np
 import torch
 
+from s2s.core.artifacts import DATASET
 from s2s.core import conventions as cv
-from s2s.core.data.dataset import PARQUET_FILE, read_parquet
+from s2s.core.data.dataset import read_parquet
 from s2s.core.dynamics.base import DynamicsModel
 from s2s.core.dynamics.models import load_model
 from s2s.core.dynamics.windows import Steps, Windows
@@ -57,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
     registry = Registry(args.registry)
     dataset = registry.get(args.dataset, kind="dataset")
-    steps = Steps.from_table(read_parquet(dataset.path(PARQUET_FILE), source=dataset.ref))
+    steps = Steps.from_table(read_parquet(dataset.path(DATASET.data), source=dataset.ref))
     print("| model | speed (m/s) | windows | yaw-rate response gain (model / car) |\n|---|---|---|---|")
     for ref in args.models:
         model = load_model(registry.get(ref, kind="dynamics").root)

@@ -40,7 +40,10 @@ def test_core_never_imports_the_cli() -> None:
 
 
 def test_concepts_never_import_stages() -> None:
-    assert offenders(lambda p, m: m.startswith("s2s.core.stages") and not is_under(p, "core/stages"), "core") == []
+    """Only the stages themselves and the pipeline above them (its stage table) import a stage."""
+    def rule(p: Path, m: str) -> bool:
+        return m.startswith("s2s.core.stages") and not (is_under(p, "core/stages") or is_under(p, "core/pipeline"))
+    assert offenders(rule, "core") == []
 
 
 def test_only_the_cli_runs_pipelines() -> None:
@@ -63,3 +66,33 @@ def test_pybullet_only_in_sim_and_torchrl_only_in_rl() -> None:
 def test_cli_starts_without_torch() -> None:
     code = "import sys, s2s.cli.app; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0, "importing the CLI pulled in torch"
+
+
+def test_dispatch_is_by_imported_tables_not_strings() -> None:
+    """No module is found by name at run time: stages are dispatched from ``pipeline.stages.STAGES``, whose
+    imports this test (and a rename) sees."""
+    assert offenders(lambda p, m: m == "importlib" or m.startswith("importlib.")) == []
+    from s2s.core.pipeline.stages import STAGES
+
+    stage_modules = {p.stem for p in (PACKAGE / "core" / "stages").glob("*.py") if p.stem != "__init__"}
+    assert {stage.run.__module__.rsplit(".", 1)[-1] for stage in STAGES.values()} == stage_modules
+
+
+def test_artifact_file_names_are_written_in_one_place() -> None:
+    """File names of artifacts live in ``s2s.core.artifacts``; a stage or a reader that retypes one as a
+    string literal would drift from it unnoticed."""
+    from dataclasses import astuple
+
+    from s2s.core import artifacts
+
+    names = {name for files in (artifacts.DATASET, artifacts.DYNAMICS, artifacts.POLICY, artifacts.EVALUATION,
+                                artifacts.DEPLOYMENT, artifacts.EFFICIENCY) for name in astuple(files)}
+    names -= {"raw"}  # too common a word to police
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.name == "artifacts.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and node.value in names:
+                found.append(f"{path.relative_to(REPO)}:{node.lineno} {node.value!r}")
+    assert found == []

@@ -134,7 +134,7 @@ def test_a_run_is_stalled_only_when_it_stops_within_the_window(stall_s: float, s
 def test_full_lock_at_speed_loses_control_before_the_lap_ends() -> None:
     reference = _reference()
     result = _drive(FullLock(), reference, 14.0)
-    assert result.outcome in ("spin", "off-track")
+    assert result.outcome in ("spin", "off_road")
     assert result.progress_m < 0.2 * reference.track.length
 
 

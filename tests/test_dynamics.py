@@ -10,7 +10,8 @@ import torch
 
 from s2s.core import conventions as cv
 from s2s.core.dynamics.base import ModelSpec
-from s2s.core.dynamics.models import FAMILIES, ModelError, load_model, make_model, save_model
+from s2s.core.dynamics.families import NAMES as FAMILIES
+from s2s.core.dynamics.models import ModelError, load_model, make_model, save_model
 from s2s.core.dynamics.windows import Steps, Windows, split_episodes
 from s2s.core.registry import Registry
 from s2s.core.stages.collect import CollectConfig

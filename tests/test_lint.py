@@ -10,6 +10,6 @@ from tests.conftest import REPO
 
 
 def test_the_code_passes_the_linter() -> None:
-    result = subprocess.run([sys.executable, "-m", "ruff", "check", "s2s", "tests", "scripts"], cwd=REPO,
+    result = subprocess.run([sys.executable, "-m", "ruff", "check", "s2s", "tests", "scripts", "bench"], cwd=REPO,
                             capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-1000:]

@@ -10,7 +10,7 @@ import torch
 from s2s.core import conventions as cv
 from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.rl.bank import FAR_M, SceneBank
-from s2s.core.scenes.generator import FIRST_STEP, KINDS, ROAD_COURSE, generate_scene
+from s2s.core.scenes.generator import FIRST_STEP, SCENE_KINDS, ROAD_COURSE, generate_scene
 from s2s.core.scenes.io import read_scenes, write_scenes
 from s2s.core.scenes.scene import Scene, SceneError
 from s2s.core.scenes.sets import generate_set
@@ -34,7 +34,7 @@ def test_logs_have_womd_like_speeds_accelerations_and_sizes(scenes) -> None:
 
 def test_every_kind_and_maneuver_appears(scenes) -> None:
     tags = {t for sc in scenes for t in sc.tags}
-    assert set(KINDS) | {ROAD_COURSE} <= tags and {"turn-left", "turn-right", "turn-u", "lane-change"} <= tags
+    assert set(SCENE_KINDS) | {ROAD_COURSE} <= tags and {"turn-left", "turn-right", "turn-u", "lane-change"} <= tags
 
 
 def test_road_courses_corner_at_circuit_speeds_and_only_the_train_set_has_them(scenes) -> None:

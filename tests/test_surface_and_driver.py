@@ -10,7 +10,7 @@ import pytest
 
 from s2s.core import conventions as cv
 from s2s.core.driving.arena import MixedLayoutConfig, surface_layout
-from s2s.core.driving.maneuvers import KINDS, ManeuverConfig, sample_maneuver
+from s2s.core.driving.maneuvers import MANEUVERS, ManeuverConfig, sample_maneuver
 from s2s.core.driving.session import DriverConfig, drive
 from s2s.core.driving.supervisor import Supervisor, SupervisorConfig
 from s2s.core.errors import ConfigError
@@ -74,7 +74,7 @@ def test_every_maneuver_gives_finite_references() -> None:
             ref = m.reference(float(t), 10.0)
             if ref is not None:
                 assert math.isfinite(ref.speed) and math.isfinite(ref.curvature)
-    assert seen == set(KINDS)
+    assert seen == set(MANEUVERS)
     with pytest.raises(ConfigError, match="ManeuverConfig.weights"):
         ManeuverConfig(weights=(1.0, 2.0))
 

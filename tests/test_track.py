@@ -183,3 +183,21 @@ def test_the_cli_converts_the_gps_polyline_into_the_shipped_putnam_file(tmp_path
     assert shown.exit_code == 0 and len(json.loads(shown.stdout)["ice_sites"]) == 7
     bad = CliRunner().invoke(app, ["track", "import-zaggy", str(ZAGGY), "--out", str(out), "--drop", "4-x"])
     assert bad.exit_code == 2 and "--drop '4-x'" in bad.stderr
+
+
+def test_track_show_gives_a_turning_sense_only_to_a_lap(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    s = np.linspace(0.0, 400.0, 401)
+    width = np.full(len(s), 4.0)
+    road = Track("s-bend", np.stack([s, 30.0 * np.sin(s / 60.0)], -1), width, width, closed=False)
+    save_track(road, tmp_path / "road.json")
+    save_track(oval(), tmp_path / "oval.json")
+    shown = {name: CliRunner().invoke(app, ["--json", "track", "show", str(tmp_path / f"{name}.json")])
+             for name in ("road", "oval")}
+    assert json.loads(shown["road"].stdout)["direction"] is None
+    assert json.loads(shown["oval"].stdout)["direction"] == "clockwise"
+    human = CliRunner().invoke(app, ["track", "show", str(tmp_path / "road.json")])
+    assert "wise" not in human.stdout and ", open," in human.stdout

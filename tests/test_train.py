@@ -123,6 +123,25 @@ def test_training_ends_with_a_mini_val_evaluation(trained: Registry) -> None:
     assert {p.split("@")[0] for p in ev.parents} == {"policy-bicycle-asphalt-full", "dyn-bicycle", "scenes-mini-val"}
 
 
+def test_episodes_parquet_has_the_documented_columns_and_types_for_an_outside_reader(trained: Registry) -> None:
+    import duckdb
+
+    from s2s.core.artifacts import EVALUATION
+
+    ev = trained.get("eval-policy-bicycle-asphalt-full-mini-val", kind="evaluation")
+    path = ev.path(EVALUATION.episodes)
+    types = {row[0]: row[1] for row in duckdb.sql(f"DESCRIBE SELECT * FROM '{path}'").fetchall()}
+    assert types == {"scene": "INTEGER", "agent": "INTEGER", "scene_name": "VARCHAR",
+                     **dict.fromkeys(("success", "collision", "off_road", "diverged", "fault", "timeout"), "BOOLEAN"),
+                     **dict.fromkeys(("cte_m", "pte_m", "he_rad", "ste_mps", "fde_m"), "FLOAT"),
+                     "steps": "INTEGER", "episode_return": "FLOAT"}
+    rows, mean_cte, outcomes = duckdb.sql(
+        f"SELECT count(*), avg(cte_m), sum(success::INT + collision::INT + off_road::INT + diverged::INT + "
+        f"timeout::INT) FROM '{path}'").fetchone()
+    assert rows == ev.metrics["episodes"] and outcomes == rows  # every episode ended one way
+    assert mean_cte == pytest.approx(ev.metrics["cte_m"], rel=1e-5)
+
+
 def test_evaluate_on_turning_scenes_defaults_to_ice_from_three_seconds(trained: Registry, cli) -> None:
     cli.registry_path = trained.root
     result = cli("evaluate", "--scenes", "turning", "--json")

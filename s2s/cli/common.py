@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,15 +59,57 @@ SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed for every r
 DeviceOpt = Annotated[Optional[str], typer.Option("--device", help="auto, cpu, cuda, cuda:N.")]
 
 
-def stage_state(ctx: typer.Context, *, json_flag: bool, config: Path | None, sets: list[str] | None,
-                print_config: bool, seed: int | None, device: str | None) -> AppState:
+@dataclass(frozen=True)
+class StageOptions:
+    """The options every stage command shares, as one value (see :func:`stage_command`)."""
+
+    config: Path | None = None
+    sets: list[str] | None = None
+    print_config: bool = False
+    seed: int | None = None
+    device: str | None = None
+    json: bool = False
+
+
+# parameter name → (its typer annotation, default, the StageOptions field it fills)
+_SHARED = {
+    "config": (ConfigOpt, None, "config"), "sets": (SetOpt, None, "sets"),
+    "print_config_flag": (PrintConfigOpt, False, "print_config"), "seed": (SeedOpt, None, "seed"),
+    "device": (DeviceOpt, None, "device"), "json_flag": (JsonOpt, False, "json"),
+}
+
+
+def stage_command(*, seed: bool = True, device: bool = True) -> Callable[[Callable], Callable]:
+    """Give a command the shared stage options, defined once here: the command declares its own options
+    and a last parameter ``options: StageOptions``, and receives them in it. ``seed=False`` /
+    ``device=False`` leave out an option the command cannot use (it is then an unknown option, not ignored)."""
+    names = [n for n in _SHARED if (n != "seed" or seed) and (n != "device" or device)]
+
+    def wrap(fn: Callable) -> Callable:
+        own = [p for p in inspect.signature(fn, eval_str=True).parameters.values() if p.name != "options"]
+        shared = [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, default=_SHARED[n][1], annotation=_SHARED[n][0])
+                  for n in names]
+
+        @functools.wraps(fn)
+        def command(*args: Any, **kwargs: Any) -> Any:
+            options = StageOptions(**{_SHARED[n][2]: kwargs.pop(n) for n in names})
+            return fn(*args, options=options, **kwargs)
+
+        command.__signature__ = inspect.Signature([*own, *shared])  # type: ignore[attr-defined]
+        command.__annotations__ = {k: v for k, v in fn.__annotations__.items() if k != "options"} \
+            | {n: _SHARED[n][0] for n in names}
+        return command
+    return wrap
+
+
+def stage_state(ctx: typer.Context, options: StageOptions) -> AppState:
     """Merge a stage command's options over the global ones (the command's win)."""
-    s = state(ctx, json_flag)
-    s.config = config or s.config
-    s.sets = [*s.sets, *(sets or [])]
-    s.print_config = s.print_config or print_config
-    s.seed = seed if seed is not None else s.seed
-    s.device = device or s.device
+    s = state(ctx, options.json)
+    s.config = options.config or s.config
+    s.sets = [*s.sets, *(options.sets or [])]
+    s.print_config = s.print_config or options.print_config
+    s.seed = options.seed if options.seed is not None else s.seed
+    s.device = options.device or s.device
     return s
 
 

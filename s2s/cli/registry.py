@@ -13,7 +13,7 @@ from rich.tree import Tree
 
 from s2s.cli.common import JsonOpt, console, emit, printable, state
 from s2s.core.errors import IntegrityError
-from s2s.core.registry import KINDS, Version, gc, reindex, verify
+from s2s.core.registry import ARTIFACT_KINDS, Version, gc, reindex, verify
 
 app = typer.Typer(help="Inspect and manage the artifact registry.", no_args_is_help=True)
 
@@ -21,7 +21,8 @@ app = typer.Typer(help="Inspect and manage the artifact registry.", no_args_is_h
 @app.command("list")
 def list_(
     ctx: typer.Context,
-    kind: Annotated[Optional[str], typer.Option("--kind", help=f"Only this kind ({', '.join(sorted(KINDS))}).")] = None,
+    kind: Annotated[Optional[str], typer.Option(
+        "--kind", help=f"Only this kind ({', '.join(sorted(ARTIFACT_KINDS))}).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Only versions of this artifact.")] = None,
     json_flag: JsonOpt = False,
 ) -> None:

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from s2s.cli.common import ConfigOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, state
+from s2s.cli.common import JsonOpt, StageOptions, console, emit, stage_command, state
 from s2s.cli.stages import run_stage
 from s2s.core.registry import Version
 
@@ -20,33 +20,31 @@ def _describe(v: Version) -> str:
 
 
 @app.command()
+@stage_command(device=False)
 def generate(
     ctx: typer.Context,
     set_name: Annotated[Optional[str], typer.Argument(help="train, mini-val or turning.")] = None,
     count: Annotated[Optional[int], typer.Option("--count", help="Scenes (default: the set's size).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name (default scenes-<set>).")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Generate a WOMD-like scene set procedurally."""
-    run_stage(ctx, "scenes", "ScenesConfig", {"set": set_name, "count": count, "name": name}, _describe,
-              json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed, device=None)
+    run_stage(ctx, "scenes", {"set": set_name, "count": count, "name": name}, _describe, options=options)
 
 
 @app.command("import")
+@stage_command(seed=False, device=False)
 def import_(
     ctx: typer.Context,
     paths: Annotated[list[Path], typer.Argument(help="GPUDrive scenario JSON files or folders.")],
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name.")] = None,
     ice_from: Annotated[Optional[float], typer.Option(
         "--ice-from", help="Default evaluation surface: ice from this scene time (s).")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False,
-    json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Import scenes from GPUDrive's scenario JSON (e.g. converted Waymo scenes)."""
-    run_stage(ctx, "scenes", "ImportConfig", {"paths": tuple(str(p) for p in paths), "name": name,
-                                              "ice_from_s": ice_from}, _describe, entry="run_import",
-              json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=None, device=None)
+    run_stage(ctx, "scenes-import", {"paths": tuple(str(p) for p in paths), "name": name, "ice_from_s": ice_from},
+              _describe, options=options)
 
 
 @app.command()

@@ -2,31 +2,31 @@
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from typing import Annotated, Any, Optional
 
 import typer
 
-from s2s.cli.common import (
-    ConfigOpt, DeviceOpt, JsonOpt, PrintConfigOpt, SeedOpt, SetOpt, console, emit, print_config, resolve_config,
-    stage_state,
-)
+from s2s.cli.common import StageOptions, console, emit, print_config, resolve_config, stage_command, stage_state
+from s2s.core.dynamics.families import NAMES as FAMILY_NAMES
 from s2s.core.registry import Version
 
-def run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dict[str, Any],
-              describe: Callable[[Version], str], *, entry: str = "run", run_kwargs: dict[str, Any] | None = None,
-              then: Callable[[Any, Any, Version], tuple[dict, str]] | None = None, **common: Any) -> None:
-    """What every built stage command does once its options are parsed: resolve the config, print it or
-    run the stage (its function ``entry``), and report the published artifact. ``then(state, cfg, version)``
-    runs a follow-up stage and returns its summary and line. The stage module is imported only here, so
-    the CLI starts fast."""
-    stage = importlib.import_module(f"s2s.core.stages.{stage_name}")
-    s = stage_state(ctx, **common)
-    cfg = resolve_config(s, getattr(stage, config_class), flags)
+def run_stage(ctx: typer.Context, stage_key: str, flags: dict[str, Any], describe: Callable[[Version], str], *,
+              run_kwargs: dict[str, Any] | None = None,
+              then: Callable[[Any, Any, Version], tuple[dict, str]] | None = None,
+              options: StageOptions = StageOptions()) -> None:
+    """What every built stage command does once its options are parsed: resolve the config of the stage
+    ``STAGES[stage_key]``, print it or run the stage, and report the published artifact.
+    ``then(state, cfg, version)`` runs a follow-up stage and returns its summary and line. The stage table
+    (and with it torch) is imported only here, so the CLI starts fast."""
+    from s2s.core.pipeline.stages import STAGES
+
+    stage = STAGES[stage_key]
+    s = stage_state(ctx, options)
+    cfg = resolve_config(s, stage.config, flags)
     if s.print_config:
         return print_config(s, cfg)
-    version = getattr(stage, entry)(cfg, s.registry(), show_progress=not s.json, **(run_kwargs or {}))
+    version = stage(cfg, s.registry(), show_progress=not s.json, **(run_kwargs or {}))
     summary, lines = version.summary() | {"metrics": version.metrics}, [describe(version)]
     if then is not None:
         extra, line = then(s, cfg, version)
@@ -34,6 +34,7 @@ def run_stage(ctx: typer.Context, stage_name: str, config_class: str, flags: dic
     emit(s, summary, lambda: [console().print(line, soft_wrap=True, markup=False) for line in lines])
 
 
+@stage_command(device=False)
 def collect(
     ctx: typer.Context,
     sim: Annotated[Optional[str], typer.Option("--sim", help="High-fidelity simulator: pybullet.")] = None,
@@ -42,37 +43,34 @@ def collect(
     duration: Annotated[Optional[str], typer.Option("--duration", help="Per layout: 90s, 10m, 4h.")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", help="Processes, one simulator each.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Dataset name (default pybullet-<layouts>).")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Drive the high-fidelity car and record a dynamics dataset."""
-    run_stage(ctx, "collect", "CollectConfig",
+    run_stage(ctx, "collect",
                {"sim": sim, "surfaces": tuple(surface) if surface else None, "duration": duration,
                 "workers": workers, "name": name},
                lambda v: f"published {v.ref}: {v.metrics['samples']} samples, {v.metrics['episodes']} episodes",
-               json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
-               device=device)
+               options=options)
 
 
+@stage_command()
 def distill(
     ctx: typer.Context,
     model: Annotated[Optional[str], typer.Option(
-        "--model", help="bicycle, ddm, trans, trans-c or ddm-re-c.")] = None,
+        "--model", help=f"Model family: {', '.join(FAMILY_NAMES)}.")] = None,
     dataset: Annotated[Optional[str], typer.Option("--dataset", help="Dataset ref (default: the newest).")] = None,
     subset: Annotated[Optional[str], typer.Option("--subset", help="asphalt, all or auto.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name (default dyn-<model>).")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Train a learned dynamics model on a dataset and evaluate it open loop."""
-    run_stage(ctx, "distill", "DistillConfig", {"model": model, "dataset": dataset, "subset": subset, "name": name},
+    run_stage(ctx, "distill", {"model": model, "dataset": dataset, "subset": subset, "name": name},
                lambda v: (f"published {v.ref}: SSDE {v.metrics['ssde_m']:.3f} m, ADE@10 {v.metrics['ade10_m']:.3f} m,"
                           f" FDE@10 {v.metrics['fde10_m']:.3f} m (constant velocity: {v.metrics['cv_ade10_m']:.3f} "
-                          f"/ {v.metrics['cv_fde10_m']:.3f} m)"),
-               json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
-               device=device)
+                          f"/ {v.metrics['cv_fde10_m']:.3f} m)"), options=options)
 
 
+@stage_command()
 def train(
     ctx: typer.Context,
     dynamics: Annotated[Optional[str], typer.Option("--dynamics", help="Dynamics ref (default: the newest).")] = None,
@@ -85,16 +83,14 @@ def train(
     scenes: Annotated[Optional[str], typer.Option("--scenes", help="Training scenes ref (default: newest).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Policy name.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue this run from its last checkpoint.")] = False,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Train a PPO tracking policy inside the batched learned-dynamics env."""
-    run_stage(ctx, "train", "TrainConfig",
+    run_stage(ctx, "train",
               {"dynamics": dynamics, "surface_schedule": surface_schedule, "obs": obs, "oracle_label": oracle_label,
                "steps": steps, "scenes": scenes, "name": name},
               _describe_policy,
-              run_kwargs={"resume": resume}, then=_evaluate_trained, json_flag=json_flag, config=config, sets=sets,
-              print_config=print_config_flag, seed=seed, device=device)
+              run_kwargs={"resume": resume}, then=_evaluate_trained, options=options)
 
 
 def _describe_policy(v: Version) -> str:
@@ -109,13 +105,15 @@ def _evaluate_trained(s, cfg, policy: Version) -> tuple[dict, str]:  # noqa: ANN
     """After `s2s train`: `s2s evaluate` on mini-val (unless `--set evaluate=false`)."""
     if not cfg.evaluate:
         return {}, "evaluation skipped (evaluate = false)"
-    from s2s.core.stages import evaluate as stage
+    from s2s.core.pipeline.stages import STAGES
 
-    version = stage.run(stage.EvaluateConfig(policy=policy.ref, scenes="mini-val", seed=cfg.seed, device=cfg.device),
-                        s.registry(), show_progress=not s.json)
+    stage = STAGES["evaluate"]
+    version = stage(stage.config(policy=policy.ref, scenes="mini-val", seed=cfg.seed, device=cfg.device),
+                    s.registry(), show_progress=not s.json)
     return {"evaluation": version.summary() | {"metrics": version.metrics}}, describe_evaluation(version)
 
 
+@stage_command()
 def evaluate(
     ctx: typer.Context,
     policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
@@ -125,14 +123,12 @@ def evaluate(
     dynamics: Annotated[Optional[str], typer.Option(
         "--dynamics", help="Dynamics ref (default: the policy's own).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Evaluate a policy closed loop in the learned env on a fixed scene set."""
-    run_stage(ctx, "evaluate", "EvaluateConfig",
+    run_stage(ctx, "evaluate",
               {"policy": policy, "scenes": scenes, "surface": surface, "dynamics": dynamics, "name": name},
-              describe_evaluation, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
-              seed=seed, device=device)
+              describe_evaluation, options=options)
 
 
 def describe_evaluation(v: Version) -> str:
@@ -142,6 +138,7 @@ def describe_evaluation(v: Version) -> str:
             f"STE {m['ste_mps']:.2f} m/s over {m['episodes']} vehicles in {m['scenes']} scenes")
 
 
+@stage_command()
 def deploy(
     ctx: typer.Context,
     policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
@@ -157,15 +154,13 @@ def deploy(
     reference: Annotated[Optional[str], typer.Option(
         "--reference", help="Computed reference lap: race-envelope, grip-limit, custom.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Run a policy zero-shot in the high-fidelity simulator on a track (or an expert, as the ceiling)."""
-    run_stage(ctx, "deploy", "DeployConfig",
+    run_stage(ctx, "deploy",
               {"policy": policy, "controller": controller, "track": track, "ice_patches": ice_patches, "runs": runs,
                "speed_scale": speed_scale, "reference": reference, "name": name},
-              describe_deployment, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag,
-              seed=seed, device=device)
+              describe_deployment, options=options)
 
 
 def describe_deployment(v: Version) -> str:
@@ -177,6 +172,7 @@ def describe_deployment(v: Version) -> str:
     return "\n".join([summary, *(f"  {line}" for line in v.metadata.get("losses", []))])
 
 
+@stage_command(seed=False, device=False)
 def report(
     ctx: typer.Context,
     table: Annotated[Optional[str], typer.Option(
@@ -186,36 +182,34 @@ def report(
     out: Annotated[Optional[str], typer.Option("--out", help="Also copy tables and figures into this folder.")] = None,
     paper: Annotated[Optional[bool], typer.Option(
         "--paper", help="Print the paper's published values under each table (Markdown).")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Build the paper's tables and figures from stored results."""
     from s2s.core.stages.report import printed
 
-    run_stage(ctx, "report", "ReportConfig", {"table": table, "format": fmt, "out": out, "paper": paper},
+    run_stage(ctx, "report", {"table": table, "format": fmt, "out": out, "paper": paper},
               lambda v: printed(v) + f"\npublished {v.ref}: {v.metrics['tables']} tables, {v.metrics['missing_rows']} "
                                      f"rows still to fill, {v.metrics['figures']} figures ({v.root})",
-              json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
-              device=device)
+              options=options)
 
 
+@stage_command()
 def efficiency(
     ctx: typer.Context,
     policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
     worlds: Annotated[Optional[int], typer.Option("--worlds", help="Learned env worlds stepped as one batch.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name.")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Measure the learned env against the PyBullet env on the same task, side by side."""
-    run_stage(ctx, "efficiency", "EfficiencyConfig", {"policy": policy, "worlds": worlds, "name": name},
+    run_stage(ctx, "efficiency", {"policy": policy, "worlds": worlds, "name": name},
               lambda v: (f"published {v.ref}: learned env {v.metrics['learned_sps']:,.0f} SPS "
                          f"({v.metrics['learned_rows']} rows), PyBullet {v.metrics['pybullet_sps']:,.0f} SPS "
                          f"(×{v.metrics['speedup']:,.0f}), PPO {v.metrics['ppo_sps']:,.0f} SPS"),
-              json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
-              device=device)
+              options=options)
 
 
+@stage_command()
 def reproduce(
     ctx: typer.Context,
     profile: Annotated[Optional[str], typer.Option("--profile", help="smoke, default or paper.")] = None,
@@ -223,15 +217,13 @@ def reproduce(
         "--plan", help="List the steps and which are done; run nothing.")] = None,
     seeds: Annotated[Optional[int], typer.Option(
         "--seeds", help="Training seeds per policy (the report: mean ± std across them).")] = None,
-    config: ConfigOpt = None, sets: SetOpt = None, print_config_flag: PrintConfigOpt = False, seed: SeedOpt = None,
-    device: DeviceOpt = None, json_flag: JsonOpt = False,
+    options: StageOptions = StageOptions(),
 ) -> None:
     """Run the whole study (every step the tables need, then the report); rerun to resume."""
     from s2s.core.pipeline import reproduce as pipeline
     from s2s.core.stages.report import printed
 
-    s = stage_state(ctx, json_flag=json_flag, config=config, sets=sets, print_config=print_config_flag, seed=seed,
-                    device=device)
+    s = stage_state(ctx, options=options)
     cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only, "seeds": seeds})
     if s.print_config:
         return print_config(s, cfg)

@@ -40,7 +40,9 @@ def show(
         plot_paths(loaded, sites, surface, [], f"{loaded.name}: {loaded.length:.0f} m, {len(turns)} corners", out)
     summary = {
         "name": loaded.name, "length_m": round(loaded.length, 2), "closed": loaded.closed,
-        "direction": "clockwise" if loaded.clockwise else "counter-clockwise", "points": len(loaded.xy),
+        # The turning sense of a lap; an open track (a stretch of road) has none.
+        "direction": ("clockwise" if loaded.clockwise else "counter-clockwise") if loaded.closed else None,
+        "points": len(loaded.xy),
         "corners": [{"n": k, "apex_m": round(t.apex_m, 1), "direction": t.direction,
                      "angle_deg": round(math.degrees(t.angle_rad), 1),
                      "min_radius_m": round(t.min_radius_m, 1)} for k, t in enumerate(turns, start=1)],
@@ -50,7 +52,8 @@ def show(
         "png": str(out) if out else None,
     }
     emit(s, summary, lambda: console().print(
-        f"{loaded.name}: {loaded.length:.1f} m, {'closed' if loaded.closed else 'open'}, {summary['direction']}, "
+        f"{loaded.name}: {loaded.length:.1f} m, "
+        f"{'closed, ' + summary['direction'] if loaded.closed else 'open'}, "
         f"{len(turns)} corners ({''.join(t.direction for t in turns)}); reference lap {summary['reference_lap_s']} s, "
         f"top speed {summary['max_speed_mps']} m/s" + (f"; drawn to {out}" if out else "")))
 
@@ -69,7 +72,7 @@ def import_zaggy(
     """Convert a GPS polyline into a track file: local metres, smoothing spline, 1 m spacing."""
     from s2s.core.errors import ConfigError
     from s2s.core.track.io import save_track
-    from s2s.core.track.zaggy import Layout, convert
+    from s2s.core.track.zaggy import PolylineConversion, convert
 
     s = state(ctx, json_flag)
     ranges = []
@@ -78,7 +81,7 @@ def import_zaggy(
         if not (first.isdigit() and last.isdigit()):
             raise ConfigError(f"--drop {item!r}: use FIRST-LAST, e.g. 4-36")
         ranges.append((int(first), int(last)))
-    layout = Layout(name=name or source.stem.split(".")[0], drop=tuple(ranges), half_width_m=half_width)
+    layout = PolylineConversion(name=name or source.stem.split(".")[0], drop=tuple(ranges), half_width_m=half_width)
     track = convert(source, layout)
     save_track(track, out)
     emit(s, {"name": track.name, "length_m": round(track.length, 2), "points": len(track.xy), "out": str(out)},

@@ -67,6 +67,8 @@ def mirror_signs(layout: Layout) -> np.ndarray:
 
 # Indices into STATE (and, position by position, into DELTA).
 X, Y, YAW, VX, VY, YAW_RATE = range(6)
+POSITION = slice(X, Y + 1)  # the world position (x, y) of a STATE
+BODY_VELOCITY = slice(VX, YAW_RATE + 1)  # the body-frame velocities (vx, vy, yaw_rate) of a STATE
 # Indices into ACTION.
 TAU, STEER = range(2)
 
@@ -76,11 +78,18 @@ HISTORY = Layout(
     ("dx_b", "dy_b", "dyaw", "dvx", "dvy", "dyaw_rate", "vx", "vy", "yaw_rate", "prev_tau", "prev_delta"),
     ("m", "m", "rad", "m/s", "m/s", "rad/s", "m/s", "m/s", "rad/s", "1", "1"),
 )
+# Parts of a HISTORY row: the delta, the body-frame velocities, the action.
+HISTORY_DELTA = slice(0, len(DELTA))
+HISTORY_VELOCITY = slice(HISTORY.index("vx"), HISTORY.index("yaw_rate") + 1)
+HISTORY_ACTION = slice(HISTORY.index("prev_tau"), HISTORY.index("prev_delta") + 1)
 
 # A logged or reference trajectory point (scenes, tracks): world pose and speed along the heading.
 REFERENCE = Layout(("x", "y", "yaw", "speed"), ("m", "m", "rad", "m/s"))
 # A waypoint as the policy sees it: a REFERENCE point relative to the ego pose, in the ego body frame.
 WAYPOINT = Layout(("dx", "dy", "dyaw", "dspeed"), ("m", "m", "rad", "m/s"))
+# Indices into REFERENCE (and, position by position, into WAYPOINT).
+REF_X, REF_Y, REF_YAW, REF_SPEED = range(4)
+REF_POSITION = slice(REF_X, REF_Y + 1)
 
 # Surface labels σ: the integer id is what models embed and what Parquet columns store.
 SURFACES: tuple[str, ...] = ("asphalt", "ice")

@@ -19,7 +19,6 @@ from s2s.core import conventions as cv
 from s2s.core.errors import S2SError
 
 SCHEMA_ID = "s2s.dynamics-dataset/1"
-PARQUET_FILE = "data.parquet"
 
 
 class DataError(S2SError):

@@ -12,7 +12,7 @@ from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.sim import Patch, SurfaceMap, SurfaceTypes
 
-Layout = Literal["asphalt", "ice", "mixed"]
+SurfaceLayout = Literal["asphalt", "ice", "mixed"]
 LAYOUTS: tuple[str, ...] = ("asphalt", "ice", "mixed")
 
 

@@ -37,11 +37,11 @@ class ManeuverConfig(Config):
     def validate(self) -> None:
         from s2s.core.errors import ConfigError
 
-        if len(self.weights) != len(KINDS) or min(self.weights) < 0 or sum(self.weights) <= 0:
-            raise ConfigError(f"ManeuverConfig.weights = {self.weights}: need {len(KINDS)} non-negative odds")
+        if len(self.weights) != len(MANEUVERS) or min(self.weights) < 0 or sum(self.weights) <= 0:
+            raise ConfigError(f"ManeuverConfig.weights = {self.weights}: need {len(MANEUVERS)} non-negative odds")
 
 
-KINDS = ("cruise", "turn", "u_turn", "highway", "brake", "lane_change", "slalom", "launch")
+MANEUVERS = ("cruise", "turn", "u_turn", "highway", "brake", "lane_change", "slalom", "launch")
 
 
 @dataclass
@@ -75,7 +75,7 @@ class Maneuver:
 
 def sample_maneuver(rng: np.random.Generator, cfg: ManeuverConfig, speed: float, grip: float) -> Maneuver:
     """Draw the next maneuver; ``grip`` (≈ μ under the car) scales speeds and curvatures down on ice."""
-    kind = KINDS[rng.choice(len(KINDS), p=np.asarray(cfg.weights) / sum(cfg.weights))]
+    kind = MANEUVERS[rng.choice(len(MANEUVERS), p=np.asarray(cfg.weights) / sum(cfg.weights))]
     slow = math.sqrt(max(grip, 0.1))  # lateral capacity scales with μ: speed with √μ
     a_max = cfg.max_lateral_accel_mps2 * max(grip, 0.1)
     v = float(rng.uniform(cfg.min_speed_mps, cfg.max_speed_mps)) * slow

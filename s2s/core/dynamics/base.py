@@ -102,8 +102,8 @@ def mlp(sizes: list[int], activation: type[nn.Module] = nn.Tanh) -> nn.Sequentia
 
 def current_velocity(history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Body-frame ``(vx, vy, yaw_rate)`` at the current step, each ``[B]`` (m/s, m/s, rad/s)."""
-    last = history[:, -1]
-    return last[:, 6], last[:, 7], last[:, 8]
+    velocity = history[:, -1, cv.HISTORY_VELOCITY]
+    return velocity[:, 0], velocity[:, 1], velocity[:, 2]
 
 
 def delta_from_motion(dx: torch.Tensor, dy: torch.Tensor, dyaw: torch.Tensor, vx1: torch.Tensor,

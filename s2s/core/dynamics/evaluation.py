@@ -19,7 +19,7 @@ def constant_velocity(dt: float) -> Predictor:
     constant turn rate, integrated exactly (a straight chord would be an easier baseline to beat)."""
 
     def predict(history: torch.Tensor, action: torch.Tensor, surface: torch.Tensor) -> torch.Tensor:
-        vx, vy, w = history[:, -1, 6], history[:, -1, 7], history[:, -1, 8]
+        vx, vy, w = history[:, -1, cv.HISTORY_VELOCITY].unbind(-1)
         theta = w * dt
         small = theta.abs() < 1e-6
         safe = torch.where(small, torch.ones_like(theta), theta)
@@ -63,9 +63,9 @@ def open_loop(predict: Predictor, windows: Windows, horizon: int = 10, batch: in
             surface = torch.as_tensor(steps.surface[ends + j], dtype=torch.long, device=device)
             delta = predict(hist, action, surface)
             state = cv.apply_body_delta(state, delta.double())
-            truth = torch.as_tensor(steps.state[ends + j + 1, :2], dtype=torch.float64, device=device)
-            errors.append(torch.linalg.norm(state[:, :2] - truth, dim=-1))
-            row = torch.cat([delta, state[:, 3:6].float(), action], dim=-1)
+            truth = torch.as_tensor(steps.state[ends + j + 1, cv.POSITION], dtype=torch.float64, device=device)
+            errors.append(torch.linalg.norm(state[:, cv.POSITION] - truth, dim=-1))
+            row = torch.cat([delta, state[:, cv.BODY_VELOCITY].float(), action], dim=-1)
             hist = torch.cat([hist[:, 1:], row.unsqueeze(1)], dim=1)
         err = torch.stack(errors, dim=1)
         ssde.append(err[:, 0])
@@ -99,13 +99,12 @@ def straight_line_drift(predict: Predictor, horizon: int, dt: float, speed_mps: 
     action = torch.tensor([[0.1, 0.0]], device=device)  # τ, δ (conventions.ACTION)
     surface = torch.tensor([cv.ASPHALT], device=device)
     pose = np.zeros(3)  # x, y, yaw in the frame of the start
-    velocity_columns = [cv.HISTORY.index(n) for n in ("vx", "vy", "yaw_rate")]
     for _ in range(int(round(seconds / dt))):
         delta = predict(history, action, surface)[0]
         c, s = np.cos(pose[2]), np.sin(pose[2])
         dx, dy = float(delta[cv.X]), float(delta[cv.Y])
         pose += (c * dx - s * dy, s * dx + c * dy, float(delta[cv.YAW]))
-        velocity = history[0, -1, velocity_columns] + delta[[cv.VX, cv.VY, cv.YAW_RATE]]
+        velocity = history[0, -1, cv.HISTORY_VELOCITY] + delta[cv.BODY_VELOCITY]
         row = torch.cat([delta, velocity, action[0]])
         history = torch.cat([history[:, 1:], row[None, None]], dim=1)
     return float(pose[1])

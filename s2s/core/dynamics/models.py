@@ -3,19 +3,29 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
 
+from s2s.core.artifacts import DYNAMICS
 from s2s.core import strict_json
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec
+from s2s.core.dynamics.families import NAMES
 from s2s.core.dynamics.physics import DeepDynamics, KinematicBicycle
 from s2s.core.dynamics.transformer import ResidualDynamics, TransformerDynamics
 from s2s.core.errors import S2SError
 
-FAMILIES = ("bicycle", "ddm", "trans", "trans-c", "ddm-re-c")
-WEIGHTS_FILE = "model.pt"
-SPEC_FILE = "model.json"
+# family → the module that implements it, built from its spec
+BUILDERS: dict[str, Callable[[ModelSpec], DynamicsModel]] = {
+    "bicycle": KinematicBicycle,
+    "ddm": DeepDynamics,
+    "trans": lambda spec: TransformerDynamics(spec, conditional=False),
+    "trans-c": lambda spec: TransformerDynamics(spec, conditional=True),
+    "ddm-re-c": ResidualDynamics,
+}
+if tuple(BUILDERS) != NAMES:
+    raise ImportError(f"dynamics builders {tuple(BUILDERS)} do not match the families {NAMES}")
 
 
 class ModelError(S2SError):
@@ -24,28 +34,23 @@ class ModelError(S2SError):
 
 def make_model(spec: ModelSpec) -> DynamicsModel:
     """A fresh model of ``spec.family`` (statistics still to be set)."""
-    if spec.family == "bicycle":
-        return KinematicBicycle(spec)
-    if spec.family == "ddm":
-        return DeepDynamics(spec)
-    if spec.family in ("trans", "trans-c"):
-        return TransformerDynamics(spec, conditional=spec.family == "trans-c")
-    if spec.family == "ddm-re-c":
-        return ResidualDynamics(spec)
-    raise ModelError(f"unknown dynamics model {spec.family!r}; known: {', '.join(FAMILIES)}")
+    build = BUILDERS.get(spec.family)
+    if build is None:
+        raise ModelError(f"unknown dynamics model {spec.family!r}; known: {', '.join(NAMES)}")
+    return build(spec)
 
 
 def save_model(model: DynamicsModel, folder: Path) -> None:
     """``model.pt`` (the state dict of the unwrapped module, buffers included) and ``model.json`` (its spec)."""
-    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / WEIGHTS_FILE)
-    (folder / SPEC_FILE).write_text(strict_json.dumps(model.spec.to_dict(), sort_keys=True))
+    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / DYNAMICS.weights)
+    (folder / DYNAMICS.spec).write_text(strict_json.dumps(model.spec.to_dict(), sort_keys=True))
 
 
 def load_model(folder: Path, device: str | torch.device = "cpu") -> DynamicsModel:
     """Rebuild a saved model from its folder, in eval mode, on ``device``."""
     try:
-        spec = ModelSpec.from_dict(json.loads((folder / SPEC_FILE).read_text()))
-        state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        spec = ModelSpec.from_dict(json.loads((folder / DYNAMICS.spec).read_text()))
+        state = torch.load(folder / DYNAMICS.weights, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 — torch.load of a damaged file raises many kinds of error
         raise ModelError(f"dynamics model in {folder}: cannot be loaded ({type(err).__name__}: {err})") from None
     model = make_model(spec)

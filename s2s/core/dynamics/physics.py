@@ -15,6 +15,7 @@ KINEMATIC_SUBSTEPS = 5
 DYNAMIC_SUBSTEPS = 6  # RK4 at 1/60 s: stable over the whole guard box above the 2 m/s slip floor
 SLIP_SPEED_FLOOR = 2.0  # m/s in the slip angles
 BLEND = (1.0, 4.0)  # m/s: kinematic below the first, dynamic above the second, linear between
+PREV_STEER = cv.HISTORY.index("prev_delta")  # the last command's steering, in a history row
 
 
 def kinematic_step(v: torch.Tensor, steer: torch.Tensor, accel: torch.Tensor, l_r: float | torch.Tensor,
@@ -104,7 +105,7 @@ class KinematicBicycle(DynamicsModel):
         veh = self.spec.vehicle
         vx, vy, yaw_rate = current_velocity(history)
         speed = torch.hypot(vx, vy)
-        tau, delta = action[:, 0], action[:, 1]
+        tau, delta = action[:, cv.TAU], action[:, cv.STEER]
         accel = 10.0 * self.accel(torch.stack([tau, speed / 20.0], -1)).squeeze(-1)
         lever = veh.wheelbase_m * (veh.cg_to_rear_m / veh.wheelbase_m
                                    + self.sideslip((speed / 20.0)[:, None]).squeeze(-1))
@@ -175,10 +176,10 @@ class DeepDynamics(DynamicsModel):
 
     def predict(self, history: torch.Tensor, action: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
         vx, vy, w = current_velocity(history)
-        tau, delta = action[:, 0], action[:, 1]
+        tau, delta = action[:, cv.TAU], action[:, cv.STEER]
         # The road wheel starts where the previous command left it and moves towards the new one at a
         # learned rate (the steering actuator is rate-limited).
-        start, target = p["steer_gain"] * history[:, -1, 10], p["steer_gain"] * delta
+        start, target = p["steer_gain"] * history[:, -1, PREV_STEER], p["steer_gain"] * delta
         state = torch.stack([torch.zeros_like(vx)] * 3 + [vx, vy, w], -1)  # pose 0 in the body frame at t
         h = self.spec.dt / DYNAMIC_SUBSTEPS
         for i in range(DYNAMIC_SUBSTEPS):
@@ -207,7 +208,7 @@ class DeepDynamics(DynamicsModel):
                     p: dict[str, torch.Tensor]) -> torch.Tensor:
         veh = self.spec.vehicle
         m, lf, lr = veh.mass_kg, veh.cg_to_front_m, veh.cg_to_rear_m
-        yaw, vx, vy, w = s[:, 2], s[:, 3], s[:, 4], s[:, 5]
+        yaw, vx, vy, w = s[:, cv.YAW], s[:, cv.VX], s[:, cv.VY], s[:, cv.YAW_RATE]
         vx_slip = vx.clamp_min(SLIP_SPEED_FLOOR)
         alpha_f = steer - torch.atan2(vy + lf * w, vx_slip)
         alpha_r = -torch.atan2(vy - lr * w, vx_slip)

@@ -65,7 +65,7 @@ class Windows:
         delta_in[1:] = cv.body_delta(steps.state[:-1], steps.state[1:])  # arrived at k (from k-1)
         prev_action = np.zeros((n, 2))
         prev_action[1:] = steps.action[:-1]
-        history_rows = np.concatenate([delta_in, steps.state[:, 3:6], prev_action], axis=1)
+        history_rows = np.concatenate([delta_in, steps.state[:, cv.BODY_VELOCITY], prev_action], axis=1)
         next_delta = np.zeros((n, 6))
         next_delta[:-1] = delta_in[1:]
         # Position of each step within its segment (episode, or run without gaps), and the segment's length.

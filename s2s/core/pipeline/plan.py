@@ -28,12 +28,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from s2s.core.dynamics.families import CONDITIONAL, PLAIN
 from s2s.core.policy.naming import PREFIX, policy_name
 from s2s.core.transfer.expert import EXPERTS
 
 PROFILES = ("smoke", "default", "paper")
-PLAIN = ("bicycle", "ddm", "trans")  # distilled from the asphalt dataset
-CONDITIONAL = ("trans-c", "ddm-re-c")  # distilled from the mixed dataset, take the surface label
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,6 @@ they still meet only through registry artifacts.
 from __future__ import annotations
 
 import hashlib
-import importlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,19 +25,13 @@ from typing import Any
 
 from s2s.core.config import Config, option
 from s2s.core.pipeline.plan import PROFILES, Step, plan
+from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import digest_ref
 from s2s.core.runtime import check_device
 
 STEP_KEY = "reproduce_step"  # metadata every step's artifact carries
-# stage module → (config class, kind it publishes, extra keyword arguments of its run())
-STAGES: dict[str, tuple[str, str, dict[str, Any]]] = {
-    "scenes": ("ScenesConfig", "scenes", {}), "collect": ("CollectConfig", "dataset", {}),
-    "distill": ("DistillConfig", "dynamics", {}), "train": ("TrainConfig", "policy", {"resume": True}),
-    "evaluate": ("EvaluateConfig", "evaluation", {}), "deploy": ("DeployConfig", "evaluation", {}),
-    "efficiency": ("EfficiencyConfig", "evaluation", {}), "report": ("ReportConfig", "report", {}),
-}
 RUN_ONLY = ("device", "threads")  # where and how wide a step runs: not part of what it makes
 
 
@@ -77,11 +70,12 @@ def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, lo
     made: dict[str, Version] = {}
     outcomes = []
     for i, step in enumerate(steps, 1):
-        config, kind, extra = _config(step, made, cfg)
+        stage = STAGES[step.stage]
+        config = _config(step, stage, made, cfg)
         key = step_key(step.stage, config)
         # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
         done = None if step.stage == "report" else \
-            registry.newest(kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
+            registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
         counter = f"[{i}/{len(steps)}] {step.id}"
         if done is not None or cfg.plan_only:
             log(f"{counter}: " + (f"done ({done.ref})" if done else "to run"))
@@ -91,9 +85,8 @@ def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, lo
             continue
         log(f"{counter}: running")
         began = time.perf_counter()
-        module = importlib.import_module(f"s2s.core.stages.{step.stage}")
-        with registry.stamped(kind, **{STEP_KEY: key, "reproduce_profile": cfg.profile}):
-            version = module.run(config, registry, show_progress=show_progress, **extra)
+        with registry.stamped(stage.kind, **{STEP_KEY: key, "reproduce_profile": cfg.profile}):
+            version = stage(config, registry, show_progress=show_progress, **stage.run_kwargs)
         made[step.id] = version
         outcomes.append(Outcome(step, version, False, time.perf_counter() - began))
         log(f"{counter}: published {version.ref} in {outcomes[-1].seconds:.0f} s")
@@ -105,17 +98,16 @@ def step_key(stage: str, config: Config) -> str:
     stage whose artifacts changed meaning declares a ``REVISION``: its older steps are then done again."""
     what = {k: v for k, v in config.to_dict().items() if k not in RUN_ONLY}
     keyed: dict[str, Any] = {"stage": stage, "config": what}
-    revision = getattr(importlib.import_module(f"s2s.core.stages.{stage}"), "REVISION", None)
+    revision = STAGES[stage].revision
     if revision is not None:
         keyed["revision"] = revision
     return hashlib.sha256(canonical_json(keyed)).hexdigest()[:24]
 
 
-def _config(step: Step, made: dict[str, Version], cfg: ReproduceConfig) -> tuple[Config, str, dict[str, Any]]:
+def _config(step: Step, stage: Stage, made: dict[str, Version], cfg: ReproduceConfig) -> Config:
     """The step's stage config, with ``@step`` inputs replaced by the digest ref of what that step made (a
     placeholder digest while listing a plan whose inputs do not exist yet)."""
-    class_name, kind, extra = STAGES[step.stage]
-    config_class = getattr(importlib.import_module(f"s2s.core.stages.{step.stage}"), class_name)
+    config_class = stage.config
     nested: dict[str, Any] = {}
     for dotted, value in step.settings.items():
         if isinstance(value, str) and value.startswith("@"):
@@ -129,4 +121,4 @@ def _config(step: Step, made: dict[str, Version], cfg: ReproduceConfig) -> tuple
     device = config_class.__dataclass_fields__.get("device")
     if device is not None and device.default == "auto":  # deployments stay on their CPU control thread
         nested.setdefault("device", cfg.device)
-    return config_class.from_dict(nested, source=f"reproduce step {step.id}"), kind, extra
+    return config_class.from_dict(nested, source=f"reproduce step {step.id}")

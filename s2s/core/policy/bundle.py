@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from s2s.core.artifacts import POLICY
 from s2s.core import strict_json
 from s2s.core import conventions as cv
 from s2s.core.errors import S2SError
@@ -23,7 +24,6 @@ from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import ObservationSpec
 
 FORMAT = "s2s.policy-bundle/1"
-WEIGHTS_FILE, SPEC_FILE = "policy.pt", "policy.json"
 
 
 class PolicyError(S2SError):
@@ -42,34 +42,23 @@ class Policy:
 
 def save_policy(folder: Path, net: ActorCritic, observation: ObservationSpec, dt: float,
                 extra: dict[str, Any]) -> None:
-    torch.save({k: v.detach().cpu() for k, v in net.state_dict().items()}, folder / WEIGHTS_FILE)
+    torch.save({k: v.detach().cpu() for k, v in net.state_dict().items()}, folder / POLICY.weights)
     spec = {"format": FORMAT, "network": net.spec.to_dict(), "observation": observation.to_dict(),
             "action": cv.ACTION.as_dict(), "dt": dt, **extra}
-    (folder / SPEC_FILE).write_text(strict_json.dumps(spec, sort_keys=True))
+    (folder / POLICY.spec).write_text(strict_json.dumps(spec, sort_keys=True))
 
 
 def load_policy(folder: Path, device: str | torch.device = "cpu", source: str = "") -> Policy:
     """The bundle in ``folder`` on ``device``; ``source`` (its ref) names it in errors."""
     try:
-        spec = json.loads((folder / SPEC_FILE).read_text())
+        spec = json.loads((folder / POLICY.spec).read_text())
         if spec.get("format") != FORMAT:
             raise ValueError(f"format {spec.get('format')!r}; this s2s reads {FORMAT}")
         observation = ObservationSpec.from_dict(spec["observation"])
         SteeringEnvelope.from_bundle(spec)  # refused here, not at the first step of a deployment
         net = ActorCritic(PolicySpec(**spec["network"]))
-        net.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True))
+        net.load_state_dict(torch.load(folder / POLICY.weights, map_location="cpu", weights_only=True))
     except Exception as err:  # noqa: BLE001 — a damaged bundle fails in json, torch or the module
         reason = str(err).split(". ")[0][:160]  # torch's messages run to paragraphs
         raise PolicyError(f"policy {source or folder}: cannot be loaded ({type(err).__name__}: {reason})") from None
     return Policy(net.to(device).eval(), observation, float(spec["dt"]), spec)
-
-
-# What `s2s train` records of a policy; ``train_seed`` tells runs of the same recipe apart (the report's
-# mean ± std across seeds).
-TRAITS = ("family", "surface_schedule", "obs", "oracle_label", "last_action", "train_seed")
-
-
-def policy_traits(metadata: dict[str, Any]) -> dict[str, Any]:
-    """The traits a policy artifact's metadata records, for evaluations of it to carry (the report's rows
-    select on them)."""
-    return {k: metadata.get(k) for k in TRAITS}

@@ -5,10 +5,10 @@ See ``docs/registry.md`` for the on-disk format and the guarantees.
 
 from s2s.core.registry.maintenance import GcPlan, ReindexReport, gc, reindex, verify
 from s2s.core.registry.manifest import FileEntry, Version
-from s2s.core.registry.refs import KINDS, Ref, register_kind
+from s2s.core.registry.refs import ARTIFACT_KINDS, Ref, register_kind
 from s2s.core.registry.store import Registry, Staging
 
 __all__ = [
-    "KINDS", "FileEntry", "GcPlan", "Ref", "Registry", "ReindexReport", "Staging", "Version", "gc",
+    "ARTIFACT_KINDS", "FileEntry", "GcPlan", "Ref", "Registry", "ReindexReport", "Staging", "Version", "gc",
     "register_kind", "reindex", "verify",
 ]

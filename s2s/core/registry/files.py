@@ -15,7 +15,7 @@ process killed at any moment leaves either the old state or the new one, never a
 
 A registry folder may come from someone else, so nothing in it is followed out of it: every path the
 registry writes, reads or deletes is checked to be reached from the root without a symlink
-(:meth:`Layout.inside`), stored files are opened with ``O_NOFOLLOW`` and must be regular files, and folders
+(:meth:`RegistryTree.inside`), stored files are opened with ``O_NOFOLLOW`` and must be regular files, and folders
 are listed without following links.
 """
 
@@ -44,7 +44,7 @@ MARKER_PART = f".{MARKER}.part-"  # the marker being written by a process creati
 _HEX64 = frozenset("0123456789abcdef")
 
 
-class Layout:
+class RegistryTree:
     """Paths inside one registry folder."""
 
     def __init__(self, root: Path):
@@ -215,7 +215,7 @@ def write_atomic(path: Path, data: bytes, tmp_dir: Path) -> None:
     fsync_dir(path.parent)
 
 
-def place_blob(staged: Path, layout: Layout) -> tuple[str, int]:
+def place_blob(staged: Path, layout: RegistryTree) -> tuple[str, int]:
     """Move a staged file into the object store under its sha256; an identical blob is reused."""
     sha, size = hash_file(staged)
     target = layout.inside(layout.blob(sha))
@@ -232,7 +232,7 @@ def place_blob(staged: Path, layout: Layout) -> tuple[str, int]:
     return sha, size
 
 
-def build_view(layout: Layout, digest: str, files: list[tuple[str, str]]) -> Path:
+def build_view(layout: RegistryTree, digest: str, files: list[tuple[str, str]]) -> Path:
     """Materialise ``views/<digest>/`` from ``(relative path, sha256)`` pairs; idempotent and atomic. A view
     already there is kept only if every file in it is its blob (a planted or damaged view is rebuilt), and
     every blob must be a regular file of the store (IntegrityError otherwise: run ``registry verify``)."""
@@ -265,7 +265,7 @@ def build_view(layout: Layout, digest: str, files: list[tuple[str, str]]) -> Pat
     return view
 
 
-def regular_blob(layout: Layout, sha256: str) -> Path:
+def regular_blob(layout: RegistryTree, sha256: str) -> Path:
     """The blob's path, if it is a regular file reached without links; IntegrityError otherwise."""
     blob = layout.inside(layout.blob(sha256))
     try:
@@ -279,7 +279,7 @@ def regular_blob(layout: Layout, sha256: str) -> Path:
     return blob
 
 
-def view_is_whole(layout: Layout, view: Path, files: list[tuple[str, str]]) -> bool:
+def view_is_whole(layout: RegistryTree, view: Path, files: list[tuple[str, str]]) -> bool:
     """Whether ``view`` is a real folder whose every file is (a hard link to, or a copy of) its blob, reached
     without links."""
     try:

@@ -16,7 +16,7 @@ from s2s.core.registry.files import file_lock, list_entries
 from s2s.core.registry.manifest import (
     SHA256_RE, FileEntry, Version, canonical_json, check_record, parent_digest, pretty_json,
 )
-from s2s.core.registry.refs import KINDS, Ref
+from s2s.core.registry.refs import ARTIFACT_KINDS, Ref
 from s2s.core.registry.store import Registry
 
 # Scratch files younger than this are left alone by gc: their writer may still be using them.
@@ -61,7 +61,7 @@ def _checked_manifest(reg: Registry, path: Path) -> dict[str, Any]:
     record = check_record(document, str(path))
     if record["digest"] != path.stem or path.suffix != ".json":
         raise IntegrityError(f"manifest {path}: misnamed (its digest is {record['digest'][:12]})")
-    if record["manifest"]["kind"] not in KINDS:
+    if record["manifest"]["kind"] not in ARTIFACT_KINDS:
         raise IntegrityError(f"manifest {path}: kind {record['manifest']['kind']!r} is unknown")
     return record
 

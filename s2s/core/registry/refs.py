@@ -25,19 +25,19 @@ HEX_RE = re.compile(r"[0-9a-f]{8,64}")
 LATEST = "latest"
 
 # The kinds stages publish. Extensions add theirs with :func:`register_kind`.
-KINDS: set[str] = {"dataset", "dynamics", "policy", "evaluation", "report", "scenes"}
+ARTIFACT_KINDS: set[str] = {"dataset", "dynamics", "policy", "evaluation", "report", "scenes"}
 
 
 def register_kind(kind: str) -> None:
     """Allow a new artifact kind (lower-case letters, digits and dashes)."""
     if not KIND_RE.fullmatch(kind):
         raise RegistryError(f"kind {kind!r}: use lower-case letters, digits and dashes")
-    KINDS.add(kind)
+    ARTIFACT_KINDS.add(kind)
 
 
 def check_kind(kind: str) -> str:
-    if kind not in KINDS:
-        raise RegistryError(f"kind {kind!r} is unknown; known kinds: {', '.join(sorted(KINDS))}")
+    if kind not in ARTIFACT_KINDS:
+        raise RegistryError(f"kind {kind!r} is unknown; known kinds: {', '.join(sorted(ARTIFACT_KINDS))}")
     return kind
 
 

@@ -32,7 +32,7 @@ from s2s.core.provenance import code_version
 from s2s.core.signals import held_interrupts
 from s2s.core.registry import db
 from s2s.core.registry.files import (
-    FORMAT, MARKER, MARKER_PART, Layout, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob,
+    FORMAT, MARKER, MARKER_PART, RegistryTree, build_view, copy_into, ensure_dir, file_lock, hash_file, place_blob,
     staged_files, view_is_whole,
 )
 from s2s.core.registry.manifest import (
@@ -65,7 +65,7 @@ class Registry:
             self.root = Path(root).expanduser().absolute()
         except RuntimeError as err:  # "~nosuchuser/…"
             raise RegistryError(f"registry {root}: {err}") from None
-        self.layout = Layout(self.root)
+        self.layout = RegistryTree(self.root)
         self._conn: sqlite3.Connection | None = None
         self._verified: set[str] = set()
         self._stamps: dict[str, dict[str, Any]] = {}  # kind → metadata every publish of that kind carries

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from s2s.core.artifacts import DEPLOYMENT, DYNAMICS, POLICY
 from s2s.core.registry import Registry, Version
 from s2s.core.report.tables import EXPERT_LABELS, LABELS, PUTNAM, SCHEDULES
 from s2s.core.track.io import load_track
@@ -49,14 +50,14 @@ def _policy_label(v: Version) -> str:
 
 
 def open_loop_by_horizon(registry: Registry, out: Path) -> list[Version]:
-    models = _newest_each(registry, "dynamics", lambda v: _has(v, "open_loop.json"),
+    models = _newest_each(registry, "dynamics", lambda v: _has(v, DYNAMICS.open_loop),
                           lambda v: (v.metadata.get("family"),))
     if not models:
         return []
     fig, ax = _figure()
     baseline = None
     for version in models:
-        curves = json.loads(version.path("open_loop.json").read_text())["asphalt"]
+        curves = json.loads(version.path(DYNAMICS.open_loop).read_text())["asphalt"]
         steps = np.arange(1, len(curves["model"]) + 1)
         ax.plot(steps, curves["model"], marker="o", ms=3, label=LABELS.get(version.metadata["family"], version.name))
         baseline = curves["constant_velocity"]
@@ -70,13 +71,13 @@ def open_loop_by_horizon(registry: Registry, out: Path) -> list[Version]:
 
 
 def training_curves(registry: Registry, out: Path) -> list[Version]:
-    policies = _newest_each(registry, "policy", lambda v: _has(v, "training.json"),
+    policies = _newest_each(registry, "policy", lambda v: _has(v, POLICY.training),
                             lambda v: (v.name,))
     if not policies:
         return []
     fig, ax = _figure()
     for version in policies:
-        curve = json.loads(version.path("training.json").read_text())["curve"]
+        curve = json.loads(version.path(POLICY.training).read_text())["curve"]
         frames = [row["frames"] for row in curve if "success_rate" in row]
         success = [100 * row["success_rate"] for row in curve if "success_rate" in row]
         ax.plot(np.array(frames) / 1e6, success, lw=1.0, label=_policy_label(version))
@@ -104,11 +105,11 @@ def _deployments(registry: Registry, patches: int, *files: str) -> list[Version]
 
 def putnam_paths(registry: Registry, out: Path, patches: int = 7) -> list[Version]:
     """Each deployed policy's first run on Putnam with ``patches`` ice patches, over the track and patches."""
-    versions = _deployments(registry, patches, "track.json", "trace.parquet", "deployment.json")
+    versions = _deployments(registry, patches, DEPLOYMENT.track, DEPLOYMENT.trace, DEPLOYMENT.summary)
     if not versions:
         return []
-    track = load_track(versions[0].path("track.json"))
-    sites = json.loads(versions[0].path("deployment.json").read_text())["ice_sites"]
+    track = load_track(versions[0].path(DEPLOYMENT.track))
+    sites = json.loads(versions[0].path(DEPLOYMENT.summary).read_text())["ice_sites"]
     fig, ax = _figure(11, 8)
     close = (lambda a: np.vstack([a, a[:1]])) if track.closed else (lambda a: a)
     for side in (+1, -1):
@@ -119,7 +120,7 @@ def putnam_paths(registry: Registry, out: Path, patches: int = 7) -> list[Versio
         xy = track.position(s)
         ax.plot(xy[:, 0], xy[:, 1], color="tab:blue", lw=7, alpha=0.5, solid_capstyle="butt")
     for version in versions:
-        trace = pq.read_table(version.path("trace.parquet"), columns=["run", "x", "y"]).to_pydict()
+        trace = pq.read_table(version.path(DEPLOYMENT.trace), columns=["run", "x", "y"]).to_pydict()
         first = np.array(trace["run"]) == 0
         x, y = np.array(trace["x"])[first], np.array(trace["y"])[first]
         ax.plot(x, y, lw=1.0, label=f"{_policy_label(version)}: {version.metrics.get('distance_pct', 0):.0f} %")

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
 from s2s.core.policy.naming import policy_name
 
-LABELS = {"bicycle": "Bicycle", "ddm": "DDM", "trans": "Trans", "trans-c": "Trans C", "ddm-re-c": "DDM + Re-C"}
+LABELS = {name: family.label for name, family in FAMILIES.items()}
 SCHEDULES = {"asphalt": "Asphalt", "mixed": "Asphalt + Ice"}
 
 
@@ -79,21 +80,21 @@ TABLES: tuple[Table, ...] = (
     Table("dynamics", "Open-loop trajectory prediction errors of the dynamics models on the asphalt validation "
           "set.", "dynamics", ("Model",),
           (Column("SSDE (m)", "ssde_m", 3), Column("ADE@10 (m)", "ade10_m", 3), Column("FDE@10 (m)", "fde10_m", 3)),
-          tuple(Row((LABELS[f],), {"family": f}, f"s2s distill --model {f}") for f in ("bicycle", "ddm", "trans")),
+          tuple(Row((LABELS[f],), {"family": f}, f"s2s distill --model {f}") for f in PLAIN),
           {"subset": "asphalt"}),
     Table("closed-loop", "Closed-loop policy performance in the learned env on mini-val under nominal asphalt, "
           "policies trained and evaluated in the same dynamics backend, full-state observations.", "evaluation",
           ("Model",),
           (*_CLOSED_LOOP, Column("Success (%)", "success_pct"), Column("Collision (%)", "collision_pct"),
            Column("Off-road (%)", "off_road_pct")),
-          tuple(Row((LABELS[f],), _traits(f), _train(f)) for f in ("bicycle", "ddm", "trans")),
+          tuple(Row((LABELS[f],), _traits(f), _train(f)) for f in PLAIN),
           {"backend": "learned", "set": "mini-val", "surface": "asphalt"}),
     Table("ice-turning", "Closed-loop policy performance on the turning scenes under ice from t = 3 s, by "
           "training environment.", "evaluation", ("Model", "Training Env"),
           (*_CLOSED_LOOP, Column("Success (%)", "success_pct")),
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s),
                     f"{_train(f, s)}; s2s evaluate --policy {policy_name(f, s)} --scenes turning")
-                for f in ("trans-c", "ddm-re-c") for s in ("asphalt", "mixed")),
+                for f in CONDITIONAL for s in ("asphalt", "mixed")),
           {"backend": "learned", "set": "turning", "surface": "ice-from-3s"}),
     Table("tracking", "Tracking, steering smoothness and inference latency on Putnam Park under nominal asphalt, "
           "by observation; mean ± std over runs.", "evaluation", ("Model", "Obs"),
@@ -102,7 +103,7 @@ TABLES: tuple[Table, ...] = (
            Column("Steer D1 (1e-2)", "steer_d1", 2, 100.0, True), Column("Inference (ms)", "latency_ms", spread=True),
            Column("Laps", "laps_completed", 0)),
           tuple(Row((LABELS[f], o.capitalize()), _traits(f, obs=o), f"{_train(f, obs=o)}; {_deploy(f, 0, obs=o)}")
-                for f in ("bicycle", "ddm", "trans") for o in ("speed", "full")) + _expert_rows(0, "Track"),
+                for f in PLAIN for o in ("speed", "full")) + _expert_rows(0, "Track"),
           {**PUTNAM, "ice_patches": 0}),
     Table("ice-patch", "Tracking stability and distance travelled on Putnam Park with 7 ice patches; mean ± std "
           "over runs.", "evaluation", ("Model", "Training Env"),
@@ -127,7 +128,7 @@ TABLES: tuple[Table, ...] = (
            Column("PPO ×", "ppo_speedup", 0), Column("150 M steps, PPO (h)", "hours_150m_ppo", 1),
            Column("150 M steps, PyBullet (h)", "hours_150m_pybullet", 0)),
           tuple(Row((LABELS[f],), _traits(f), f"{_train(f)}; s2s efficiency --policy {policy_name(f)}")
-                for f in ("bicycle", "ddm", "trans")),
+                for f in PLAIN),
           {"measure": "efficiency"}),
 )
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from s2s.core import conventions as cv
 from s2s.core.scenes.scene import Scene
 
 FAR_M = 1e6  # padding segments sit here: never near a car
@@ -89,8 +90,9 @@ def _extend(last: np.ndarray, steps: int, dt: float) -> np.ndarray:
     """``[A, steps, 4]`` REFERENCE points continuing each agent's last point ``[A, 4]`` at its speed and heading."""
     k = np.arange(1, steps + 1, dtype=np.float64)[None, :] * dt
     out = np.repeat(last[:, None, :], steps, axis=1).astype(np.float64)
-    out[..., 0] += last[:, None, 3] * k * np.cos(last[:, None, 2])
-    out[..., 1] += last[:, None, 3] * k * np.sin(last[:, None, 2])
+    run = last[:, None, cv.REF_SPEED] * k
+    out[..., cv.REF_X] += run * np.cos(last[:, None, cv.REF_YAW])
+    out[..., cv.REF_Y] += run * np.sin(last[:, None, cv.REF_YAW])
     return out
 
 

@@ -161,20 +161,21 @@ class LearnedDynamicsEnv(EnvBase):
 
         t1 = t + 1
         waypoint = self.bank.traj[b, a, t1]
-        s_proj, cross_track = self._projection(b, a, state[:, :2])
+        s_proj, cross_track = self._projection(b, a, state[:, cv.POSITION])
         speed1 = torch.linalg.vector_norm(state[:, cv.VX:cv.VY + 1], dim=-1)
         accel = (speed1 - speed0) / self.dt
         errors = step_errors(state, waypoint, cross_track, accel, self.prev_accel, action, self.prev_action, self.dt)
         collided = self._collisions(state, t1)
         off_road = self._off_road(state, b, a)
         lag = self.bank.path_s[b, a, t1] - torch.maximum(self.best_s, s_proj)
-        too_far_behind = lag > torch.clamp_min(s.max_lag_s * waypoint[:, 3], s.min_lag_m)
+        too_far_behind = lag > torch.clamp_min(s.max_lag_s * waypoint[:, cv.REF_SPEED], s.min_lag_m)
         diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error) | too_far_behind
         # Success is judged when the scene ends, against where the log ends: a goal that ended the episode
         # on first reach would pay a car for racing ahead of its log (the bonus comes sooner, less discounted).
         last = self.bank.steps[b] - 1
         at_end = t1 >= last
-        reached = at_end & segment_reaches(self.state[:, :2], state[:, :2], self.bank.traj[b, a, last, :2],
+        goal = self.bank.traj[b, a, last, cv.REF_POSITION]
+        reached = at_end & segment_reaches(self.state[:, cv.POSITION], state[:, cv.POSITION], goal,
                                            s.goal_radius) & self.active
         terminated = failed = (collided | off_road | diverged | fault) & self.active
 
@@ -196,7 +197,8 @@ class LearnedDynamicsEnv(EnvBase):
                    "timeout": truncated & ~reached}
         self._record_finished(terminated | (truncated & self.active), outcome, state, b, a, t1)
 
-        self.history = torch.cat([self.history[:, 1:], torch.cat([delta, state[:, cv.VX:], action], -1)[:, None]], 1)
+        row = torch.cat([delta, state[:, cv.BODY_VELOCITY], action], -1)  # conventions.HISTORY
+        self.history = torch.cat([self.history[:, 1:], row[:, None]], 1)
         self.state, self.prev_action, self.prev_accel = state, action, accel
         self.surface = self.schedule.advance(self.surface, t1.float() * self.dt, self.dt, self.generator)
         out = self._observation()
@@ -253,7 +255,7 @@ class LearnedDynamicsEnv(EnvBase):
         steer = self._steer_from_yaw_rate(log[..., cv.VX], log[..., cv.YAW_RATE])
         # The commands that produced the log are unknown: no throttle, the steering its turn rate implies.
         actions = torch.stack([torch.zeros_like(steer), steer], -1)
-        self.history[rows] = torch.cat([deltas, log[..., cv.VX:], actions], -1)
+        self.history[rows] = torch.cat([deltas, log[..., cv.BODY_VELOCITY], actions], -1)
         self.state[rows] = self._perturbed(log[:, -1])
         self.prev_action[rows] = actions[:, -1]
         self.prev_accel[rows] = 0.0
@@ -283,12 +285,12 @@ class LearnedDynamicsEnv(EnvBase):
         vx, no side slip, and the yaw rate of a central difference of the logged heading."""
         ref = self.bank.traj[b, a, t]
         last = self.bank.steps[b] - 1
-        before = self.bank.traj[b, a, (t - 1).clamp_min(0), 2]
-        after = self.bank.traj[b, a, torch.minimum(t + 1, last), 2]
+        before = self.bank.traj[b, a, (t - 1).clamp_min(0), cv.REF_YAW]
+        after = self.bank.traj[b, a, torch.minimum(t + 1, last), cv.REF_YAW]
         span = (torch.minimum(t + 1, last) - (t - 1).clamp_min(0)).clamp_min(1).float() * self.dt
         yaw_rate = cv.wrap_angle(after - before) / span
-        return torch.stack([ref[..., 0], ref[..., 1], ref[..., 2], ref[..., 3], torch.zeros_like(yaw_rate),
-                            yaw_rate], -1)
+        return torch.stack([ref[..., cv.REF_X], ref[..., cv.REF_Y], ref[..., cv.REF_YAW], ref[..., cv.REF_SPEED],
+                            torch.zeros_like(yaw_rate), yaw_rate], -1)
 
     def _steer_from_yaw_rate(self, speed: torch.Tensor, yaw_rate: torch.Tensor) -> torch.Tensor:
         """Normalised command of the no-slip road-wheel angle that turns at ``yaw_rate``."""
@@ -331,7 +333,7 @@ class LearnedDynamicsEnv(EnvBase):
         driven = self._agent_mask(self.active)
         poses[self.row_world[self.active], self.agent[self.active], :3] = state[self.active, :3]
         present = (valid & ~held) | driven
-        mine = self._boxes(state[:, :2].view(w, m, 1, 2), state[:, cv.YAW].view(w, m, 1),
+        mine = self._boxes(state[:, cv.POSITION].view(w, m, 1, 2), state[:, cv.YAW].view(w, m, 1),
                            self._row_size().view(w, m, 1, 2))
         others = self._boxes(poses[:, None, :, :2], poses[:, None, :, 2], bank.size[scene][:, None])
         itself = torch.arange(bank.max_agents, device=self.device)[None, None] == self.agent.view(w, m, 1)
@@ -367,7 +369,8 @@ class LearnedDynamicsEnv(EnvBase):
         if not ended.any():
             return
         steps = self.sums["steps"][ended].clamp_min(1.0)
-        final = torch.linalg.vector_norm(state[ended, :2] - self.bank.traj[b, a, t, :2][ended], dim=-1)
+        log_xy = self.bank.traj[b, a, t][ended][:, cv.REF_POSITION]
+        final = torch.linalg.vector_norm(state[ended][:, cv.POSITION] - log_xy, dim=-1)
         record = {f"{k}": self.sums[k][ended] / steps for k in ("cross_track", "position", "heading", "speed")}
         record.update({k: v[ended].float() for k, v in outcome.items()})
         record.update(final_displacement=final, steps=steps, reward=self.sums["reward"][ended],
@@ -390,6 +393,6 @@ class LearnedDynamicsEnv(EnvBase):
         steps = torch.minimum(steps, torch.tensor(self.bank.traj.shape[2] - 1, device=self.device))
         reference = self.bank.traj[b[:, None].expand_as(steps), a[:, None].expand_as(steps), steps]
         speed = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
-        ego = ego_features(spec, self.state[:, cv.VX:], self._row_size(), self.surface, self.prev_action)
+        ego = ego_features(spec, self.state[:, cv.BODY_VELOCITY], self._row_size(), self.surface, self.prev_action)
         return TensorDict({"ego": ego, "waypoints": waypoint_features(self.state[:, :3], speed, reference),
                            "active": self.active[:, None].clone()}, batch_size=self.batch_size, device=self.device)

@@ -1,6 +1,6 @@
 """Procedural WOMD-like scenes: road networks, several vehicles with human-like logs, road edges.
 
-Kinds (weights in :data:`KINDS`):
+Kinds (weights in :data:`SCENE_KINDS`):
     intersection  two crossing two-way roads; vehicles go straight or turn left / right, some stop first
     curvy         a two-lane rural road of straights and curves (radius 25–400 m), oncoming traffic
     highway       a 2–4 lane one-way road with gentle curves at 20–38 m/s, lane changes
@@ -26,9 +26,9 @@ from s2s.core.scenes.motion import Drive, drive_along, speed_cap
 from s2s.core.scenes.roads import Corridor, Path, build_path, from_points, join, union_edges
 from s2s.core.scenes.scene import FIRST_STEP, Scene, SceneError, controllable
 
-KINDS = {"intersection": 0.4, "curvy": 0.25, "highway": 0.25, "uturn": 0.1}
+SCENE_KINDS = {"intersection": 0.4, "curvy": 0.25, "highway": 0.25, "uturn": 0.1}
 ROAD_COURSE = "road-course"  # mixed into the train set only (scenes.sets)
-TURNING_KINDS = {"intersection-turn": 0.75, "uturn": 0.25}
+TURNING_SCENE_KINDS = {"intersection-turn": 0.75, "uturn": 0.25}
 LOG_CLEARANCE_M = 0.5  # logged vehicles keep at least this gap (on top of their boxes)
 
 Route = tuple[Path, Drive]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s2s.core.scenes.generator import FIRST_STEP, KINDS, ROAD_COURSE, TURNING_KINDS, generate_scene
+from s2s.core.scenes.generator import FIRST_STEP, SCENE_KINDS, ROAD_COURSE, TURNING_SCENE_KINDS, generate_scene
 from s2s.core.scenes.scene import Scene, SceneError
 
 MAX_ATTEMPTS = 20
@@ -36,9 +36,9 @@ class SceneSet:
 
 
 SETS = {
-    "train": SceneSet(stream=0, kinds=KINDS, count=1000, takes_road_courses=True),
-    "mini-val": SceneSet(stream=1, kinds=KINDS, count=150, seed=0),
-    "turning": SceneSet(stream=2, kinds=TURNING_KINDS, count=200, ego_only=True, ice_from_s=3.0, seed=0,
+    "train": SceneSet(stream=0, kinds=SCENE_KINDS, count=1000, takes_road_courses=True),
+    "mini-val": SceneSet(stream=1, kinds=SCENE_KINDS, count=150, seed=0),
+    "turning": SceneSet(stream=2, kinds=TURNING_SCENE_KINDS, count=200, ego_only=True, ice_from_s=3.0, seed=0,
                         min_turn_deg=60.0),
 }
 

@@ -17,16 +17,17 @@ from __future__ import annotations
 import os
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from s2s.core.artifacts import DATASET, DatasetMeta
 from s2s.core import strict_json
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
-from s2s.core.data.dataset import PARQUET_FILE, SCHEMA, SCHEMA_ID, schema_json, summarize, write_parquet
+from s2s.core.data.dataset import SCHEMA, SCHEMA_ID, schema_json, summarize, write_parquet
 from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
 from s2s.core.driving.session import DriverConfig
@@ -100,7 +101,7 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
         # 1. Plan: each layout's steps split into one slice per worker, each slice seeded on its own. The
         # logs are written outside the staging folder, so that an interrupted run leaves them behind.
         run_key = f"collect-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
-        raw = registry.run_folder(run_key) / "raw"
+        raw = registry.run_folder(run_key) / DATASET.raw
         raw.mkdir()
         tasks = _plan(cfg, raw)
         # 2. Drive every slice (in worker processes when workers > 1).
@@ -115,22 +116,22 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
         except BaseException:
             registry.finish_run(run_key)  # a failed run leaves nothing behind
             raise
-        os.replace(raw, out.path / "raw")
+        os.replace(raw, out.path / DATASET.raw)
         registry.finish_run(run_key)
         # 3. One table with dataset-wide episode ids, then the files beside it.
         table, offsets = _merge(tables)
-        write_parquet(table, out.path / PARQUET_FILE)
+        write_parquet(table, out.path / DATASET.data)
         summary = summarize(table, cfg.rates.control_hz)
         summary["tasks"] = [{"layout": t.layout, "slice": t.chunk, "steps": t.steps, "first_episode": first,
-                             "log": f"raw/{Path(t.log_path).name}" if t.log_path else None}
+                             "log": f"{DATASET.raw}/{Path(t.log_path).name}" if t.log_path else None}
                             for t, first in zip(tasks, offsets)]
-        _write_json(out.path / "schema.json", schema_json())
-        _write_json(out.path / "summary.json", summary)
-        _write_json(out.path / "surfaces.json", {layout: layout_surface(spec, layout).to_json()
+        _write_json(out.path / DATASET.schema, schema_json())
+        _write_json(out.path / DATASET.summary, summary)
+        _write_json(out.path / DATASET.surfaces, {layout: layout_surface(spec, layout).to_json()
                                                  for layout in cfg.surfaces})
         out.metrics.update(samples=summary["samples"], episodes=summary["episodes"], hours=summary["hours"],
                            sim_seconds_per_second=round(progress.rate(), 1))
-        out.metadata.update(schema=SCHEMA_ID, control_hz=cfg.rates.control_hz, physics_hz=cfg.rates.physics_hz,
+        out.metadata.update(asdict(DatasetMeta(SCHEMA_ID, cfg.rates.control_hz, cfg.rates.physics_hz)),
                             state_layout=cv.STATE.as_dict(), action_layout=cv.ACTION.as_dict())
     assert out.version is not None
     return out.version

@@ -32,9 +32,10 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
+from s2s.core.artifacts import DEPLOYMENT as FILES, PolicyMeta
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.policy.bundle import load_policy, policy_traits
+from s2s.core.policy.bundle import load_policy
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
@@ -65,8 +66,6 @@ from s2s.core.transfer.reference import LapReference
 SPEED_SOURCES = ("auto", "computed", "track")
 CONTROLLERS = ("policy", *EXPERTS)
 SHOWN_LOSSES = 10  # loss-of-control lines kept in the artifact's metadata (all are in diagnostics.json)
-FILES = {"summary": "deployment.json", "runs": "runs.parquet", "trace": "trace.parquet", "track": "track.json",
-         "log": "deploy.mcap", "figure": "paths.png", "diagnostics": "diagnostics.json", "loss_figure": "loss.png"}
 
 
 @dataclass(frozen=True)
@@ -136,18 +135,18 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     name = registry.check_publishable(cfg.name or f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}",
                                       "evaluation")
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=driver.parents) as out:
-        log = DeployLog(out.path / FILES["log"], {"controller": driver.ref, "track": track.name,
+        log = DeployLog(out.path / FILES.log, {"controller": driver.ref, "track": track.name,
                                                   "ice_patches": str(cfg.ice_patches)}, track, surface) \
             if cfg.log else None
         results, runs, lengths = _drive_runs(cfg, driver, reference, surface, log, show_progress)
         metrics = summarize(runs)
-        pq.write_table(trace_table(results), out.path / FILES["trace"], compression="zstd")
-        pq.write_table(runs_table(runs), out.path / FILES["runs"])
-        save_track(track, out.path / FILES["track"])
+        pq.write_table(trace_table(results), out.path / FILES.trace, compression="zstd")
+        pq.write_table(runs_table(runs), out.path / FILES.runs)
+        save_track(track, out.path / FILES.track)
         plot_paths(track, sites, surface, results, f"{driver.ref} on {track.name}: {cfg.ice_patches} ice "
-                   f"patches, {metrics['laps_completed']}/{cfg.runs} laps", out.path / FILES["figure"])
+                   f"patches, {metrics['laps_completed']}/{cfg.runs} laps", out.path / FILES.figure)
         lines = _diagnose(results, runs, lengths, track, sites, cfg, driver, out.path)
-        (out.path / FILES["summary"]).write_text(strict_json.dumps({
+        (out.path / FILES.summary).write_text(strict_json.dumps({
             "controller": cfg.controller, "policy": driver.policy, "dynamics": driver.dynamics, "track": track.name,
             "track_length_m": track.length, "reference_lap_s": reference.lap_time, "metrics": metrics,
             "runs": runs, "ice_sites": [site.__dict__ for site in sites], "vehicle": driver.vehicle.to_dict(),
@@ -198,12 +197,12 @@ def _diagnose(results: list[LapResult], runs: list[dict], lengths: list[float], 
               sites: list[IceSite], cfg: DeployConfig, driver: _Driver, folder: Path) -> list[str]:
     """Write ``diagnostics.json`` and ``loss.png``; return the lines the artifact's metadata keeps."""
     losses = diagnose(results, [run["start_s_m"] for run in runs], lengths, track, sites, cfg.ice.zone_m)
-    plot_losses(results, losses, f"{driver.ref} on {track.name}: where control was lost", folder / FILES["loss_figure"])
+    plot_losses(results, losses, f"{driver.ref} on {track.name}: where control was lost", folder / FILES.loss_figure)
     lines = [loss.line() for loss in losses]
-    (folder / FILES["diagnostics"]).write_text(strict_json.dumps({"losses": [loss.to_dict() for loss in losses],
+    (folder / FILES.diagnostics).write_text(strict_json.dumps({"losses": [loss.to_dict() for loss in losses],
                                                                   "lines": lines}))
     more = len(lines) - SHOWN_LOSSES
-    return lines[:SHOWN_LOSSES] + ([f"… {more} more in {FILES['diagnostics']}"] if more > 0 else [])
+    return lines[:SHOWN_LOSSES] + ([f"… {more} more in {FILES.diagnostics}"] if more > 0 else [])
 
 
 @dataclass(frozen=True)
@@ -235,6 +234,7 @@ def _driver(cfg: DeployConfig, registry: Registry, reference: LapReference, surf
 
 def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
     version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
+    traits = PolicyMeta.of(version).traits()
     policy = load_policy(version.root, resolve_device(cfg.device), version.ref)
     dynamics = registry.resolve(policy.info["dynamics"], kind="dynamics")
     vehicle, rates = car_of(registry, dynamics)
@@ -243,7 +243,7 @@ def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
                           f"{rates.control_hz} Hz")
     controller = PolicyController(policy, (vehicle.body_length_m, vehicle.body_width_m))
     return _Driver(controller, vehicle, rates, version.name, version.ref, [version, dynamics],
-                   {"policy": version.ref, **policy_traits(version.metadata)}, version.ref, dynamics.ref)
+                   {"policy": version.ref, **traits}, version.ref, dynamics.ref)
 
 
 def _reference_name(track: Track, cfg: DeployConfig) -> str:

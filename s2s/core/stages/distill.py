@@ -17,19 +17,21 @@ constant-velocity baseline (``cv_*``), and per surface (``asphalt``/``ice``) for
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 
+from s2s.core.artifacts import DATASET, DYNAMICS, DatasetMeta, DynamicsMeta
 from s2s.core import conventions as cv
 from s2s.core import strict_json
 from s2s.core.config import Config, option
-from s2s.core.data.dataset import PARQUET_FILE, read_parquet
+from s2s.core.data.dataset import read_parquet
 from s2s.core.dynamics.base import ModelSpec, VehicleConstants
 from s2s.core.dynamics.evaluation import (constant_velocity, model_predictor, open_loop, sample_windows,
                                          straight_line_drift)
-from s2s.core.dynamics.models import FAMILIES, make_model, save_model
+from s2s.core.dynamics.families import FAMILIES, NAMES
+from s2s.core.dynamics.models import make_model, save_model
 from s2s.core.dynamics.training import FitSettings, fit
 from s2s.core.dynamics.windows import Steps, Windows, split_episodes
 from s2s.core.errors import ConfigError, S2SError
@@ -47,7 +49,7 @@ REVISION = 2
 class DistillConfig(Config):
     """Which model to fit, on what, and how hard."""
 
-    model: str = option("trans", "Model family: bicycle, ddm, trans, trans-c, ddm-re-c.", choices=FAMILIES)
+    model: str = option("trans", f"Model family: {', '.join(NAMES)}.", choices=NAMES)
     dataset: str = option("", "Dataset ref; empty means the newest dataset in the registry.")
     subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
                                  "bicycle/ddm/trans, all for the conditional models, as in the paper).",
@@ -89,7 +91,7 @@ class DistillConfig(Config):
     def training_subset(self) -> str:
         if self.subset != "auto":
             return self.subset
-        return "all" if self.model in ("trans-c", "ddm-re-c") else "asphalt"
+        return "all" if FAMILIES[self.model].conditional else "asphalt"
 
 
 def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> Version:
@@ -100,8 +102,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     device = resolve_device(cfg.device)
     # 1. The dataset, as windows split by episode.
     dataset = registry.input(cfg.dataset, "dataset", "dataset; run `s2s collect` first or pass --dataset")
-    steps = Steps.from_table(read_parquet(dataset.path(PARQUET_FILE), source=dataset.ref))
-    dt = 1.0 / dataset.metadata.get("control_hz", 10)
+    steps = Steps.from_table(read_parquet(dataset.path(DATASET.data), source=dataset.ref))
+    dt = 1.0 / DatasetMeta.of(dataset).control_hz
     windows = Windows.build(steps, cfg.horizon)  # every transition, up to the last step of each episode
     train_eps, val_eps = split_episodes(steps, cfg.validation_fraction, cfg.seed)
     train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))
@@ -131,13 +133,14 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     with registry.publish(cfg.artifact_name, "dynamics", config=cfg.to_dict(), parents=[dataset],
                           metrics=metrics) as out:
         save_model(model.cpu(), out.path)
-        (out.path / "training.json").write_text(strict_json.dumps({
+        (out.path / DYNAMICS.training).write_text(strict_json.dumps({
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
             "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
         }))
-        (out.path / "open_loop.json").write_text(strict_json.dumps(by_step))
-        out.metadata.update(family=cfg.model, horizon=cfg.horizon, dt=dt, conditional=model.conditional,
-                            subset=cfg.training_subset, dataset=dataset.ref)
+        (out.path / DYNAMICS.open_loop).write_text(strict_json.dumps(by_step))
+        out.metadata.update(asdict(DynamicsMeta(family=cfg.model, conditional=model.conditional,
+                                                horizon=cfg.horizon, dt=dt, dataset=dataset.ref)),
+                            subset=cfg.training_subset)
     assert out.version is not None
     return out.version
 

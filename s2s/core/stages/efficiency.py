@@ -29,9 +29,10 @@ import numpy as np
 import torch
 
 from s2s.core import strict_json
+from s2s.core.artifacts import EFFICIENCY, PolicyMeta
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
-from s2s.core.policy.bundle import Policy, load_policy, policy_traits
+from s2s.core.policy.bundle import Policy, load_policy
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
@@ -48,7 +49,6 @@ from s2s.core.transfer.lap import LapLimits, PolicyController, StartPerturbation
 from s2s.core.transfer.reference import LapReference
 from s2s.core.transfer.throughput import lap_throughput
 
-SUMMARY_FILE = "efficiency.json"
 PAPER_BUDGET = 150_000_000  # env steps of the paper's PPO runs
 
 
@@ -73,6 +73,7 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
+    traits = PolicyMeta.of(policy_version).traits()
     policy = load_policy(policy_version.root, "cpu", policy_version.ref)
     dynamics = registry.get(policy.info["dynamics"], kind="dynamics")
     name = registry.check_publishable(cfg.name or f"efficiency-{policy_version.name}", "evaluation")
@@ -86,11 +87,11 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
                "learned_rows": learned["rows"]}
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics],
                           metrics=metrics) as out:
-        (out.path / SUMMARY_FILE).write_text(strict_json.dumps({
+        (out.path / EFFICIENCY.summary).write_text(strict_json.dumps({
             "policy": policy_version.ref, "dynamics": dynamics.ref, "learned": learned, "pybullet": pybullet,
             "ppo_sps": ppo_sps, "machine": _machine(device), "metrics": metrics}))
         out.metadata.update(measure="efficiency", backend="learned+pybullet", policy=policy_version.ref,
-device=device.type, **policy_traits(policy_version.metadata))
+device=device.type, **traits)
     assert out.version is not None
     return out.version
 

@@ -26,10 +26,11 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
+from s2s.core.artifacts import EVALUATION, PolicyMeta
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import S2SError
-from s2s.core.policy.bundle import load_policy, policy_traits
+from s2s.core.policy.bundle import load_policy
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
@@ -40,9 +41,11 @@ from s2s.core.runtime import check_device, resolve_device, seed_everything
 from s2s.core.scenes.artifact import load_scene_artifact, scene_set
 from s2s.core.scenes.sets import SETS
 
-EPISODES_FILE, SUMMARY_FILE = "episodes.parquet", "evaluation.json"
-ERRORS = {"cte_m": "cross_track", "pte_m": "position", "ade_m": "position", "fde_m": "final_displacement",
-          "he_rad": "heading", "ste_mps": "speed"}
+# episodes.parquet column ← the env's per-episode record: mean errors over the episode's steps (docs/train.md)
+ERROR_COLUMNS = {"cte_m": "cross_track", "pte_m": "position", "he_rad": "heading", "ste_mps": "speed",
+                 "fde_m": "final_displacement"}
+METRIC_COLUMNS = {"cte_m": "cte_m", "pte_m": "pte_m", "ade_m": "pte_m", "fde_m": "fde_m", "he_rad": "he_rad",
+                  "ste_mps": "ste_mps"}  # metric ← the column it averages (ADE equals PTE here)
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
+    traits = PolicyMeta.of(policy_version).traits()
     policy = load_policy(policy_version.root, device, policy_version.ref)
     dynamics = registry.get(cfg.dynamics or policy.info["dynamics"], kind="dynamics")
     scenes = scene_set(registry, cfg.scenes) if cfg.scenes in SETS else registry.get(cfg.scenes, kind="scenes")
@@ -83,12 +87,12 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     metrics = summarize(table)
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=[policy_version, dynamics, scenes],
                           metrics=metrics) as out:
-        pq.write_table(table, out.path / EPISODES_FILE, compression="zstd")
-        (out.path / SUMMARY_FILE).write_text(strict_json.dumps({
+        pq.write_table(table, out.path / EVALUATION.episodes, compression="zstd")
+        (out.path / EVALUATION.summary).write_text(strict_json.dumps({
             "policy": policy_version.ref, "dynamics": dynamics.ref, "scenes": scenes.ref, "surface": surface,
             "metrics": metrics}))
         out.metadata.update(backend="learned", policy=policy_version.ref, scenes=scenes.ref,
-                            set=scenes.metadata.get("set"), surface=surface, **policy_traits(policy_version.metadata))
+                            set=scenes.metadata.get("set"), surface=surface, **traits)
     assert out.version is not None
     return out.version
 
@@ -96,7 +100,7 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
 def summarize(table: pa.Table) -> dict[str, float]:
     """Paper metrics from the per-episode table: errors averaged over vehicles, rates over scenes."""
     cols = {k: np.asarray(table.column(k)) for k in table.column_names if k != "scene_name"}
-    metrics = {key: float(cols[col].mean()) for key, col in ERRORS.items()}
+    metrics = {key: float(cols[col].mean()) for key, col in METRIC_COLUMNS.items()}
     scenes = cols["scene"].astype(int)
     for outcome in OUTCOMES:
         per_scene = np.bincount(scenes, weights=cols[outcome]) / np.maximum(np.bincount(scenes), 1)
@@ -108,10 +112,11 @@ def summarize(table: pa.Table) -> dict[str, float]:
 def _episode_table(episodes: dict[str, torch.Tensor], names: list[str]) -> pa.Table:
     cols = {k: v.detach().cpu().numpy() for k, v in episodes.items()}
     order = np.lexsort((cols["agent"], cols["scene"]))
-    table = {"scene": cols["scene"][order].astype(np.int32), "agent": cols["agent"][order].astype(np.int16),
+    table = {"scene": cols["scene"][order].astype(np.int32), "agent": cols["agent"][order].astype(np.int32),
              "scene_name": [names[int(i)] for i in cols["scene"][order]]}
     table.update({k: cols[k][order].astype(bool) for k in OUTCOMES})
-    table.update({k: cols[k][order].astype(np.float32) for k in
-                  ("cross_track", "position", "heading", "speed", "final_displacement", "steps", "reward")})
+    table.update({column: cols[record][order].astype(np.float32) for column, record in ERROR_COLUMNS.items()})
+    table.update(steps=cols["steps"][order].round().astype(np.int32),
+                 episode_return=cols["reward"][order].astype(np.float32))
     return pa.table(table)
 

@@ -19,12 +19,14 @@ through artifacts).
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import torch
 
+from s2s.core.artifacts import POLICY, DynamicsMeta, PolicyMeta
 from s2s.core import strict_json
 from s2s.core.config import Config, option
+from s2s.core.dynamics.families import CONDITIONAL
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import ConfigError, Interrupted
 from s2s.core.policy.bundle import load_policy, save_policy
@@ -41,7 +43,7 @@ from s2s.core.runtime import check_device, resolve_device, seed_everything
 from s2s.core.scenes.artifact import load_scene_artifact, scene_set
 from s2s.core.signals import deferred_stop
 from s2s.core.tracking.actuation import SteeringEnvelope
-from s2s.core.tracking.observation import KINDS as OBS_KINDS, ObservationSpec
+from s2s.core.tracking.observation import OBSERVATIONS, ObservationSpec
 from s2s.core.policy.naming import policy_name
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -69,7 +71,7 @@ class TrainConfig(Config):
     surface_schedule: str = option("asphalt", "Surface during training: asphalt, or mixed (random asphalt ↔ "
                                               "ice switches; needs a conditional model).",
                                    choices=("asphalt", "mixed"))
-    obs: str = option("full", "Ego observation: full (vx, vy, yaw rate) or speed.", choices=OBS_KINDS)
+    obs: str = option("full", "Ego observation: full (vx, vy, yaw rate) or speed.", choices=OBSERVATIONS)
     oracle_label: bool = option(False, "Give the policy the true surface label.")
     last_action: bool = option(True, "Give the policy its previous command (τ, δ): the rate-limited "
                                      "steering's state, which the learned dynamics see too.")
@@ -160,12 +162,13 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
 
 def _dynamics(registry: Registry, cfg: TrainConfig) -> Version:
     mixed = cfg.surface_schedule == "mixed"
-    need = "surface-conditional dynamics model (trans-c, ddm-re-c)" if mixed else "dynamics model"
+    need = f"surface-conditional dynamics model ({', '.join(CONDITIONAL)})" if mixed else "dynamics model"
     version = registry.input(cfg.dynamics, "dynamics", f"{need}; run `s2s distill` first or pass --dynamics",
                              where=lambda v: v.metadata.get("conditional") or not mixed)
-    if cfg.surface_schedule == "mixed" and not version.metadata.get("conditional"):
-        raise ConfigError(f"--surface-schedule mixed needs a surface-conditional dynamics model (trans-c, "
-                          f"ddm-re-c); {version.ref} is {version.metadata.get('family')}, which ignores the label")
+    meta = DynamicsMeta.of(version)
+    if mixed and not meta.conditional:
+        raise ConfigError(f"--surface-schedule mixed needs a {need}; {version.ref} is {meta.family}, which "
+                          f"ignores the label")
     return version
 
 
@@ -208,13 +211,13 @@ def _keep(cfg: TrainConfig, net: ActorCritic, state: TrainingState) -> dict:
 
 
 def _policy_name(cfg: TrainConfig, dynamics: Version) -> str:
-    return cfg.name or policy_name(dynamics.metadata.get("family", "model"), cfg.surface_schedule, cfg.obs,
+    return cfg.name or policy_name(DynamicsMeta.of(dynamics).family, cfg.surface_schedule, cfg.obs,
                                    cfg.oracle_label, cfg.last_action)
 
 
 def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, state: TrainingState,
              dynamics: Version, parents: list[Version], dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
-    family = dynamics.metadata.get("family", "model")
+    family = DynamicsMeta.of(dynamics).family
     tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
     metrics = {"steps": state.frames, "agent_steps": state.agent_steps, "iterations": state.iteration,
                "train_minutes": round(state.wall_s / 60, 2), "sps": state.frames / max(state.wall_s, 1e-9),
@@ -225,9 +228,9 @@ def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, 
         save_policy(out.path, net, cfg.observation, dt, {
             "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
             "env": cfg.env.to_dict(), "steering": envelope.to_dict()})
-        (out.path / "training.json").write_text(strict_json.dumps({"curve": state.curve}))
-        out.metadata.update(family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs,
-                            oracle_label=cfg.oracle_label, last_action=cfg.last_action, train_seed=cfg.seed,
-                            dynamics=dynamics.ref)
+        (out.path / POLICY.training).write_text(strict_json.dumps({"curve": state.curve}))
+        out.metadata.update(asdict(PolicyMeta(
+            family=family, surface_schedule=cfg.surface_schedule, obs=cfg.obs, oracle_label=cfg.oracle_label,
+            last_action=cfg.last_action, train_seed=cfg.seed, dynamics=dynamics.ref)))
     assert out.version is not None
     return out.version

@@ -38,7 +38,7 @@ WGS84_E2 = 6.694379990141e-3
 
 
 @dataclass(frozen=True)
-class Layout:
+class PolylineConversion:
     """How to turn one source polyline into a course."""
 
     name: str
@@ -49,7 +49,7 @@ class Layout:
     notes: tuple[str, ...] = ()
 
 
-PUTNAM = Layout(
+PUTNAM = PolylineConversion(
     name="putnam",
     drop=((4, 36), (159, 174)),
     half_width_m=4.5,  # the only machine-readable edges of Putnam are 8.6–9.5 m apart (mean 9.0)
@@ -89,7 +89,7 @@ def read_zaggy(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
     return xy, np.where(elev == 0, np.nan, elev), str(doc.get("short_name") or doc.get("name") or Path(path).stem)
 
 
-def convert(path: Path, layout: Layout) -> Track:
+def convert(path: Path, layout: PolylineConversion) -> Track:
     """The course ``layout`` describes, from a zaggy source file, at 1 m spacing, closed."""
     xy, elev, source_name = read_zaggy(path)
     keep = np.ones(len(xy), dtype=bool)

@@ -83,9 +83,9 @@ def step_errors(state: torch.Tensor, waypoint: torch.Tensor, cross_track: torch.
     speed = torch.linalg.vector_norm(state[:, cv.VX:cv.VY + 1], dim=-1)
     return StepErrors(
         cross_track=cross_track,
-        position=torch.linalg.vector_norm(state[:, :2] - waypoint[:, :2], dim=-1),
-        heading=cv.wrap_angle(state[:, cv.YAW] - waypoint[:, 2]).abs(),
-        speed=(speed - waypoint[:, 3]).abs(),
+        position=torch.linalg.vector_norm(state[:, cv.POSITION] - waypoint[:, cv.REF_POSITION], dim=-1),
+        heading=cv.wrap_angle(state[:, cv.YAW] - waypoint[:, cv.REF_YAW]).abs(),
+        speed=(speed - waypoint[:, cv.REF_SPEED]).abs(),
         jerk=(accel - prev_accel).abs() / dt,
         action_rate=(action - prev_action).abs().sum(-1),
     )

@@ -20,7 +20,7 @@ import torch
 
 from s2s.core import conventions as cv
 
-KINDS = ("full", "speed")
+OBSERVATIONS = ("full", "speed")
 LAST_ACTION = cv.Layout(tuple(f"last_{name}" for name in cv.ACTION.names), cv.ACTION.units)  # the previous command
 
 
@@ -34,8 +34,8 @@ class ObservationSpec:
     last_action: bool = True
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"observation kind {self.kind!r}: use one of {', '.join(KINDS)}")
+        if self.kind not in OBSERVATIONS:
+            raise ValueError(f"observation kind {self.kind!r}: use one of {', '.join(OBSERVATIONS)}")
         if self.waypoints < 1:
             raise ValueError(f"observation waypoints = {self.waypoints}: need at least 1")
 
@@ -95,8 +95,8 @@ def waypoint_features(pose: torch.Tensor, speed: torch.Tensor, reference: torch.
     Returns: ``[N, K, 4]`` conventions.WAYPOINT: offsets in the ego body frame, wrapped heading difference,
     speed difference (reference − ego).
     """
-    dx_w = reference[..., 0] - pose[:, None, 0]
-    dy_w = reference[..., 1] - pose[:, None, 1]
-    dx, dy = cv.rotate_world_to_body(dx_w, dy_w, pose[:, None, 2])
-    dyaw = cv.wrap_angle(reference[..., 2] - pose[:, None, 2])
-    return torch.stack([dx, dy, dyaw, reference[..., 3] - speed[:, None]], dim=-1)
+    dx_w = reference[..., cv.REF_X] - pose[:, None, cv.X]
+    dy_w = reference[..., cv.REF_Y] - pose[:, None, cv.Y]
+    dx, dy = cv.rotate_world_to_body(dx_w, dy_w, pose[:, None, cv.YAW])
+    dyaw = cv.wrap_angle(reference[..., cv.REF_YAW] - pose[:, None, cv.YAW])
+    return torch.stack([dx, dy, dyaw, reference[..., cv.REF_SPEED] - speed[:, None]], dim=-1)

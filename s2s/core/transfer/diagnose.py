@@ -1,7 +1,7 @@
 """Where and how a deployment run lost control, from its trace (``s2s deploy`` prints it, stores it in
 ``diagnostics.json`` and draws ``loss.png``).
 
-A run that ended in ``off-track``, ``spin``, ``stalled`` or ``timeout`` is described at two moments:
+A run that ended in ``off_road``, ``spin``, ``stalled`` or ``timeout`` is described at two moments:
 
     loss    the last step: where the run ended
     onset   the first step of the final unstable stretch: the last time, before the loss, that the car was

@@ -8,7 +8,7 @@ between) the loop projects the car onto the centre-line, and a policy's observat
 state after the step, s_{t+1}, with the first waypoint given at t (paper §Metrics, one-step delay).
 
 Loss of control (docs/deploy.md):
-    off-track  the car's centre of gravity is beyond a track edge (more than half the car off the road)
+    off_road  the car's centre of gravity is beyond a track edge (more than half the car off the road)
     spin       the car points more than ``spin_heading_deg`` away from the track's direction, or its body
                slides sideways at more than ``spin_sideslip_deg`` (above 5 m/s)
     stalled    the car covered less than ``stall_m`` of the track in the last ``stall_s`` (it stopped)
@@ -35,7 +35,7 @@ from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import ego_features, waypoint_features
 from s2s.core.transfer.reference import LapReference
 
-OUTCOMES = ("lap", "off-track", "spin", "stalled", "timeout")
+OUTCOMES = ("lap", "off_road", "spin", "stalled", "timeout")
 # The per-step trace: column → unit (docs/deploy.md). Pose and velocities are s_{t+1}, after the step;
 # ``t`` is when the step began; ``ref_*`` is the first waypoint given at t.
 TRACE_UNITS = {
@@ -208,7 +208,7 @@ def _row(before: VehicleState, after: VehicleState, action: np.ndarray, target: 
 
 def _lost_control(state: VehicleState, track_heading: float, off_track: bool, limits: LapLimits) -> str | None:
     if off_track:
-        return "off-track"
+        return "off_road"
     heading_error = abs(float(cv.wrap_angle(state.yaw - track_heading)))
     sideslip = abs(math.atan2(state.vy, abs(state.vx))) if state.speed > 5.0 else 0.0
     if heading_error > math.radians(limits.spin_heading_deg) or sideslip > math.radians(limits.spin_sideslip_deg):

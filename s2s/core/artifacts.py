@@ -1,0 +1,152 @@
+"""What the stages hand each other, one place per artifact kind: its registry kind, the files it holds and
+the metadata it carries, typed and checked on read.
+
+The stage that writes an artifact and every reader of it (later stages, the report, the reproduce plan)
+import the same names from here, so a renamed file or field fails at import or with one line naming the
+artifact, never as a silently empty table row. Formats that live inside a file (``s2s.policy-bundle/1``,
+``s2s.scene-set/1``, ``s2s.track/1``, ``s2s.dynamics-dataset/1``) are owned by the module that reads and
+writes that file and checked there on load.
+
+Torch-free and registry-free: it only names things, so the CLI, the report and the plan may import it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+from s2s.core.errors import S2SError
+
+
+class ArtifactError(S2SError):
+    """An artifact that does not carry what its kind promises (a foreign, damaged or too-old registry)."""
+
+
+# --- files -------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DatasetFiles:
+    data: str = "data.parquet"  # 10 Hz samples (docs/formats.md)
+    schema: str = "schema.json"
+    summary: str = "summary.json"
+    surfaces: str = "surfaces.json"
+    raw: str = "raw"  # folder of the 200 Hz MCAP logs
+
+
+@dataclass(frozen=True)
+class DynamicsFiles:
+    weights: str = "model.pt"
+    spec: str = "model.json"
+    training: str = "training.json"  # the loss curve
+    open_loop: str = "open_loop.json"  # displacement error by horizon, model and baseline
+
+
+@dataclass(frozen=True)
+class PolicyFiles:
+    weights: str = "policy.pt"
+    spec: str = "policy.json"
+    training: str = "training.json"  # one row per PPO iteration
+
+
+@dataclass(frozen=True)
+class EvaluationFiles:
+    episodes: str = "episodes.parquet"
+    summary: str = "evaluation.json"
+
+
+@dataclass(frozen=True)
+class DeploymentFiles:
+    summary: str = "deployment.json"
+    runs: str = "runs.parquet"
+    trace: str = "trace.parquet"
+    track: str = "track.json"
+    log: str = "deploy.mcap"
+    figure: str = "paths.png"
+    diagnostics: str = "diagnostics.json"
+    loss_figure: str = "loss.png"
+
+
+@dataclass(frozen=True)
+class EfficiencyFiles:
+    summary: str = "efficiency.json"
+
+
+DATASET, DYNAMICS, POLICY = DatasetFiles(), DynamicsFiles(), PolicyFiles()
+EVALUATION, DEPLOYMENT, EFFICIENCY = EvaluationFiles(), DeploymentFiles(), EfficiencyFiles()
+
+
+# --- metadata ----------------------------------------------------------------------------------------
+class Stored(Protocol):
+    """A published version, as the registry hands it out."""
+
+    ref: str
+    metadata: Mapping[str, Any]
+
+
+def _checked(cls: type, version: Stored) -> Any:
+    """``cls`` built from the version's metadata: every field present with its declared type, or one line
+    naming the version and the field."""
+    metadata, ref = version.metadata, version.ref
+    values = {}
+    for f in fields(cls):
+        value = metadata.get(f.name)
+        expected = {"str": str, "bool": bool, "int": int, "float": (int, float)}[str(f.type)]
+        if value is None or not isinstance(value, expected) or (f.type != "bool" and isinstance(value, bool)) \
+                or (isinstance(value, float) and not math.isfinite(value)):
+            raise ArtifactError(f"{ref}: metadata {f.name!r} is {value!r}, not a {f.type}; it was not written by "
+                                f"this s2s (publish it again)")
+        values[f.name] = value
+    return cls(**values)
+
+
+@dataclass(frozen=True)
+class DatasetMeta:
+    """What ``s2s collect`` records of a dataset: the schema of its samples (``data.dataset``) and the
+    control and physics rates (Hz) it was recorded at. The state and action layouts ride along as tables."""
+
+    schema: str
+    control_hz: int
+    physics_hz: int
+
+    @classmethod
+    def of(cls, version: Stored) -> DatasetMeta:
+        return _checked(cls, version)
+
+
+@dataclass(frozen=True)
+class DynamicsMeta:
+    """What ``s2s distill`` records of a model: its family (``dynamics.families``), whether it takes the
+    surface label, its history length (steps) and step (s), and the dataset it was distilled from."""
+
+    family: str
+    conditional: bool
+    horizon: int
+    dt: float
+    dataset: str
+
+    @classmethod
+    def of(cls, version: Stored) -> DynamicsMeta:
+        return _checked(cls, version)
+
+
+@dataclass(frozen=True)
+class PolicyMeta:
+    """What ``s2s train`` records of a policy; the report's rows select on these, and every evaluation of
+    the policy carries them (``traits``). ``train_seed`` tells runs of one recipe apart."""
+
+    family: str
+    surface_schedule: str
+    obs: str
+    oracle_label: bool
+    last_action: bool
+    train_seed: int
+    dynamics: str
+
+    @classmethod
+    def of(cls, version: Stored) -> PolicyMeta:
+        return _checked(cls, version)
+
+    def traits(self) -> dict[str, Any]:
+        """The fields an evaluation of this policy copies (all but the dynamics ref)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "dynamics"}
