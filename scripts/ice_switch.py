@@ -39,8 +39,10 @@ def car_run(speed: float, step: float, ice: bool) -> tuple[np.ndarray, np.ndarra
         on_ice = ice and k * dt >= STRAIGHT_S + TURN_S
         if on_ice and car.surface_map.base != cv.ICE:
             car.surface_map = SurfaceMap(base=cv.ICE)
-        # The throttle holds the speed until the ice, then stays where it was (no driver reaction).
-        tau = float(np.clip(0.3 * (speed - np.hypot(s.vx, s.vy)) + 0.1, -1.0, 1.0)) if not on_ice else 0.1
+        # The throttle holds the speed until the switch, then stays light (no driver reaction), in both runs:
+        # the run without ice gets the same commands.
+        held = k * dt < STRAIGHT_S + TURN_S
+        tau = float(np.clip(0.3 * (speed - np.hypot(s.vx, s.vy)) + 0.1, -1.0, 1.0)) if held else 0.1
         s = car.step(tau, step if k * dt >= STRAIGHT_S else 0.0)
         states.append(_row(s))
         actions.append((tau, step if k * dt >= STRAIGHT_S else 0.0))

@@ -137,3 +137,8 @@ def test_profiles_build_valid_configs(profile: str, tmp_path: Path) -> None:
     """Every step's settings are fields its stage accepts, at every scale (checked without running)."""
     result = run_s2s("--registry", str(tmp_path / "reg"), "reproduce", "--profile", profile, "--plan")
     assert result.returncode == 0, result.stderr
+    steps = [line for line in result.stdout.splitlines() if line.startswith("[")]
+    total = len(plan(profile)) + 1  # and the report
+    assert len(steps) == total and all(line.endswith(": to run") for line in steps), result.stdout[-500:]
+    assert steps[-1].startswith(f"[{total}/{total}] report")
+    assert not (tmp_path / "reg").exists() or not list((tmp_path / "reg" / "manifests").glob("*"))

@@ -143,3 +143,40 @@ def test_report_out_onto_a_file_publishes_nothing(reg: Path, tmp_path: Path) -> 
 def test_a_device_the_command_cannot_use_is_refused_not_ignored(reg: Path, command: list[str]) -> None:
     one_line(run_s2s("--registry", str(reg), "--device", "cuda", *command), "takes no --device")
     assert versions(reg) == ["taken:v1"]
+
+
+@pytest.mark.parametrize("metadata, field", [
+    ({}, "family"),
+    ({"family": "ddm", "surface_schedule": "asphalt", "obs": "full", "oracle_label": "no", "last_action": True,
+      "train_seed": 0, "dynamics": "dyn-ddm:v1"}, "oracle_label"),
+    ({"family": "ddm", "surface_schedule": "asphalt", "obs": "full", "oracle_label": False, "last_action": True,
+      "train_seed": True, "dynamics": "dyn-ddm:v1"}, "train_seed"),
+])
+def test_a_policy_whose_metadata_breaks_its_contract_is_refused_before_any_work(
+        tmp_path: Path, metadata: dict, field: str) -> None:
+    """A policy artifact from a foreign or older registry that lacks (or mistypes) what `s2s train` records
+    is refused in one line naming it and the field, not deployed with empty report traits."""
+    from s2s.core.registry import Registry
+
+    root = tmp_path / "registry"
+    with Registry(root).publish("odd-policy", "policy", metadata=metadata) as out:
+        (out.path / "policy.json").write_text("{}")
+    before = versions(root)
+    result = run_s2s("--registry", str(root), "deploy", "--policy", "odd-policy", "--runs", "1")
+    one_line(result, "odd-policy:v1", repr(field))
+    assert versions(root) == before
+
+
+def test_typed_metadata_round_trips_what_the_stages_write() -> None:
+    from dataclasses import asdict
+    from types import SimpleNamespace
+
+    from s2s.core.artifacts import ArtifactError, DatasetMeta, DynamicsMeta
+
+    meta = DynamicsMeta(family="ddm", conditional=False, horizon=12, dt=0.1, dataset="pybullet-asphalt:v1")
+    assert DynamicsMeta.of(SimpleNamespace(ref="dyn-ddm:v1", metadata=asdict(meta) | {"subset": "asphalt"})) == meta
+    with pytest.raises(ArtifactError, match="'dt'"):
+        DynamicsMeta.of(SimpleNamespace(ref="dyn-ddm:v1", metadata=asdict(meta) | {"dt": float("nan")}))
+    with pytest.raises(ArtifactError, match="'control_hz'"):
+        DatasetMeta.of(SimpleNamespace(ref="d:v1", metadata={"schema": "s2s.dynamics-dataset/1", "control_hz": 10.5,
+                                                             "physics_hz": 200}))
