@@ -13,7 +13,8 @@ import argparse
 import json
 import time
 
-from s2s.core.dynamics.models import FAMILIES
+from s2s.core.artifacts import DYNAMICS
+from s2s.core.dynamics.families import NAMES as FAMILIES
 from s2s.core.registry import Registry
 from s2s.core.stages.distill import DistillConfig, run
 
@@ -30,7 +31,7 @@ def main() -> None:
         start = time.perf_counter()
         version = run(DistillConfig(model=family, dataset=args.dataset, name=f"bench-{family}"), registry,
                       show_progress=False)
-        training = json.loads(version.path("training.json").read_text())
+        training = json.loads(version.path(DYNAMICS.training).read_text())
         m = version.metrics
         line = json.dumps({"model": family, "stage_wall_min": round((time.perf_counter() - start) / 60, 2),
                            "train_min": m["train_minutes"], "epochs": m["epochs"], "stopped": training["stopped"],

@@ -24,7 +24,8 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from s2s.core.dynamics.base import ModelSpec
-from s2s.core.dynamics.models import FAMILIES, make_model
+from s2s.core.dynamics.families import NAMES as FAMILIES
+from s2s.core.dynamics.models import make_model
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv

@@ -8,10 +8,12 @@ a hairpin, left and right turns of 30–120 m radius, a 160° corner — but non
 Putnam.
 
     python scripts/make_dev_track.py            # rewrites the shipped file
+    python scripts/make_dev_track.py --out /tmp/dev-circuit.json
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
@@ -71,8 +73,15 @@ def build() -> Track:
                  notes=("s2s's development track: straights and arcs, no geometry from any evaluation track",))
 
 
-if __name__ == "__main__":
-    out = Path(SHIPPED) / "dev-circuit.json"
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path(SHIPPED) / "dev-circuit.json",
+                        help="where to write the track (default: the shipped file)")
+    out = parser.parse_args().out
     track = build()
     save_track(track, out)
     print(f"wrote {out}: {track.length:.1f} m, {len(track.turns())} corners")
+
+
+if __name__ == "__main__":
+    main()

@@ -79,8 +79,9 @@ def test_dispatch_is_by_imported_tables_not_strings() -> None:
 
 
 def test_artifact_file_names_are_written_in_one_place() -> None:
-    """File names of artifacts live in ``s2s.core.artifacts``; a stage or a reader that retypes one as a
-    string literal would drift from it unnoticed."""
+    """File names of artifacts live in ``s2s.core.artifacts``; a stage, a reader, a script or a bench that
+    retypes one as a string literal would drift from it unnoticed (the tests spell them out on purpose: they
+    check the documented names)."""
     from dataclasses import astuple
 
     from s2s.core import artifacts
@@ -89,7 +90,7 @@ def test_artifact_file_names_are_written_in_one_place() -> None:
                                 artifacts.DEPLOYMENT, artifacts.EFFICIENCY) for name in astuple(files)}
     names -= {"raw"}  # too common a word to police
     found = []
-    for path in sorted(PACKAGE.rglob("*.py")):
+    for path in sorted(p for folder in ("s2s", "scripts", "bench") for p in (REPO / folder).rglob("*.py")):
         if path.name == "artifacts.py":
             continue
         for node in ast.walk(ast.parse(path.read_text())):

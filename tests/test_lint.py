@@ -13,3 +13,10 @@ def test_the_code_passes_the_linter() -> None:
     result = subprocess.run([sys.executable, "-m", "ruff", "check", "s2s", "tests", "scripts", "bench"], cwd=REPO,
                             capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-1000:]
+
+
+def test_every_script_and_bench_starts() -> None:
+    """The linter cannot see an import that no longer exists; ``--help`` runs every script's imports."""
+    for path in sorted([*(REPO / "scripts").glob("*.py"), *(REPO / "bench").glob("*.py")]):
+        result = subprocess.run([sys.executable, str(path), "--help"], cwd=REPO, capture_output=True, text=True)
+        assert result.returncode == 0 and "usage:" in result.stdout, f"{path.name}: {result.stderr[-500:]}"

@@ -85,15 +85,17 @@ def bad_dataset(edit: Callable[[pa.Table, Path], None]) -> Callable[[Path, Path]
 
 
 def bad_copy(ref: str, kind: str, file: str, data: bytes, *args: str) -> Callable[[Path, Path], list[str]]:
-    """A case: artifact ``ref`` copied with ``file`` overwritten by ``data``, added as `mine`, then used."""
+    """A case: artifact ``ref`` copied with ``file`` overwritten by ``data``, added as `mine` with the same
+    metadata (so that the damaged file, not a missing field, is what gets refused), then used."""
     def make(reg_path: Path, tmp: Path) -> list[str]:
         reg = Registry(reg_path)
         folder = tmp / "copy"
-        shutil.copytree(reg.get(ref).root, folder)
+        original = reg.get(ref)
+        shutil.copytree(original.root, folder)
         for path in folder.rglob("*"):
             path.chmod(0o644 if path.is_file() else 0o755)
         (folder / file).write_bytes(data)
-        reg.add(folder, "mine", kind)
+        reg.add(folder, "mine", kind, metadata=dict(original.metadata))
         reg.close()
         return list(args)
     return make
@@ -132,7 +134,7 @@ CASES = {
     "corrupt scene set": (bad_copy("scenes-mini-val", "scenes", "agents.parquet", b"PAR1 junk", "evaluate",
                                    "--policy", "policy-test", "--scenes", "mine"), "mine"),
     "corrupt policy weights": (bad_copy("policy-test", "policy", "policy.pt", b"not a torch file", "deploy",
-                                        "--policy", "mine", "--runs", "1"), "mine"),
+                                        "--policy", "mine", "--runs", "1"), "mine:v1: cannot be loaded"),
     "unknown model": (fixed("distill", "--model", "transformer-xl"), "transformer-xl"),
     "ref that does not resolve": (fixed("train", "--dynamics", "dyn-nope"), "dyn-nope"),
     "ref of the wrong kind": (fixed("train", "--dynamics", "pybullet-asphalt"), "pybullet-asphalt"),

@@ -56,12 +56,16 @@ def test_step_key_follows_what_a_step_makes_not_where_it_runs() -> None:
 
 def test_a_stage_revision_makes_its_steps_run_again(monkeypatch) -> None:
     """A model family whose structure changed cannot load its old weights: reproduce must distil again."""
+    import dataclasses
+
+    from s2s.core.pipeline.stages import STAGES
     from s2s.core.stages import distill
     from s2s.core.stages.distill import DistillConfig
 
+    assert STAGES["distill"].revision == distill.REVISION  # the table carries the stage's own revision
     config = DistillConfig(model="bicycle", dataset="d@sha256:" + "0" * 64)
     before = step_key("distill", config)
-    monkeypatch.setattr(distill, "REVISION", distill.REVISION + 1)
+    monkeypatch.setitem(STAGES, "distill", dataclasses.replace(STAGES["distill"], revision=distill.REVISION + 1))
     assert step_key("distill", config) != before
 
 

@@ -77,12 +77,12 @@ def test_documents_nested_too_deeply_are_one_error(tmp_path: Path, loader: str) 
     from s2s.core.errors import S2SError
     from s2s.core.scenes.gpudrive import load_gpudrive_scene
     from s2s.core.track.io import load_track
-    from s2s.core.track.zaggy import Layout, convert
+    from s2s.core.track.zaggy import PolylineConversion, convert
 
     deep = tmp_path / ("deep.toml" if loader == "toml" else "deep.json")
     deep.write_text(("v = " if loader == "toml" else "") + "[" * DEEP + "]" * DEEP + "\n")
     load = {"track": lambda: load_track(str(deep)), "scene": lambda: load_gpudrive_scene(deep),
-            "zaggy": lambda: convert(deep, Layout(name="z")), "toml": lambda: read_toml(deep)}[loader]
+            "zaggy": lambda: convert(deep, PolylineConversion(name="z")), "toml": lambda: read_toml(deep)}[loader]
     with pytest.raises(S2SError, match="deep|depth") as err:
         load()
     assert "\n" not in str(err.value)

@@ -92,7 +92,7 @@ def stage_command(*, seed: bool = True, device: bool = True) -> Callable[[Callab
 
         @functools.wraps(fn)
         def command(*args: Any, **kwargs: Any) -> Any:
-            options = StageOptions(**{_SHARED[n][2]: kwargs.pop(n) for n in names})
+            options = StageOptions(**{_SHARED[n][2]: kwargs.pop(n, _SHARED[n][1]) for n in names})
             return fn(*args, options=options, **kwargs)
 
         command.__signature__ = inspect.Signature([*own, *shared])  # type: ignore[attr-defined]

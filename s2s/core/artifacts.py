@@ -13,7 +13,7 @@ Torch-free and registry-free: it only names things, so the CLI, the report and t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from collections.abc import Mapping
 from typing import Any, Protocol
 
@@ -84,18 +84,25 @@ class Stored(Protocol):
     metadata: Mapping[str, Any]
 
 
+_TYPES = {"str": str, "bool": bool, "int": int, "float": (int, float)}
+
+
 def _checked(cls: type, version: Stored) -> Any:
-    """``cls`` built from the version's metadata: every field present with its declared type, or one line
-    naming the version and the field."""
-    metadata, ref = version.metadata, version.ref
+    """``cls`` built from the version's metadata: every field present with its declared type (a field with
+    a default may be absent: artifacts from before it existed, or published by hand), or one line naming
+    the version and the field."""
     values = {}
     for f in fields(cls):
-        value = metadata.get(f.name)
-        expected = {"str": str, "bool": bool, "int": int, "float": (int, float)}[str(f.type)]
-        if value is None or not isinstance(value, expected) or (f.type != "bool" and isinstance(value, bool)) \
+        value = version.metadata.get(f.name)
+        if value is None and f.default is not MISSING:
+            continue
+        kind = str(f.type).removesuffix(" | None")
+        if value is None:
+            raise ArtifactError(f"{version.ref}: its metadata lacks {f.name!r} ({kind}); it was not written by "
+                                f"this s2s's stages (make it again with them)")
+        if not isinstance(value, _TYPES[kind]) or (kind != "bool" and isinstance(value, bool)) \
                 or (isinstance(value, float) and not math.isfinite(value)):
-            raise ArtifactError(f"{ref}: metadata {f.name!r} is {value!r}, not a {f.type}; it was not written by "
-                                f"this s2s (publish it again)")
+            raise ArtifactError(f"{version.ref}: metadata {f.name!r} is {value!r}, not a {kind}")
         values[f.name] = value
     return cls(**values)
 
@@ -103,11 +110,13 @@ def _checked(cls: type, version: Stored) -> Any:
 @dataclass(frozen=True)
 class DatasetMeta:
     """What ``s2s collect`` records of a dataset: the schema of its samples (``data.dataset``) and the
-    control and physics rates (Hz) it was recorded at. The state and action layouts ride along as tables."""
+    control and physics rates (Hz) it was recorded at. The state and action layouts ride along as tables. A
+    dataset published by hand (``s2s registry add``, docs/datasets.md) carries none of it: 10 Hz control is
+    then assumed, as that page says, and its samples are checked against the schema when read."""
 
-    schema: str
-    control_hz: int
-    physics_hz: int
+    schema: str = ""
+    control_hz: int = 10
+    physics_hz: int = 200
 
     @classmethod
     def of(cls, version: Stored) -> DatasetMeta:
@@ -123,7 +132,7 @@ class DynamicsMeta:
     conditional: bool
     horizon: int
     dt: float
-    dataset: str
+    dataset: str = ""  # the ref it was distilled from
 
     @classmethod
     def of(cls, version: Stored) -> DynamicsMeta:
@@ -133,15 +142,17 @@ class DynamicsMeta:
 @dataclass(frozen=True)
 class PolicyMeta:
     """What ``s2s train`` records of a policy; the report's rows select on these, and every evaluation of
-    the policy carries them (``traits``). ``train_seed`` tells runs of one recipe apart."""
+    the policy carries them (``traits``). ``train_seed`` tells runs of one recipe apart (policies trained
+    before it was recorded have none, and the report treats them as one seed); policies trained before
+    ``last_action`` existed did not see their previous command."""
 
     family: str
     surface_schedule: str
     obs: str
     oracle_label: bool
-    last_action: bool
-    train_seed: int
     dynamics: str
+    last_action: bool = False
+    train_seed: int | None = None
 
     @classmethod
     def of(cls, version: Stored) -> PolicyMeta:

@@ -78,10 +78,8 @@ HISTORY = Layout(
     ("dx_b", "dy_b", "dyaw", "dvx", "dvy", "dyaw_rate", "vx", "vy", "yaw_rate", "prev_tau", "prev_delta"),
     ("m", "m", "rad", "m/s", "m/s", "rad/s", "m/s", "m/s", "rad/s", "1", "1"),
 )
-# Parts of a HISTORY row: the delta, the body-frame velocities, the action.
-HISTORY_DELTA = slice(0, len(DELTA))
+# The body-frame velocities (vx, vy, yaw_rate) in a HISTORY row.
 HISTORY_VELOCITY = slice(HISTORY.index("vx"), HISTORY.index("yaw_rate") + 1)
-HISTORY_ACTION = slice(HISTORY.index("prev_tau"), HISTORY.index("prev_delta") + 1)
 
 # A logged or reference trajectory point (scenes, tracks): world pose and speed along the heading.
 REFERENCE = Layout(("x", "y", "yaw", "speed"), ("m", "m", "rad", "m/s"))

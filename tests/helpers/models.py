@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import torch
 
+from s2s.core.artifacts import DynamicsMeta, PolicyMeta
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec, current_velocity, delta_from_motion
 from s2s.core.dynamics.models import make_model, save_model
 from s2s.core.policy.bundle import save_policy
@@ -45,7 +48,7 @@ def publish_model(registry: Registry, family: str = "bicycle", name: str | None 
     conditional = model.conditional
     with registry.publish(name or f"dyn-{family}", "dynamics", config={"model": family, "test": True}) as out:
         save_model(model, out.path)
-        out.metadata.update(family=family, horizon=12, dt=0.1, conditional=conditional)
+        out.metadata.update(asdict(DynamicsMeta(family=family, conditional=conditional, horizon=12, dt=0.1)))
     return out.version
 
 
@@ -57,5 +60,7 @@ def publish_policy(registry: Registry, dynamics: Version, name: str = "policy-te
     with registry.publish(name, "policy", config={"test": True}, parents=[dynamics]) as out:
         save_policy(out.path, net, observation, 0.1, {"dynamics": dynamics.ref, "family": "bicycle",
                                                       "surface_schedule": "asphalt"})
-        out.metadata.update(family="bicycle", surface_schedule="asphalt", obs="full", oracle_label=False)
+        out.metadata.update(asdict(PolicyMeta(family="bicycle", surface_schedule="asphalt", obs="full",
+                                              oracle_label=False, dynamics=dynamics.ref,
+                                              last_action=observation.last_action, train_seed=0)))
     return out.version

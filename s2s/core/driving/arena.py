@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
@@ -12,7 +11,6 @@ from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.sim import Patch, SurfaceMap, SurfaceTypes
 
-SurfaceLayout = Literal["asphalt", "ice", "mixed"]
 LAYOUTS: tuple[str, ...] = ("asphalt", "ice", "mixed")
 
 

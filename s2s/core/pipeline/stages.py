@@ -37,7 +37,7 @@ STAGES: dict[str, Stage] = {
     "scenes": Stage(scenes.ScenesConfig, scenes.run, "scenes"),
     "scenes-import": Stage(scenes.ImportConfig, scenes.run_import, "scenes"),
     "collect": Stage(collect.CollectConfig, collect.run, "dataset"),
-    "distill": Stage(distill.DistillConfig, distill.run, "dynamics", revision=distill.REVISION),
+    "distill": Stage(distill.DistillConfig, distill.run, "dynamics", revision=distill.REVISION),  # the only one
     "train": Stage(train.TrainConfig, train.run, "policy", run_kwargs={"resume": True}),
     "evaluate": Stage(evaluate.EvaluateConfig, evaluate.run, "evaluation"),
     "deploy": Stage(deploy.DeployConfig, deploy.run, "evaluation"),

@@ -63,7 +63,7 @@ class SceneBank:
         valid = np.zeros((b, a, t), bool)
         size = np.ones((b, a, 2), np.float32)
         controlled = np.zeros((b, a), bool)
-        near = {(i, j): nearest_edges(sc.edges, sc.traj[j, sc.valid[j], :2], edge_radius_m)
+        near = {(i, j): nearest_edges(sc.edges, sc.traj[j, sc.valid[j]][:, cv.REF_POSITION], edge_radius_m)
                 for i, sc in enumerate(scenes) for j in np.flatnonzero(sc.controlled)}
         # As many edge slots as the most crowded log needs: a road course's tight corners or a wide highway
         # put a hundred segments within reach, and a dropped one would be a gap in the wall.
@@ -77,7 +77,7 @@ class SceneBank:
             valid[i, :sc.agents, :sc.steps] = sc.valid
             size[i, :sc.agents] = sc.size
             controlled[i, :sc.agents] = sc.controlled
-        steps_xy = np.diff(traj[..., :2], axis=2)
+        steps_xy = np.diff(traj[..., cv.REF_POSITION], axis=2)
         step_len = np.linalg.norm(steps_xy, axis=-1) * (valid[..., 1:] & valid[..., :-1])
         path_s = np.concatenate([np.zeros((b, a, 1), np.float32), np.cumsum(step_len, axis=2)], axis=2)
         as_t = lambda x: torch.as_tensor(x, device=device)  # noqa: E731

@@ -308,7 +308,7 @@ class LearnedDynamicsEnv(EnvBase):
         window = (here[:, None] + torch.arange(lo, hi + 1, device=self.device)).clamp(0, None)
         window = torch.minimum(window, (self.bank.steps[b] - 1)[:, None])
         bb, aa = b[:, None].expand_as(window), a[:, None].expand_as(window)
-        return project_on_path(self.bank.traj[bb, aa, window, :2], path_s.gather(1, window), xy)
+        return project_on_path(self.bank.traj[bb, aa, window][..., cv.REF_POSITION], path_s.gather(1, window), xy)
 
     def _reference_length(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         total = self.bank.path_s[b, a, self.bank.steps[b] - 1] - self.bank.path_s[b, a, self.settings.first_step]
@@ -331,11 +331,11 @@ class LearnedDynamicsEnv(EnvBase):
         valid = bank.valid[scene].gather(2, index[..., 0]).squeeze(2)  # [W, A]
         held = self._agent_mask(self.holds)
         driven = self._agent_mask(self.active)
-        poses[self.row_world[self.active], self.agent[self.active], :3] = state[self.active, :3]
+        poses[self.row_world[self.active], self.agent[self.active], :cv.YAW + 1] = state[self.active, :cv.YAW + 1]
         present = (valid & ~held) | driven
         mine = self._boxes(state[:, cv.POSITION].view(w, m, 1, 2), state[:, cv.YAW].view(w, m, 1),
                            self._row_size().view(w, m, 1, 2))
-        others = self._boxes(poses[:, None, :, :2], poses[:, None, :, 2], bank.size[scene][:, None])
+        others = self._boxes(poses[:, None, :, cv.POSITION], poses[:, None, :, cv.YAW], bank.size[scene][:, None])
         itself = torch.arange(bank.max_agents, device=self.device)[None, None] == self.agent.view(w, m, 1)
         hit = boxes_overlap(mine, others) & present[:, None] & ~itself  # [W, M, A]
         return hit.any(-1).view(-1) & self.active
@@ -352,7 +352,7 @@ class LearnedDynamicsEnv(EnvBase):
     def _off_road(self, state: torch.Tensor, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """``[N]`` bool: the row's box overlaps one of the road-edge segments near its log."""
         walls = segment_boxes(self.bank.edges[b, a], self.settings.edge_half_thickness)  # each [N, S]
-        car = self._boxes(state[:, None, :2], state[:, None, cv.YAW], self._row_size()[:, None])
+        car = self._boxes(state[:, None, cv.POSITION], state[:, None, cv.YAW], self._row_size()[:, None])
         return boxes_overlap(car, walls).any(-1)
 
     # --- episode statistics ----------------------------------------------------------------------
@@ -394,5 +394,5 @@ class LearnedDynamicsEnv(EnvBase):
         reference = self.bank.traj[b[:, None].expand_as(steps), a[:, None].expand_as(steps), steps]
         speed = torch.linalg.vector_norm(self.state[:, cv.VX:cv.VY + 1], dim=-1)
         ego = ego_features(spec, self.state[:, cv.BODY_VELOCITY], self._row_size(), self.surface, self.prev_action)
-        return TensorDict({"ego": ego, "waypoints": waypoint_features(self.state[:, :3], speed, reference),
+        return TensorDict({"ego": ego, "waypoints": waypoint_features(self.state[:, :cv.YAW + 1], speed, reference),
                            "active": self.active[:, None].clone()}, batch_size=self.batch_size, device=self.device)

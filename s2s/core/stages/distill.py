@@ -102,8 +102,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     device = resolve_device(cfg.device)
     # 1. The dataset, as windows split by episode.
     dataset = registry.input(cfg.dataset, "dataset", "dataset; run `s2s collect` first or pass --dataset")
-    steps = Steps.from_table(read_parquet(dataset.path(DATASET.data), source=dataset.ref))
     dt = 1.0 / DatasetMeta.of(dataset).control_hz
+    steps = Steps.from_table(read_parquet(dataset.path(DATASET.data), source=dataset.ref))
     windows = Windows.build(steps, cfg.horizon)  # every transition, up to the last step of each episode
     train_eps, val_eps = split_episodes(steps, cfg.validation_fraction, cfg.seed)
     train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))

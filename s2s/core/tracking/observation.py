@@ -75,7 +75,8 @@ def ego_features(spec: ObservationSpec, velocity: torch.Tensor, size: torch.Tens
     """``[N, E]`` from body velocities ``[N, 3]`` (vx, vy, yaw_rate; m/s, m/s, rad/s), vehicle
     ``size [N, 2]`` (length, width; m), the previous command ``last_action [N, 2]`` (conventions.ACTION,
     normalised) when the spec takes it and, for the oracle, the surface label ``[N]`` (0/1)."""
-    motion = velocity if spec.kind == "full" else torch.linalg.vector_norm(velocity[:, :2], dim=-1, keepdim=True)
+    speed = torch.linalg.vector_norm(velocity[:, :2], dim=-1, keepdim=True)  # |(vx, vy)|
+    motion = velocity if spec.kind == "full" else speed
     parts = [motion, size.to(velocity.dtype)]
     if spec.last_action:
         if last_action is None:
