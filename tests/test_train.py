@@ -137,7 +137,7 @@ def test_episodes_parquet_has_the_documented_columns_and_types_for_an_outside_re
                      "steps": "INTEGER", "episode_return": "FLOAT"}
     rows, mean_cte, outcomes = duckdb.sql(
         f"SELECT count(*), avg(cte_m), sum(success::INT + collision::INT + off_road::INT + diverged::INT + "
-        f"timeout::INT) FROM '{path}'").fetchone()
+        f"timeout::INT) FROM '{path}'").fetchall()[0]
     assert rows == ev.metrics["episodes"] and outcomes == rows  # every episode ended one way
     assert mean_cte == pytest.approx(ev.metrics["cte_m"], rel=1e-5)
 
