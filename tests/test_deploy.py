@@ -198,6 +198,17 @@ def test_deploy_publishes_every_metric_with_its_spread(deployed) -> None:
     assert version.path("paths.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_deployment_carries_its_contract_and_the_policy_traits_the_report_selects_on(deployed) -> None:
+    from s2s.core.artifacts import DeploymentMeta, PolicyMeta
+
+    reg, summary, _, policy_ref = deployed
+    version = reg.get(summary["ref"], kind="evaluation")
+    assert DeploymentMeta.of(version) == DeploymentMeta(backend="pybullet", controller="policy", track="oval",
+                                                        ice_patches=1, speed_scale=1.0, reference="race-envelope")
+    traits = PolicyMeta.of(reg.get(policy_ref)).traits()
+    assert {k: version.metadata[k] for k in traits} == traits and version.metadata["policy"] == policy_ref
+
+
 def test_the_deploy_log_opens_with_the_track_the_ice_and_every_step(deployed) -> None:
     reg, summary, *_ = deployed
     version = reg.get(summary["ref"])

@@ -159,3 +159,15 @@ def test_expert_rows_read_expert_deployments_only(registry: Registry) -> None:
     assert "28.0" in rows["Expert"] and "55.0" not in rows["Expert"]
     assert "99.0" not in result.stdout and "55.0" in rows["DDM"]
     assert rows["Expert, privileged"] == "| Expert, privileged | Not trained | — | — |"  # the grip-limit run: not read
+
+
+def test_a_table_row_selecting_on_a_field_no_artifact_records_fails_at_import(monkeypatch) -> None:
+    import dataclasses
+
+    from s2s.core.report import tables
+
+    first = tables.TABLES[0]
+    typo = dataclasses.replace(first, rows=(dataclasses.replace(first.rows[0], select={"famliy": "ddm"}),))
+    monkeypatch.setattr(tables, "TABLES", (typo, *tables.TABLES[1:]))
+    with pytest.raises(ImportError, match="famliy"):
+        tables._check_selectors()

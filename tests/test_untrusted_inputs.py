@@ -173,8 +173,9 @@ def test_typed_metadata_round_trips_what_the_stages_write() -> None:
 
     from s2s.core.artifacts import ArtifactError, DatasetMeta, DynamicsMeta
 
-    meta = DynamicsMeta(family="ddm", conditional=False, horizon=12, dt=0.1, dataset="pybullet-asphalt:v1")
-    assert DynamicsMeta.of(SimpleNamespace(ref="dyn-ddm:v1", metadata=asdict(meta) | {"subset": "asphalt"})) == meta
+    meta = DynamicsMeta(family="ddm", conditional=False, horizon=12, dt=0.1, dataset="pybullet-asphalt:v1",
+                        subset="asphalt")
+    assert DynamicsMeta.of(SimpleNamespace(ref="dyn-ddm:v1", metadata=asdict(meta) | {"extra": [1]})) == meta
     with pytest.raises(ArtifactError, match="'dt'"):
         DynamicsMeta.of(SimpleNamespace(ref="dyn-ddm:v1", metadata=asdict(meta) | {"dt": float("nan")}))
     with pytest.raises(ArtifactError, match="'control_hz'"):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import MISSING, dataclass, fields
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from s2s.core.errors import S2SError
 
@@ -85,6 +85,15 @@ class Stored(Protocol):
 
 
 _TYPES = {"str": str, "bool": bool, "int": int, "float": (int, float)}
+M = TypeVar("M", bound="Metadata")
+
+
+class Metadata:
+    """Base of the metadata contracts: ``of(version)`` reads one from a version, checked."""
+
+    @classmethod
+    def of(cls: type[M], version: Stored) -> M:
+        return _checked(cls, version)
 
 
 def _checked(cls: type, version: Stored) -> Any:
@@ -108,7 +117,7 @@ def _checked(cls: type, version: Stored) -> Any:
 
 
 @dataclass(frozen=True)
-class DatasetMeta:
+class DatasetMeta(Metadata):
     """What ``s2s collect`` records of a dataset: the schema of its samples (``data.dataset``) and the
     control and physics rates (Hz) it was recorded at. The state and action layouts ride along as tables. A
     dataset published by hand (``s2s registry add``, docs/datasets.md) carries none of it: 10 Hz control is
@@ -118,13 +127,9 @@ class DatasetMeta:
     control_hz: int = 10
     physics_hz: int = 200
 
-    @classmethod
-    def of(cls, version: Stored) -> DatasetMeta:
-        return _checked(cls, version)
-
 
 @dataclass(frozen=True)
-class DynamicsMeta:
+class DynamicsMeta(Metadata):
     """What ``s2s distill`` records of a model: its family (``dynamics.families``), whether it takes the
     surface label, its history length (steps) and step (s), and the dataset it was distilled from."""
 
@@ -133,14 +138,11 @@ class DynamicsMeta:
     horizon: int
     dt: float
     dataset: str = ""  # the ref it was distilled from
-
-    @classmethod
-    def of(cls, version: Stored) -> DynamicsMeta:
-        return _checked(cls, version)
+    subset: str = ""  # which of its samples: "asphalt" or "all"
 
 
 @dataclass(frozen=True)
-class PolicyMeta:
+class PolicyMeta(Metadata):
     """What ``s2s train`` records of a policy; the report's rows select on these, and every evaluation of
     the policy carries them (``traits``). ``train_seed`` tells runs of one recipe apart (policies trained
     before it was recorded have none, and the report treats them as one seed); policies trained before
@@ -154,10 +156,47 @@ class PolicyMeta:
     last_action: bool = False
     train_seed: int | None = None
 
-    @classmethod
-    def of(cls, version: Stored) -> PolicyMeta:
-        return _checked(cls, version)
-
     def traits(self) -> dict[str, Any]:
         """The fields an evaluation of this policy copies (all but the dynamics ref)."""
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "dynamics"}
+
+
+@dataclass(frozen=True)
+class EvaluationMeta(Metadata):
+    """What ``s2s evaluate`` records of a closed-loop evaluation in the learned env (beside the policy's
+    traits): the policy and scene set it ran, the set's name (none for an imported set) and the surface
+    schedule."""
+
+    backend: str  # "learned"
+    policy: str
+    scenes: str
+    surface: str
+    set: str | None = None
+
+
+@dataclass(frozen=True)
+class DeploymentMeta(Metadata):
+    """What ``s2s deploy`` records of a deployment on the high-fidelity car (beside the policy's traits and
+    ref, or the expert's dataset): who drove, where, under how many ice patches, on which reference lap."""
+
+    backend: str  # "pybullet"
+    controller: str  # "policy" or an expert
+    track: str
+    ice_patches: int
+    speed_scale: float
+    reference: str
+
+
+@dataclass(frozen=True)
+class EfficiencyMeta(Metadata):
+    """What ``s2s efficiency`` records of a throughput measurement (beside the policy's traits)."""
+
+    measure: str  # "efficiency"
+    backend: str  # "learned+pybullet"
+    policy: str
+    device: str
+
+
+def metadata_fields(*classes: type) -> frozenset[str]:
+    """The metadata fields the given contracts define (what a reader may select on)."""
+    return frozenset(f.name for cls in classes for f in fields(cls))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from s2s.core.artifacts import DeploymentMeta, DynamicsMeta, EfficiencyMeta, EvaluationMeta, PolicyMeta, metadata_fields
 from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
 from s2s.core.policy.naming import policy_name
 
@@ -132,4 +133,21 @@ TABLES: tuple[Table, ...] = (
           {"measure": "efficiency"}),
 )
 
+# What a row may select on: the metadata contracts of the artifacts its table reads (s2s.core.artifacts).
+SELECTABLE = {
+    "dynamics": metadata_fields(DynamicsMeta),
+    "evaluation": metadata_fields(EvaluationMeta, DeploymentMeta, EfficiencyMeta, PolicyMeta),
+}
+
+
+def _check_selectors() -> None:
+    """A table row that selects on a field no contract defines would stay empty for ever: refuse it at import."""
+    for table in TABLES:
+        keys = set(table.base) | {key for row in table.rows for key in row.select}
+        unknown = keys - SELECTABLE[table.kind]
+        if unknown:
+            raise ImportError(f"report table {table.key!r} selects on {sorted(unknown)}, which no artifact records")
+
+
+_check_selectors()
 BY_KEY = {table.key: table for table in TABLES}

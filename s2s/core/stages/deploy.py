@@ -23,7 +23,7 @@ dataset's physics rate; the control period must be the policy's. An expert drive
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import DEPLOYMENT as FILES, PolicyMeta
+from s2s.core.artifacts import DEPLOYMENT as FILES, DeploymentMeta, PolicyMeta
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
 from s2s.core.policy.bundle import load_policy
@@ -152,9 +152,9 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
             "runs": runs, "ice_sites": [site.__dict__ for site in sites], "vehicle": driver.vehicle.to_dict(),
             "rates": driver.rates.to_dict()}))
         out.metrics.update(metrics)
-        out.metadata.update(backend="pybullet", controller=cfg.controller, track=track.name,
-                            ice_patches=cfg.ice_patches, speed_scale=cfg.speed_scale, reference=reference_name,
-                            losses=lines, **driver.metadata)
+        out.metadata.update(asdict(DeploymentMeta(
+            backend="pybullet", controller=cfg.controller, track=track.name, ice_patches=cfg.ice_patches,
+            speed_scale=float(cfg.speed_scale), reference=reference_name)), losses=lines, **driver.metadata)
     assert out.version is not None
     return out.version
 

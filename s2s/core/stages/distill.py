@@ -139,8 +139,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
         }))
         (out.path / DYNAMICS.open_loop).write_text(strict_json.dumps(by_step))
         out.metadata.update(asdict(DynamicsMeta(family=cfg.model, conditional=model.conditional,
-                                                horizon=cfg.horizon, dt=dt, dataset=dataset.ref)),
-                            subset=cfg.training_subset)
+                                                horizon=cfg.horizon, dt=dt, dataset=dataset.ref,
+                                                subset=cfg.training_subset)))
     assert out.version is not None
     return out.version
 

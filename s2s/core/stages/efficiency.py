@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import os
 import platform
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import EFFICIENCY, PolicyMeta
+from s2s.core.artifacts import EFFICIENCY, EfficiencyMeta, PolicyMeta
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.policy.bundle import Policy, load_policy
@@ -90,8 +90,8 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
         (out.path / EFFICIENCY.summary).write_text(strict_json.dumps({
             "policy": policy_version.ref, "dynamics": dynamics.ref, "learned": learned, "pybullet": pybullet,
             "ppo_sps": ppo_sps, "machine": _machine(device), "metrics": metrics}))
-        out.metadata.update(measure="efficiency", backend="learned+pybullet", policy=policy_version.ref,
-device=device.type, **traits)
+        out.metadata.update(asdict(EfficiencyMeta(measure="efficiency", backend="learned+pybullet",
+                                                  policy=policy_version.ref, device=device.type)), **traits)
     assert out.version is not None
     return out.version
 

@@ -18,7 +18,7 @@ log, averaged over the episode) equals PTE here; FDE is the displacement at the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import pyarrow as pa
@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import EVALUATION, PolicyMeta
+from s2s.core.artifacts import EVALUATION, EvaluationMeta, PolicyMeta
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import S2SError
@@ -91,8 +91,8 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
         (out.path / EVALUATION.summary).write_text(strict_json.dumps({
             "policy": policy_version.ref, "dynamics": dynamics.ref, "scenes": scenes.ref, "surface": surface,
             "metrics": metrics}))
-        out.metadata.update(backend="learned", policy=policy_version.ref, scenes=scenes.ref,
-                            set=scenes.metadata.get("set"), surface=surface, **traits)
+        out.metadata.update(asdict(EvaluationMeta(backend="learned", policy=policy_version.ref, scenes=scenes.ref,
+                                                  surface=surface, set=scenes.metadata.get("set"))), **traits)
     assert out.version is not None
     return out.version
 
