@@ -1,4 +1,4 @@
-"""The stage commands. Each parses its options and calls ``s2s.core.stages.<stage>.run``."""
+"""The stage commands. Each parses its own options and runs its stage from the table in ``s2s.core.pipeline.stages``."""
 
 from __future__ import annotations
 
