@@ -12,17 +12,13 @@ A model that slides less than the car teaches its policies that a turn on ice ca
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
-import torch
 
 from s2s.core import conventions as cv
-from s2s.core.dynamics.base import DynamicsModel
-from s2s.core.dynamics.models import load_model
-from s2s.core.registry import Registry
 from s2s.core.sim.pybullet_car import PyBulletCar
 from s2s.core.sim.surface import SurfaceMap
+
+from probes import model_states, models_from_args  # scripts/probes.py
 
 SPEEDS = (8.0, 13.0, 16.0)  # m/s
 STEPS = (0.05, 0.1, 0.2)  # normalised steering commands
@@ -55,37 +51,8 @@ def _row(s) -> list[float]:  # noqa: ANN001
     return [s.x, s.y, s.yaw, s.vx, s.vy, s.yaw_rate]
 
 
-@torch.no_grad()
-def model_states(model: DynamicsModel, states: np.ndarray, actions: np.ndarray, surface: np.ndarray,
-                 start: int) -> np.ndarray:
-    """``[T + 1 - start, 6]`` STATE the model predicts from step ``start`` on under the logged actions and
-    surface labels, its history the logged steps before ``start``."""
-    rows = []
-    for k in range(start - model.spec.horizon + 1, start + 1):
-        delta = cv.body_delta(torch.as_tensor(states[k - 1]), torch.as_tensor(states[k]))
-        rows.append(torch.cat([delta.float(), torch.as_tensor(states[k, cv.BODY_VELOCITY], dtype=torch.float32),
-                               torch.as_tensor(actions[k - 1], dtype=torch.float32)]))
-    history = torch.stack(rows)[None]
-    state = torch.as_tensor(states[start], dtype=torch.float64)[None]
-    out = [state[0].numpy().copy()]
-    for k in range(start, len(actions)):
-        action = torch.as_tensor(actions[k], dtype=torch.float32)[None]
-        label = torch.tensor([int(surface[k])]) if model.conditional else None
-        delta = model(history, action, label)
-        state = cv.apply_body_delta(state, delta.double())
-        out.append(state[0].numpy().copy())
-        row = torch.cat([delta[0], state[0, cv.BODY_VELOCITY].float(), action[0]])
-        history = torch.cat([history[:, 1:], row[None, None]], 1)
-    return np.asarray(out)
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("models", nargs="+", help="dynamics artifacts (refs)")
-    parser.add_argument("--registry", default="registry")
-    args = parser.parse_args()
-    registry = Registry(args.registry)
-    models = {ref: load_model(registry.get(ref, kind="dynamics").root) for ref in args.models}
+    models = models_from_args(__doc__)
     print("| speed (m/s) | δ | who | max \\|vy\\| on ice (m/s) | off its line after 3 s (m) |")
     print("|---|---|---|---|---|")
     for speed in SPEEDS:
@@ -97,8 +64,8 @@ def main() -> None:
             print(f"| {speed:.0f} | {step} | car | {slide:.2f} | "
                   f"{np.linalg.norm(wet[-1, cv.POSITION] - dry[-1, cv.POSITION]):.1f} |")
             for ref, model in models.items():
-                on_ice = model_states(model, wet, wet_actions, wet_surface, start)
-                on_asphalt = model_states(model, dry, dry_actions, dry_surface, start)
+                on_ice = model_states(model, wet, wet_actions, start, wet_surface)
+                on_asphalt = model_states(model, dry, dry_actions, start, dry_surface)
                 off = np.linalg.norm(on_ice[-1, cv.POSITION] - on_asphalt[-1, cv.POSITION])
                 print(f"| {speed:.0f} | {step} | {ref} | {np.abs(on_ice[:, cv.VY]).max():.2f} | {off:.1f} |")
 

@@ -18,5 +18,7 @@ def test_the_code_passes_the_linter() -> None:
 def test_every_script_and_bench_starts() -> None:
     """The linter cannot see an import that no longer exists; ``--help`` runs every script's imports."""
     for path in sorted([*(REPO / "scripts").glob("*.py"), *(REPO / "bench").glob("*.py")]):
+        if 'if __name__ == "__main__":' not in path.read_text():
+            continue  # a module the scripts share (scripts/probes.py), not a script
         result = subprocess.run([sys.executable, str(path), "--help"], cwd=REPO, capture_output=True, text=True)
         assert result.returncode == 0 and "usage:" in result.stdout, f"{path.name}: {result.stderr[-500:]}"
