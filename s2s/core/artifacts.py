@@ -111,7 +111,8 @@ def _checked(cls: type, version: Stored) -> Any:
                                 f"this s2s's stages (make it again with them)")
         if not isinstance(value, _TYPES[kind]) or (kind != "bool" and isinstance(value, bool)) \
                 or (isinstance(value, float) and not math.isfinite(value)):
-            raise ArtifactError(f"{version.ref}: metadata {f.name!r} is {value!r}, not a {kind}")
+            shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."  # someone else's value
+            raise ArtifactError(f"{version.ref}: metadata {f.name!r} is {shown}, not a {kind}")
         values[f.name] = value
     return cls(**values)
 
