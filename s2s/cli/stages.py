@@ -43,12 +43,14 @@ def collect(
     duration: Annotated[Optional[str], typer.Option("--duration", help="Per layout: 90s, 10m, 4h.")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", help="Processes, one simulator each.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Dataset name (default pybullet-<layouts>).")] = None,
+    policy: Annotated[Optional[str], typer.Option(
+        "--policy", help="Policy ref: it drives part of the time on generated roads (re-distillation data).")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Drive the high-fidelity car and record a dynamics dataset."""
     run_stage(ctx, "collect",
                {"sim": sim, "surfaces": tuple(surface) if surface else None, "duration": duration,
-                "workers": workers, "name": name},
+                "workers": workers, "name": name, "policy": policy},
                lambda v: f"published {v.ref}: {v.metrics['samples']} samples, {v.metrics['episodes']} episodes",
                options=options)
 
@@ -58,13 +60,18 @@ def distill(
     ctx: typer.Context,
     model: Annotated[Optional[str], typer.Option(
         "--model", help=f"Model family: {', '.join(FAMILY_NAMES)}.")] = None,
-    dataset: Annotated[Optional[str], typer.Option("--dataset", help="Dataset ref (default: the newest).")] = None,
+    dataset: Annotated[Optional[list[str]], typer.Option(
+        "--dataset", help="Dataset ref (default: the newest); repeat to train on several, metrics on the "
+                          "first.")] = None,
     subset: Annotated[Optional[str], typer.Option("--subset", help="asphalt, all or auto.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name (default dyn-<model>).")] = None,
+    init: Annotated[Optional[str], typer.Option("--init", help="Dynamics ref to start from (warm start).")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Train a learned dynamics model on a dataset and evaluate it open loop."""
-    run_stage(ctx, "distill", {"model": model, "dataset": dataset, "subset": subset, "name": name},
+    first, more = (dataset[0], tuple(dataset[1:])) if dataset else (None, None)
+    run_stage(ctx, "distill", {"model": model, "dataset": first, "more_datasets": more or None, "subset": subset,
+                               "name": name, "init": init},
                lambda v: (f"published {v.ref}: SSDE {v.metrics['ssde_m']:.3f} m, ADE@10 {v.metrics['ade10_m']:.3f} m,"
                           f" FDE@10 {v.metrics['fde10_m']:.3f} m (constant velocity: {v.metrics['cv_ade10_m']:.3f} "
                           f"/ {v.metrics['cv_fde10_m']:.3f} m)"), options=options)

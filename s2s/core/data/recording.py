@@ -1,24 +1,40 @@
 """Record driving: one task drives the simulator for a number of control steps on one surface layout and
 returns its 10 Hz rows, writing the physics-rate MCAP log as it goes. Tasks are independent and seeded, so
-they run in any order, in any process, with the same result."""
+they run in any order, in any process, with the same result. A task is driven by the scripted driver
+(:mod:`s2s.core.driving.session`) or by a policy bundle (:mod:`s2s.core.driving.policy_driver`)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import torch
 
 from s2s.core.data.dataset import RowBuffer
 from s2s.core.data.mcap_log import RawLogWriter
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig, surface_layout
-from s2s.core.driving.session import DriverConfig, drive
+from s2s.core.driving.policy_driver import PolicyDriverConfig, drive_policy, excitation
+from s2s.core.driving.session import ControlStep, DriverConfig, drive
 from s2s.core.parallel import report
+from s2s.core.policy.bundle import load_policy
 from s2s.core.signals import ignoring_interrupts
-from s2s.core.sim import Rates, SurfaceMap, SurfaceTypes, VehicleParams
+from s2s.core.sim import Rates, Simulator, SurfaceMap, SurfaceTypes, VehicleParams
+from s2s.core.transfer.lap import PolicyController
 
 PROGRESS_EVERY = 50  # control steps between progress reports
+SCRIPTED, POLICY = "script", "policy"  # who drives a task
+
+
+@dataclass(frozen=True)
+class PolicySource:
+    """The policy bundle that drives policy tasks: its folder (loaded in the worker) and its ref."""
+
+    folder: str
+    ref: str
+    driver: PolicyDriverConfig
 
 
 @dataclass(frozen=True)
@@ -32,6 +48,7 @@ class RecordingSpec:
     mixed: MixedLayoutConfig
     driver: DriverConfig
     viz_hz: int
+    policy: PolicySource | None = None
 
 
 @dataclass(frozen=True)
@@ -40,6 +57,7 @@ class RecordingTask:
     chunk: int  # index of this slice among the layout's slices
     steps: int  # control steps to drive
     log_path: str | None  # MCAP file to write, or None
+    driver: str = SCRIPTED  # SCRIPTED or POLICY
 
 
 def layout_surface(spec: RecordingSpec, layout: str) -> SurfaceMap:
@@ -53,7 +71,9 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
     from s2s.core.sim import PyBulletCar
 
     surface = layout_surface(spec, task.layout)
-    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, LAYOUTS.index(task.layout), task.chunk + 1]))
+    # Policy tasks draw from their own stream, so adding them leaves the scripted slices' data unchanged.
+    stream = [spec.seed, LAYOUTS.index(task.layout), task.chunk + 1] + ([1] if task.driver == POLICY else [])
+    rng = np.random.default_rng(np.random.SeedSequence(stream))
     car = PyBulletCar(spec.vehicle, surface, spec.rates)
     rows = RowBuffer()
     log = RawLogWriter(Path(task.log_path), _log_metadata(spec, task)) if task.log_path else None
@@ -63,7 +83,7 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
     try:
         if log:
             log.write_surface(0, surface.to_json()["patches"])
-        for cs in drive(car, task.steps, spec.driver, rng):
+        for cs in _control_steps(car, task, spec, rng):
             s = cs.state
             rows.append(episode=cs.episode, step=cs.step, t=s.t, x=s.x, y=s.y, yaw=s.yaw, vx=s.vx, vy=s.vy,
                         yaw_rate=s.yaw_rate, tau=cs.tau, delta=cs.delta, steer_rad=s.steer_rad,
@@ -102,7 +122,20 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
     return rows.to_table()
 
 
+def _control_steps(car: Simulator, task: RecordingTask, spec: RecordingSpec,
+                   rng: np.random.Generator) -> Iterator[ControlStep]:
+    if task.driver == SCRIPTED:
+        return drive(car, task.steps, spec.driver, rng)
+    assert spec.policy is not None
+    torch.set_num_threads(1)  # one car's forward pass: more threads only contend with the other workers
+    policy = load_policy(Path(spec.policy.folder), "cpu", spec.policy.ref)
+    car_size = (spec.vehicle.body_length_m, spec.vehicle.body_width_m)
+    controller = PolicyController(policy, car_size, excitation(spec.policy.driver, spec.rates.control_dt, rng))
+    return drive_policy(car, task.steps, spec.policy.driver, controller, spec.driver.supervisor.arena_m, rng)
+
+
 def _log_metadata(spec: RecordingSpec, task: RecordingTask) -> dict[str, str]:
-    return {"layout": task.layout, "slice": str(task.chunk), "seed": str(spec.seed),
+    return {"layout": task.layout, "slice": str(task.chunk), "seed": str(spec.seed), "driver": task.driver,
+            "policy": spec.policy.ref if spec.policy and task.driver == POLICY else "",
             "episodes": "task-local ids from 0; summary.json tasks[].first_episode maps them to the dataset's",
             "physics_hz": str(spec.rates.physics_hz), "control_hz": str(spec.rates.control_hz)}

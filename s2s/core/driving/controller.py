@@ -23,24 +23,41 @@ class ControllerConfig(Config):
     noise_time_s: float = option(0.8, "Correlation time of the excitation.", gt=0)
 
 
+class Excitation:
+    """Smooth random excitation: an Ornstein–Uhlenbeck process per channel with stationary std ``std [C]``
+    and correlation time ``time_s``, sampled every ``dt`` seconds."""
+
+    def __init__(self, std: tuple[float, ...], time_s: float, dt: float, rng: np.random.Generator):
+        self.std, self.decay, self.rng = np.asarray(std, dtype=np.float64), math.exp(-dt / time_s), rng
+        self._state = np.zeros(len(self.std))
+
+    def reset(self) -> None:
+        self._state[:] = 0.0
+
+    def __call__(self) -> np.ndarray:
+        """The next sample ``[C]`` (the process's state times ``std``)."""
+        noise = self.rng.standard_normal(len(self.std))
+        self._state = self.decay * self._state + math.sqrt(1 - self.decay**2) * noise
+        return self.std * self._state
+
+
 class TrackingDriver:
     """Turns a :class:`Reference` into a command ``(tau, delta)`` in [-1, 1]² at the control rate."""
 
     def __init__(self, cfg: ControllerConfig, wheelbase_m: float, max_steer_rad: float, dt: float,
                  rng: np.random.Generator):
-        self.cfg, self.wheelbase, self.max_steer, self.dt, self.rng = cfg, wheelbase_m, max_steer_rad, dt, rng
-        self._noise = np.zeros(2)
+        self.cfg, self.wheelbase, self.max_steer = cfg, wheelbase_m, max_steer_rad
+        self._excitation = Excitation((cfg.tau_noise, cfg.delta_noise), cfg.noise_time_s, dt, rng)
 
     def reset(self) -> None:
-        self._noise[:] = 0.0
+        self._excitation.reset()
 
     def act(self, ref: Reference, vx: float, yaw_rate: float) -> tuple[float, float]:
         """Args: the reference, body-frame speed ``vx`` (m/s) and ``yaw_rate`` (rad/s)."""
         c = self.cfg
-        decay = math.exp(-self.dt / c.noise_time_s)
-        self._noise = decay * self._noise + math.sqrt(1 - decay**2) * self.rng.standard_normal(2)
+        noise = self._excitation()
         tau = ref.tau if ref.tau is not None else c.speed_gain * (ref.speed - vx)
         steer = math.atan(self.wheelbase * ref.curvature) + c.yaw_rate_gain * (ref.curvature * vx - yaw_rate)
-        tau += c.tau_noise * self._noise[0]
-        delta = steer / self.max_steer + c.delta_noise * self._noise[1]
+        tau += noise[0]
+        delta = steer / self.max_steer + noise[1]
         return float(np.clip(tau, -1.0, 1.0)), float(np.clip(delta, -1.0, 1.0))

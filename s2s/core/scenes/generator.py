@@ -263,7 +263,7 @@ def _road_course(rng: np.random.Generator, vehicles: int) -> Built:
     """One 9–13 m wide road of straights and corners; every vehicle keeps its own line across it, at its own
     cruise speed and lateral-acceleration limit, starting at the speed its line allows there."""
     width = rng.uniform(9.0, 13.0)
-    base = _course_centre(rng, width)
+    base = course_centre(rng, width)
     roads = [Corridor(base, width / 2)]
     spread = width / 2 - _LINE_HALF_WIDTH  # a line's own corridor stays on the road
     routes = []
@@ -277,7 +277,7 @@ def _road_course(rng: np.random.Generator, vehicles: int) -> Built:
     return roads, routes, ()
 
 
-def _course_centre(rng: np.random.Generator, width: float, attempts: int = 20) -> Path:
+def course_centre(rng: np.random.Generator, width: float, attempts: int = 20) -> Path:
     """A ≥ 700 m centre line of straights and eased corners, with at least one corner, that never comes
     back within two road widths of itself (a road that crosses itself has edges across its own lane)."""
     for _ in range(attempts):

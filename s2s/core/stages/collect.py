@@ -2,8 +2,14 @@
 
     s2s collect --sim pybullet --surface mixed --duration 10m --seed 1
     s2s collect --surface asphalt --surface mixed --duration 4h --workers 2   # the paper's 8 h dataset
+    s2s collect --surface mixed --policy policy-ddm-re-c-mixed-full --duration 1h   # the policy's own states
 
-Published artifact (kind ``dataset``, default name ``pybullet-<layouts>``, e.g. ``pybullet-asphalt-mixed``)::
+With ``--policy``, a share of each layout's time (``policy_driver.share``) is driven by that policy on
+generated road courses laid across the arena (:mod:`s2s.core.driving.policy_driver`), the rest by the
+scripted driver; the dataset's parent is the policy.
+
+Published artifact (kind ``dataset``, default name ``pybullet-<layouts>``, e.g. ``pybullet-asphalt-mixed``,
+or ``pybullet-<layouts>-<policy name>`` with a policy)::
 
     data.parquet      10 Hz rows, schema in schema.json and docs/datasets.md
     schema.json       column names, types, units
@@ -28,11 +34,14 @@ from s2s.core import strict_json
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.data.dataset import SCHEMA, SCHEMA_ID, schema_json, summarize, write_parquet
-from s2s.core.data.recording import RecordingSpec, RecordingTask, layout_surface, record
+from s2s.core.data.recording import (POLICY, SCRIPTED, PolicySource, RecordingSpec, RecordingTask, layout_surface,
+                                     record)
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
+from s2s.core.driving.policy_driver import PolicyDriverConfig
 from s2s.core.driving.session import DriverConfig
 from s2s.core.errors import ConfigError, Interrupted, RegistryError
 from s2s.core.parallel import run_tasks
+from s2s.core.policy.bundle import load_policy
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
@@ -61,6 +70,10 @@ class CollectConfig(Config):
     surface_types: SurfaceTypes = option(default_factory=SurfaceTypes, doc="Tyre-road coefficients per surface.")
     mixed: MixedLayoutConfig = option(default_factory=MixedLayoutConfig, doc="Ice patches of the mixed layout.")
     driver: DriverConfig = option(default_factory=DriverConfig, doc="The data-collection driver.")
+    policy: str = option("", "Policy ref: it drives policy_driver.share of the time on generated road courses "
+                             "(data from the states it visits, for re-distillation); empty = the scripted "
+                             "driver only.")
+    policy_driver: PolicyDriverConfig = option(default_factory=PolicyDriverConfig, doc="How the policy drives.")
 
     def validate(self) -> None:
         unknown = [s for s in self.surfaces if s not in LAYOUTS]
@@ -89,21 +102,24 @@ class CollectConfig(Config):
     def steps_per_layout(self) -> int:
         return round(self.duration_s * self.rates.control_hz)
 
-    @property
-    def dataset_name(self) -> str:
-        return self.name or f"{self.sim}-{'-'.join(self.surfaces)}"
+    def dataset_name(self, policy: Version | None = None) -> str:
+        """The name to publish under, given the policy that drives (if any)."""
+        return self.name or "-".join([self.sim, *self.surfaces] + ([policy.name] if policy else []))
 
 
 def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> Version:
-    registry.check_publishable(cfg.dataset_name, "dataset")
-    spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz)
-    with registry.publish(cfg.dataset_name, "dataset", config=cfg.to_dict()) as out:
+    policy = registry.get(cfg.policy, kind="policy") if cfg.policy else None
+    registry.check_publishable(cfg.dataset_name(policy), "dataset")
+    spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz,
+                         _policy_source(policy, cfg) if policy else None)
+    with registry.publish(cfg.dataset_name(policy), "dataset", config=cfg.to_dict(),
+                          parents=[policy] if policy else []) as out:
         # 1. Plan: each layout's steps split into one slice per worker, each slice seeded on its own. The
         # logs are written outside the staging folder, so that an interrupted run leaves them behind.
         run_key = f"collect-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
         raw = registry.run_folder(run_key) / DATASET.raw
         raw.mkdir()
-        tasks = _plan(cfg, raw)
+        tasks = _plan(cfg, raw, policy is not None)
         # 2. Drive every slice (in worker processes when workers > 1).
         progress = Progress("collect", cfg.duration_s * len(cfg.surfaces), "sim-s", enabled=show_progress)
         try:
@@ -122,7 +138,8 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
         table, offsets = _merge(tables)
         write_parquet(table, out.path / DATASET.data)
         summary = summarize(table, cfg.rates.control_hz)
-        summary["tasks"] = [{"layout": t.layout, "slice": t.chunk, "steps": t.steps, "first_episode": first,
+        summary["tasks"] = [{"layout": t.layout, "slice": t.chunk, "driver": t.driver, "steps": t.steps,
+                             "first_episode": first,
                              "log": f"{DATASET.raw}/{Path(t.log_path).name}" if t.log_path else None}
                             for t, first in zip(tasks, offsets)]
         _write_json(out.path / DATASET.schema, schema_json())
@@ -137,15 +154,29 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
     return out.version
 
 
-def _plan(cfg: CollectConfig, raw: Path) -> list[RecordingTask]:
+def _policy_source(policy: Version, cfg: CollectConfig) -> PolicySource:
+    """The policy for the workers; refused here when its control period is not the car's."""
+    dt = load_policy(policy.root, "cpu", policy.ref).dt
+    if abs(dt - cfg.rates.control_dt) > 1e-9:
+        raise ConfigError(f"policy {policy.ref}: control period {dt} s, but collect drives at "
+                          f"{cfg.rates.control_hz} Hz")
+    return PolicySource(str(policy.root), policy.ref, cfg.policy_driver)
+
+
+def _plan(cfg: CollectConfig, raw: Path, with_policy: bool) -> list[RecordingTask]:
+    """Each layout's steps: the policy's share (with a policy) and the scripted driver's rest, each split
+    into one slice per worker."""
     tasks = []
     for layout in cfg.surfaces:
-        base, extra = divmod(cfg.steps_per_layout, cfg.workers)
-        for chunk in range(cfg.workers):
-            steps = base + (1 if chunk < extra else 0)
-            if steps:
-                log = str(raw / f"{layout}-{chunk}.mcap") if cfg.raw_log else None
-                tasks.append(RecordingTask(layout, chunk, steps, log))
+        policy_steps = round(cfg.steps_per_layout * cfg.policy_driver.share) if with_policy else 0
+        for driver, total in ((SCRIPTED, cfg.steps_per_layout - policy_steps), (POLICY, policy_steps)):
+            base, extra = divmod(total, cfg.workers)
+            for chunk in range(cfg.workers):
+                steps = base + (1 if chunk < extra else 0)
+                if steps:
+                    stem = layout if driver == SCRIPTED else f"{layout}-{POLICY}"
+                    log = str(raw / f"{stem}-{chunk}.mcap") if cfg.raw_log else None
+                    tasks.append(RecordingTask(layout, chunk, steps, log, driver))
     return tasks
 
 

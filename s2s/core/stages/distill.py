@@ -2,6 +2,7 @@
 
     s2s distill --model trans-c                      # newest dataset, all surfaces
     s2s distill --model ddm --dataset pybullet-asphalt-mixed:v1
+    s2s distill --model ddm-re-c --dataset pybullet-mixed --dataset pybullet-mixed-p-rec --init dyn-ddm-re-c
 
 Published artifact (kind ``dynamics``, default name ``dyn-<model>``)::
 
@@ -10,8 +11,9 @@ Published artifact (kind ``dynamics``, default name ``dyn-<model>``)::
     training.json   the loss curve and why training stopped
     open_loop.json  mean position error after each of the 10 rollout steps, model and constant velocity
 
-Metrics: ``ssde_m``, ``ade10_m``, ``fde10_m`` on held-out asphalt validation windows, the same for the
-constant-velocity baseline (``cv_*``), and per surface (``asphalt``/``ice``) for conditional models.
+Metrics: ``ssde_m``, ``ade10_m``, ``fde10_m`` on held-out asphalt validation windows of the first dataset, the
+same for the constant-velocity baseline (``cv_*``), and per surface (``asphalt``/``ice``) for conditional
+models; with more datasets (``--dataset`` repeated), the same on their held-out windows as ``more_*``.
 """
 
 from __future__ import annotations
@@ -27,13 +29,14 @@ from s2s.core import conventions as cv
 from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.data.dataset import read_parquet
-from s2s.core.dynamics.base import ModelSpec, VehicleConstants
+from s2s.core.dynamics.base import DynamicsModel, ModelSpec, VehicleConstants
 from s2s.core.dynamics.evaluation import (constant_velocity, model_predictor, open_loop, sample_windows,
                                          straight_line_drift)
 from s2s.core.dynamics.families import FAMILIES, NAMES
-from s2s.core.dynamics.models import make_model, save_model
+from s2s.core.dynamics.models import load_model, make_model, save_model
+from s2s.core.dynamics.sources import combine
 from s2s.core.dynamics.training import FitSettings, fit
-from s2s.core.dynamics.windows import Steps, Windows, split_episodes
+from s2s.core.dynamics.windows import Windows
 from s2s.core.errors import ConfigError, S2SError
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
@@ -50,7 +53,13 @@ class DistillConfig(Config):
     """Which model to fit, on what, and how hard."""
 
     model: str = option("trans", f"Model family: {', '.join(NAMES)}.", choices=NAMES)
-    dataset: str = option("", "Dataset ref; empty means the newest dataset in the registry.")
+    dataset: str = option("", "Dataset ref; empty means the newest dataset in the registry. The model's "
+                              "metrics are measured on its held-out episodes.")
+    more_datasets: tuple[str, ...] = option((), "More dataset refs to train on beside `dataset` (e.g. a "
+                                                "policy's own states, `s2s collect --policy`), each split by "
+                                                "episode on its own; same car and control rate.")
+    init: str = option("", "Dynamics ref to start from (a warm start): same family, horizon and dt; its sizes "
+                           "and normalisation are kept.")
     subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
                                  "bicycle/ddm/trans, all for the conditional models, as in the paper).",
                          choices=("auto", "asphalt", "all"))
@@ -100,24 +109,24 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    # 1. The dataset, as windows split by episode.
+    # 1. The datasets, as windows split by episode (each source on its own).
     dataset = registry.input(cfg.dataset, "dataset", "dataset; run `s2s collect` first or pass --dataset")
-    dt = 1.0 / DatasetMeta.of(dataset).control_hz
-    steps = Steps.from_table(read_parquet(dataset.path(DATASET.data), source=dataset.ref))
-    windows = Windows.build(steps, cfg.horizon)  # every transition, up to the last step of each episode
-    train_eps, val_eps = split_episodes(steps, cfg.validation_fraction, cfg.seed)
+    datasets = [dataset, *(registry.get(ref, kind="dataset") for ref in cfg.more_datasets)]
+    dt = _common_control_period(datasets)
+    sources = combine([read_parquet(d.path(DATASET.data), source=d.ref) for d in datasets],
+                      cfg.validation_fraction, cfg.seed)
+    windows = Windows.build(sources.steps, cfg.horizon)  # every transition, up to the last step of each episode
+    train_eps, val_eps = sources.train_episodes, sources.val_episodes
     train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))
     val = windows.subset(windows.in_episodes(val_eps) & _subset_mask(windows, cfg.training_subset))
     if len(train) == 0 or len(val) == 0:
         raise S2SError(f"dataset {dataset.ref}: too little data for {cfg.model} on the {cfg.training_subset} "
                        f"subset ({len(train)} training and {len(val)} validation windows of H={cfg.horizon})")
-    # 2. The model, its normalisation from the training split, and the fit.
+    # 2. The model — fresh, with its normalisation from the training split, or the warm start — and the fit.
     spec = ModelSpec(cfg.model, cfg.horizon, dt, cfg.d_model, cfg.layers, cfg.heads, cfg.hidden,
                      _vehicle_constants(dataset))
-    model = make_model(spec)
-    rows = windows.history_rows[np.unique((train.ends[:, None] - np.arange(cfg.horizon)).ravel())]
-    model.set_statistics(torch.as_tensor(rows, dtype=torch.float32),
-                         torch.as_tensor(windows.next_delta[train.ends], dtype=torch.float32))
+    init = registry.get(cfg.init, kind="dynamics") if cfg.init else None
+    model = _warm_start(init, spec) if init else _fresh_model(spec, windows, train)
     model.to(device)
     progress = Progress(f"distill {cfg.model}", cfg.epochs, "epochs", enabled=show_progress)
     with progress.running():
@@ -126,16 +135,23 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
         raise S2SError(f"distill {cfg.model} on {dataset.ref}: the validation loss was never finite in "
                        f"{result.epochs_run} epochs (learning rate {cfg.lr:g}); nothing was published")
     # 3. Open-loop evaluation on held-out asphalt windows, beside the constant-velocity baseline.
-    metrics, by_step = _evaluate(model, windows, val_eps, cfg, dt, device)
+    metrics, by_step = _evaluate(model, windows, sources.val[0], cfg, dt, device)
+    if len(datasets) > 1:
+        more, by_step["more_datasets"] = _evaluate(model, windows, np.concatenate(sources.val[1:]), cfg, dt, device,
+                                                   drift=False)
+        metrics.update({f"more_{k}": v for k, v in more.items()})
     metrics.update(best_val_loss=result.best_val_loss, epochs=result.epochs_run, train_windows=len(train),
                    train_minutes=round(result.wall_s / 60, 2))
     # 4. Publish weights, spec and curve.
-    with registry.publish(cfg.artifact_name, "dynamics", config=cfg.to_dict(), parents=[dataset],
-                          metrics=metrics) as out:
+    with registry.publish(cfg.artifact_name, "dynamics", config=cfg.to_dict(),
+                          parents=[*datasets, *([init] if init else [])], metrics=metrics) as out:
         save_model(model.cpu(), out.path)
         (out.path / DYNAMICS.training).write_text(strict_json.dumps({
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
             "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
+            "datasets": [{"ref": d.ref, "first_episode": first, "train_episodes": len(tr), "val_episodes": len(va)}
+                         for d, first, tr, va in zip(datasets, sources.first_episode, sources.train, sources.val)],
+            "init": init.ref if init else None,
         }))
         (out.path / DYNAMICS.open_loop).write_text(strict_json.dumps(by_step))
         out.metadata.update(asdict(DynamicsMeta(family=cfg.model, conditional=model.conditional,
@@ -143,6 +159,39 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                                                 subset=cfg.training_subset)))
     assert out.version is not None
     return out.version
+
+
+def _common_control_period(datasets: list[Version]) -> float:
+    """The datasets' control period (s); refused when they differ in rate or car (one model, one car)."""
+    first = datasets[0]
+    for other in datasets[1:]:
+        if DatasetMeta.of(other).control_hz != DatasetMeta.of(first).control_hz:
+            raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded at {DatasetMeta.of(first).control_hz} "
+                              f"and {DatasetMeta.of(other).control_hz} Hz; one model learns one control rate")
+        if other.config.get("vehicle") != first.config.get("vehicle"):
+            raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded with different vehicles; one model "
+                              "learns one car")
+    return 1.0 / DatasetMeta.of(first).control_hz
+
+
+def _fresh_model(spec: ModelSpec, windows: Windows, train: Windows) -> DynamicsModel:
+    """A new model whose normalisation statistics come from the training windows' rows and targets."""
+    model = make_model(spec)
+    rows = windows.history_rows[np.unique((train.ends[:, None] - np.arange(spec.horizon)).ravel())]
+    model.set_statistics(torch.as_tensor(rows, dtype=torch.float32),
+                         torch.as_tensor(windows.next_delta[train.ends], dtype=torch.float32))
+    return model
+
+
+def _warm_start(init: Version, spec: ModelSpec) -> DynamicsModel:
+    """The ``init`` model to train further: its weights and normalisation (the weights are fitted to it)."""
+    model = load_model(init.root)
+    theirs = model.spec
+    for label, ours, their in (("family", spec.family, theirs.family), ("horizon", spec.horizon, theirs.horizon),
+                               ("dt", spec.dt, theirs.dt)):
+        if ours != their:
+            raise ConfigError(f"init = {init.ref}: its {label} is {their!r}, this distillation's {ours!r}")
+    return model.train()
 
 
 def _subset_mask(windows: Windows, subset: str) -> np.ndarray:
@@ -165,7 +214,7 @@ def _fit_settings(cfg: DistillConfig) -> FitSettings:
 
 
 def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,  # noqa: ANN001
-              device: torch.device) -> tuple[dict[str, float], dict[str, dict[str, list[float]]]]:
+              device: torch.device, drift: bool = True) -> tuple[dict[str, float], dict[str, dict[str, list[float]]]]:
     """Scalar open-loop metrics, and the mean error after each step of the rollout per surface
     (``{surface: {"model": […], "constant_velocity": […]}}``, written as ``open_loop.json``)."""
     # The validation episodes also chose the best epoch, so these numbers lean slightly optimistic.
@@ -184,5 +233,6 @@ def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, 
         metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
         metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})
         metrics[f"{prefix}eval_windows"] = ours["windows"]
-    metrics["drift_3s_m"] = straight_line_drift(model_predictor(model), cfg.horizon, dt, device=device)
+    if drift:
+        metrics["drift_3s_m"] = straight_line_drift(model_predictor(model), cfg.horizon, dt, device=device)
     return metrics, by_step

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -114,10 +114,14 @@ class Controller(Protocol):
 
 
 class PolicyController:
-    """A policy bundle's deterministic action on the observation the learned env builds."""
+    """A policy bundle's deterministic action on the observation the learned env builds; ``excitation``
+    (optional) returns a ``[2]`` perturbation added to every command, which the policy then observes as its
+    previous command (data collection)."""
 
-    def __init__(self, policy: Policy, car_size: tuple[float, float]):
+    def __init__(self, policy: Policy, car_size: tuple[float, float],
+                 excitation: Callable[[], np.ndarray] | None = None):
         self.policy, self.dt, self.waypoints = policy, policy.dt, policy.observation.waypoints
+        self.excitation = excitation
         self.envelope = SteeringEnvelope.from_bundle(policy.info)
         self.size = torch.tensor([car_size], dtype=torch.float32)  # [1, 2] body length, width (m)
         self.reset()
@@ -135,22 +139,36 @@ class PolicyController:
         speed = torch.tensor([state.speed], dtype=torch.float32)
         waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
         action = self.envelope.command(self.policy.net.act(ego, waypoints), speed)
+        if self.excitation is not None:
+            action = (action + torch.as_tensor(self.excitation(), dtype=torch.float32)).clamp(-1.0, 1.0)
         self.last_action = action
         return action[0].numpy()
 
 
-def run_lap(sim: Simulator, controller: Controller, reference: LapReference, start: Start, limits: LapLimits,
-            on_step: StepHook | None = None) -> LapResult:
-    """Drive one lap from ``start``; ``on_step(physics_states, row)`` sees every control step (for logs)."""
+@dataclass(frozen=True)
+class LapStep:
+    """One control step of a run: the state before and after it, the command held, the physics-rate states
+    in between, the trace row, and why the run ends here (an outcome of :data:`OUTCOMES`), or None."""
+
+    before: VehicleState
+    after: VehicleState
+    action: np.ndarray  # [2] conventions.ACTION
+    substeps: list[VehicleState]
+    row: dict
+    end: str | None
+
+
+def lap_steps(sim: Simulator, controller: Controller, reference: LapReference, start: Start,
+              limits: LapLimits) -> Iterator[LapStep]:
+    """Drive one lap from ``start``, one :class:`LapStep` per control step; the last one has ``end`` set."""
     track = reference.track
     x, y = track.position(start.s) + start.d * _left(track.heading(start.s))
     state = sim.reset(float(x), float(y), float(track.heading(start.s) + start.heading), start.speed)
     controller.reset()
-    s_unwrapped, prev_delta = start.s, None
+    s_unwrapped, prev_delta, s_history = start.s, None, []
     max_time = limits.time_factor * reference.lap_time
-    trace: dict[str, list] = {}
-    outcome = "timeout"
-    while state.t < max_time:
+    stall_steps = math.ceil(limits.stall_s / controller.dt)
+    while True:
         ref = reference.waypoints(s_unwrapped, controller.waypoints, controller.dt)
         began = time.perf_counter()
         action = controller.act(state, ref, s_unwrapped)
@@ -159,23 +177,30 @@ def run_lap(sim: Simulator, controller: Controller, reference: LapReference, sta
         state = sim.step(float(action[0]), float(action[1]))
         s_new, d = track.project(np.array([state.x, state.y]), near_s=s_unwrapped)
         s_unwrapped = _advance(track, s_unwrapped, s_new)
+        s_history.append(s_unwrapped)
         row = _row(before, state, action, ref[0], s_unwrapped, d, latency_ms,
                    math.nan if prev_delta is None else abs(float(action[1]) - prev_delta))
         prev_delta = float(action[1])
-        for key, value in row.items():
+        end = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
+            or _stalled(s_history, stall_steps, limits.stall_m) \
+            or ("lap" if s_unwrapped - start.s >= lap_length(track, start) else None) \
+            or ("timeout" if state.t >= max_time else None)
+        yield LapStep(before, state, action, list(sim.substeps), row, end)
+        if end:
+            return
+
+
+def run_lap(sim: Simulator, controller: Controller, reference: LapReference, start: Start, limits: LapLimits,
+            on_step: StepHook | None = None) -> LapResult:
+    """Drive one lap from ``start``; ``on_step(physics_states, row)`` sees every control step (for logs)."""
+    trace: dict[str, list] = {}
+    for step in lap_steps(sim, controller, reference, start, limits):
+        for key, value in step.row.items():
             trace.setdefault(key, []).append(value)
         if on_step is not None:
-            on_step(sim.substeps, row)
-        lost = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
-            or _stalled(trace["s_m"], math.ceil(limits.stall_s / controller.dt), limits.stall_m)
-        if lost:
-            outcome = lost
-            break
-        if s_unwrapped - start.s >= lap_length(track, start):
-            outcome = "lap"
-            break
-    progress = float(np.clip(s_unwrapped - start.s, 0.0, lap_length(track, start)))
-    return LapResult(outcome, progress, state.t, trace)
+            on_step(step.substeps, step.row)
+    progress = float(np.clip(step.row["s_m"] - start.s, 0.0, lap_length(reference.track, start)))
+    return LapResult(step.end or "timeout", progress, step.after.t, trace)
 
 
 def lap_length(track: Track, start: Start) -> float:
