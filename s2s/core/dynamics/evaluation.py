@@ -9,9 +9,11 @@ import numpy as np
 import torch
 
 from s2s.core import conventions as cv
+from s2s.core.dynamics.base import DynamicsModel
 from s2s.core.dynamics.windows import Windows
 
 Predictor = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+ROLLOUT = 10  # steps of the open-loop rollout: ADE@10 / FDE@10
 
 
 def constant_velocity(dt: float) -> Predictor:
@@ -108,3 +110,27 @@ def straight_line_drift(predict: Predictor, horizon: int, dt: float, speed_mps: 
         row = torch.cat([delta, velocity, action[0]])
         history = torch.cat([history[:, 1:], row[None, None]], dim=1)
     return float(pose[1])
+
+
+def held_out_errors(model: DynamicsModel, windows: Windows, episodes: np.ndarray, dt: float, cap: int, seed: int,
+                    device: torch.device = torch.device("cpu")) -> tuple[dict[str, float], dict[str, dict]]:
+    """The open-loop metrics of ``model`` and of constant velocity on the windows of ``episodes`` whose whole
+    history and rollout lie on one surface (asphalt; also ice for a conditional model), at most ``cap`` per
+    surface drawn with ``seed``: ``{ssde_m, ade10_m, fde10_m, cv_*, eval_windows}`` with ``ice_`` before the
+    ice ones, and per surface the mean error after each rollout step (``{surface: {"model": […],
+    "constant_velocity": […]}}``, what ``open_loop.json`` holds)."""
+    windows = windows.with_rollout(ROLLOUT)
+    held_out = windows.in_episodes(episodes)
+    surfaces = [("asphalt", cv.ASPHALT)] + ([("ice", cv.ICE)] if model.conditional else [])
+    metrics: dict[str, float] = {}
+    by_step: dict[str, dict[str, list[float]]] = {}
+    for name, sid in surfaces:
+        subset = sample_windows(windows.subset(held_out & windows.on_surface(sid, rollout=ROLLOUT)), cap, seed)
+        ours = open_loop(model_predictor(model), subset, ROLLOUT, device=device)
+        baseline = open_loop(constant_velocity(dt), subset, ROLLOUT, device=device)
+        prefix = "" if name == "asphalt" else "ice_"
+        by_step[name] = {"model": ours.pop("by_step_m"), "constant_velocity": baseline.pop("by_step_m")}
+        metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
+        metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})
+        metrics[f"{prefix}eval_windows"] = ours["windows"]
+    return metrics, by_step

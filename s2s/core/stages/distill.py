@@ -30,8 +30,7 @@ from s2s.core import strict_json
 from s2s.core.config import Config, option
 from s2s.core.data.dataset import read_parquet
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec, VehicleConstants
-from s2s.core.dynamics.evaluation import (constant_velocity, model_predictor, open_loop, sample_windows,
-                                         straight_line_drift)
+from s2s.core.dynamics.evaluation import held_out_errors, model_predictor, straight_line_drift
 from s2s.core.dynamics.families import FAMILIES, NAMES
 from s2s.core.dynamics.models import load_model, make_model, save_model
 from s2s.core.dynamics.sources import combine
@@ -42,7 +41,6 @@ from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
 from s2s.core.runtime import check_device, resolve_device, seed_everything
 
-ROLLOUT = 10  # ADE@10 / FDE@10
 # Bumped when a family's structure changes (2: the bicycle's road-wheel actuator): `s2s reproduce` distils
 # again instead of reusing a model the code can no longer load.
 REVISION = 2
@@ -213,26 +211,12 @@ def _fit_settings(cfg: DistillConfig) -> FitSettings:
                        cfg.mirror)
 
 
-def _evaluate(model, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,  # noqa: ANN001
+def _evaluate(model: DynamicsModel, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,
               device: torch.device, drift: bool = True) -> tuple[dict[str, float], dict[str, dict[str, list[float]]]]:
-    """Scalar open-loop metrics, and the mean error after each step of the rollout per surface
-    (``{surface: {"model": […], "constant_velocity": […]}}``, written as ``open_loop.json``)."""
+    """Open-loop metrics on the held-out episodes ``val_eps`` (:func:`held_out_errors`), and the straight-line
+    drift unless ``drift`` is False."""
     # The validation episodes also chose the best epoch, so these numbers lean slightly optimistic.
-    windows = windows.with_rollout(ROLLOUT)
-    held_out = windows.in_episodes(val_eps)
-    surfaces = [("asphalt", cv.ASPHALT)] + ([("ice", cv.ICE)] if model.conditional else [])
-    metrics: dict[str, float] = {}
-    by_step: dict[str, dict[str, list[float]]] = {}
-    for name, sid in surfaces:
-        subset = sample_windows(windows.subset(held_out & windows.on_surface(sid, rollout=ROLLOUT)),
-                                cfg.eval_windows, cfg.seed)
-        ours = open_loop(model_predictor(model), subset, ROLLOUT, device=device)
-        baseline = open_loop(constant_velocity(dt), subset, ROLLOUT, device=device)
-        prefix = "" if name == "asphalt" else "ice_"
-        by_step[name] = {"model": ours.pop("by_step_m"), "constant_velocity": baseline.pop("by_step_m")}
-        metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
-        metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})
-        metrics[f"{prefix}eval_windows"] = ours["windows"]
+    metrics, by_step = held_out_errors(model, windows, val_eps, dt, cfg.eval_windows, cfg.seed, device)
     if drift:
         metrics["drift_3s_m"] = straight_line_drift(model_predictor(model), cfg.horizon, dt, device=device)
     return metrics, by_step
