@@ -24,6 +24,7 @@ def test_results_doc_holds_every_table_as_generated() -> None:
     generated = text[begin:end]
     assert "by `python scripts/results.py --registry" in generated
     for table in TABLES:
-        assert f"### {table.key}:" in generated, f"docs/results.md lacks the generated {table.key} table"
+        if table.made_by == "reproduce":  # the study's tables; the re-distillation rounds are docs/dagger.md's
+            assert f"### {table.key}:" in generated, f"docs/results.md lacks the generated {table.key} table"
     for figure in ("open-loop-horizon", "training-curves", "putnam-paths", "distance-travelled"):
         assert (REPO / "docs" / "results" / "figures" / f"{figure}.png").is_file()

@@ -110,6 +110,7 @@ def test_distill_on_two_datasets_from_a_warm_start(policy_data) -> None:
     assert [d["ref"] for d in training["datasets"]] == [scripted.ref, with_policy.ref]
     assert training["init"].startswith("dyn-a")
     assert np.isfinite(version.metrics["more_ade10_m"]) and version.metrics["more_eval_windows"] > 0
+    assert np.isfinite(version.metrics["init_more_ade10_m"])  # the warm start, scored on the same windows
     assert "more_datasets" in json.loads(version.path("open_loop.json").read_text())
 
 

@@ -88,8 +88,9 @@ def test_the_paper_values_cover_every_row_in_each_tables_layout() -> None:
     from s2s.core.report.paper import PAPER
     from s2s.core.report.tables import TABLES
 
-    assert set(PAPER) == {t.key for t in TABLES}
-    for table in TABLES:
+    study = [t for t in TABLES if t.made_by == "reproduce"]  # re-distillation is the paper's future work
+    assert set(PAPER) == {t.key for t in study}
+    for table in study:
         values = PAPER[table.key][1]
         assert set(values) == {row.labels for row in table.rows}, table.key
         assert all(len(cells) == len(table.columns) for cells in values.values()), table.key

@@ -133,7 +133,9 @@ def test_smoke_profile_survives_kill_9_and_fills_every_table(tmp_path: Path) -> 
         assert f"### {table.key}:" in report.stdout
     rows = [line for line in report.stdout.splitlines() if line.startswith("| ") and "---" not in line]
     assert len(rows) == sum(len(t.rows) + 1 for t in TABLES)  # every row, plus a header per table
-    assert not [row for row in rows if MISSING in row], "a table has an empty cell"
+    # Every cell of the study's tables is filled; the re-distillation tables are `s2s dagger`'s to fill.
+    rounds = sum(len(t.rows) for t in TABLES if t.made_by == "dagger")
+    assert len([row for row in rows if MISSING in row]) == rounds, "a table of the study has an empty cell"
 
 
 @pytest.mark.parametrize("profile", PROFILES)

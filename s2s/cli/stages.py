@@ -9,6 +9,7 @@ import typer
 
 from s2s.cli.common import StageOptions, console, emit, print_config, resolve_config, stage_command, stage_state
 from s2s.core.dynamics.families import NAMES as FAMILY_NAMES
+from s2s.core.report.tables import BY_KEY as TABLE_KEYS
 from s2s.core.registry import Version
 
 def run_stage(ctx: typer.Context, stage_key: str, flags: dict[str, Any], describe: Callable[[Version], str], *,
@@ -183,8 +184,7 @@ def describe_deployment(v: Version) -> str:
 def report(
     ctx: typer.Context,
     table: Annotated[Optional[str], typer.Option(
-        "--table", help="all, dynamics, closed-loop, ice-turning, tracking, ice-patch, label-ablation or "
-                        "efficiency.")] = None,
+        "--table", help=f"all, or one of: {', '.join(TABLE_KEYS)}.")] = None,
     fmt: Annotated[Optional[str], typer.Option("--format", help="md, csv or latex.")] = None,
     out: Annotated[Optional[str], typer.Option("--out", help="Also copy tables and figures into this folder.")] = None,
     paper: Annotated[Optional[bool], typer.Option(
@@ -248,6 +248,37 @@ def reproduce(
         soft_wrap=True, markup=False))
 
 
+@stage_command()
+def dagger(
+    ctx: typer.Context,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="Starting policy (default: the newest).")] = None,
+    rounds: Annotated[Optional[int], typer.Option("--rounds", help="Rounds of collect → distill → train.")] = None,
+    duration: Annotated[Optional[str], typer.Option("--duration", help="Policy driving per round: 30m, 1h.")] = None,
+    track: Annotated[Optional[str], typer.Option("--track", help="Held-out deployment track.")] = None,
+    ice_patches: Annotated[Optional[int], typer.Option("--ice-patches", help="Ice patches on it.")] = None,
+    plan_only: Annotated[Optional[bool], typer.Option(
+        "--plan", help="List the steps and which are done; run nothing.")] = None,
+    options: StageOptions = StageOptions(),
+) -> None:
+    """Re-distil on the policy's own states and train again, round after round (DAgger); rerun to resume."""
+    from s2s.core.pipeline import dagger as pipeline
+    from s2s.core.pipeline.rounds import render, rounds_table
+
+    s = stage_state(ctx, options=options)
+    cfg = resolve_config(s, pipeline.DaggerConfig, {"policy": policy, "rounds": rounds, "duration": duration,
+                                                    "track": track, "ice_patches": ice_patches,
+                                                    "plan_only": plan_only})
+    if s.print_config:
+        return print_config(s, cfg)
+    out = console()
+    log = (lambda line: None) if s.json else (lambda line: out.print(line, soft_wrap=True, markup=False))
+    outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=log)
+    rows = rounds_table(outcomes)
+    summary = {"steps": [{"id": o.step.id, "ref": o.version.ref if o.version else None, "skipped": o.skipped,
+                          "seconds": round(o.seconds, 1)} for o in outcomes], "rounds": rows}
+    emit(s, summary, lambda: out.print("\n".join(render(rows)), soft_wrap=True, markup=False) if rows else None)
+
+
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect)
     app.command("distill")(distill)
@@ -257,3 +288,4 @@ def register(app: typer.Typer) -> None:
     app.command("report")(report)
     app.command("efficiency")(efficiency)
     app.command("reproduce")(reproduce)
+    app.command("dagger")(dagger)

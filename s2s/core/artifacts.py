@@ -198,6 +198,15 @@ class EfficiencyMeta(Metadata):
     device: str
 
 
+@dataclass(frozen=True)
+class RoundMeta(Metadata):
+    """What ``s2s dagger`` stamps on every artifact of a re-distillation round (beside the stage's own
+    contract): the round (0 = the starting policy) and the starting policy's ref."""
+
+    dagger_round: int
+    dagger_start: str
+
+
 def metadata_fields(*classes: type) -> frozenset[str]:
     """The metadata fields the given contracts define (what a reader may select on)."""
     return frozenset(f.name for cls in classes for f in fields(cls))

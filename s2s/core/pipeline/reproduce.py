@@ -20,7 +20,7 @@ from __future__ import annotations
 import hashlib
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from s2s.core.config import Config, option
@@ -67,17 +67,33 @@ Log = Callable[[str], None]
 def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, log: Log = print) -> list[Outcome]:
     """Run (or, with ``plan_only``, list) every step of the profile, then the report; one line per step."""
     steps = plan(cfg.profile, cfg.seed, cfg.seeds) + [Step("report", "report", {"table": "all"})]
+    return run_steps(steps, registry, Runner(cfg.profile, cfg.device, cfg.plan_only, show_progress), log)
+
+
+@dataclass(frozen=True)
+class Runner:
+    """How a list of steps runs: the label its artifacts carry, the device, and whether only to list them."""
+
+    label: str  # stamped as ``reproduce_profile`` (a profile, or ``dagger``)
+    device: str = "auto"
+    plan_only: bool = False
+    show_progress: bool = True
+    stamps: dict[str, dict[str, Any]] = field(default_factory=dict)  # step id → extra metadata to stamp
+
+
+def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = print) -> list[Outcome]:
+    """Run the steps in order, skipping those whose key is already published (a rerun resumes)."""
     made: dict[str, Version] = {}
     outcomes = []
     for i, step in enumerate(steps, 1):
         stage = STAGES[step.stage]
-        config = _config(step, stage, made, cfg)
+        config = _config(step, stage, made, runner.device)
         key = step_key(step.stage, config)
         # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
         done = None if step.stage == "report" else \
             registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
         counter = f"[{i}/{len(steps)}] {step.id}"
-        if done is not None or cfg.plan_only:
+        if done is not None or runner.plan_only:
             log(f"{counter}: " + (f"done ({done.ref})" if done else "to run"))
             if done is not None:
                 made[step.id] = done
@@ -85,8 +101,9 @@ def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, lo
             continue
         log(f"{counter}: running")
         began = time.perf_counter()
-        with registry.stamped(stage.kind, **{STEP_KEY: key, "reproduce_profile": cfg.profile}):
-            version = stage(config, registry, show_progress=show_progress, **stage.run_kwargs)
+        stamps = {STEP_KEY: key, "reproduce_profile": runner.label, **runner.stamps.get(step.id, {})}
+        with registry.stamped(stage.kind, **stamps):
+            version = stage(config, registry, show_progress=runner.show_progress, **stage.run_kwargs)
         made[step.id] = version
         outcomes.append(Outcome(step, version, False, time.perf_counter() - began))
         log(f"{counter}: published {version.ref} in {outcomes[-1].seconds:.0f} s")
@@ -104,21 +121,27 @@ def step_key(stage: str, config: Config) -> str:
     return hashlib.sha256(canonical_json(keyed)).hexdigest()[:24]
 
 
-def _config(step: Step, stage: Stage, made: dict[str, Version], cfg: ReproduceConfig) -> Config:
-    """The step's stage config, with ``@step`` inputs replaced by the digest ref of what that step made (a
-    placeholder digest while listing a plan whose inputs do not exist yet)."""
+def _config(step: Step, stage: Stage, made: dict[str, Version], device: str) -> Config:
+    """The step's stage config, with ``@step`` inputs (alone or in a list) replaced by the digest ref of what
+    that step made (a placeholder while listing a plan whose inputs do not exist yet)."""
     config_class = stage.config
     nested: dict[str, Any] = {}
     for dotted, value in step.settings.items():
-        if isinstance(value, str) and value.startswith("@"):
-            source = made.get(value[1:])
-            value = digest_ref(source.name, source.digest) if source else f"{value[1:].replace('/', '-')}:pending"
+        value = [_input(v, made) for v in value] if isinstance(value, (list, tuple)) else _input(value, made)
         *parents, leaf = dotted.split(".")
         cursor = nested
         for part in parents:
             cursor = cursor.setdefault(part, {})
         cursor[leaf] = value
-    device = config_class.__dataclass_fields__.get("device")
-    if device is not None and device.default == "auto":  # deployments stay on their CPU control thread
-        nested.setdefault("device", cfg.device)
+    device_field = config_class.__dataclass_fields__.get("device")
+    if device_field is not None and device_field.default == "auto":  # deployments stay on their CPU thread
+        nested.setdefault("device", device)
     return config_class.from_dict(nested, source=f"reproduce step {step.id}")
+
+
+def _input(value: Any, made: dict[str, Version]) -> Any:
+    """``value``, or for ``"@<step id>"`` the digest ref of what that step made."""
+    if not (isinstance(value, str) and value.startswith("@")):
+        return value
+    source = made.get(value[1:])
+    return digest_ref(source.name, source.digest) if source else f"{value[1:].replace('/', '-')}:pending"

@@ -87,8 +87,10 @@ def _same_measurement(a: Version, b: Version) -> bool:
 
 
 def _matches(version: Version, select: dict[str, object]) -> bool:
+    """Every selected field recorded with the wanted value; a wanted None means the field is not recorded."""
     meta = version.metadata
-    return all(key in meta and _same(meta[key], value) for key, value in select.items())
+    return all(meta.get(key) is None if value is None else key in meta and _same(meta[key], value)
+               for key, value in select.items())
 
 
 def _same(stored: object, wanted: object) -> bool:

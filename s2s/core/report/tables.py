@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from s2s.core.artifacts import DeploymentMeta, DynamicsMeta, EfficiencyMeta, EvaluationMeta, PolicyMeta, metadata_fields
+from s2s.core.artifacts import (DeploymentMeta, DynamicsMeta, EfficiencyMeta, EvaluationMeta, PolicyMeta, RoundMeta,
+                                metadata_fields)
 from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
 from s2s.core.policy.naming import policy_name
 
@@ -42,6 +43,7 @@ class Table:
     columns: tuple[Column, ...]
     rows: tuple[Row, ...]
     base: dict[str, object] = field(default_factory=dict)  # selector shared by every row
+    made_by: str = "reproduce"  # the command whose artifacts fill it: reproduce (the study) or dagger
 
 
 def _train(family: str, schedule: str = "asphalt", obs: str = "full", oracle: bool = False) -> str:
@@ -70,8 +72,11 @@ def _expert_rows(patches: int, second: str) -> tuple[Row, ...]:
                  for controller, label in EXPERT_LABELS.items())
 
 
+# The paper's tables read the study's own artifacts, not those of a re-distillation round (s2s dagger), whose
+# policies share their traits: a selected None means "not recorded".
+STUDY = {"dagger_round": None}
 # Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
-PUTNAM = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
+PUTNAM = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope", **STUDY}
 
 
 _CLOSED_LOOP = (Column("CTE (m)", "cte_m"), Column("ADE (m)", "ade_m"), Column("FDE (m)", "fde_m"),
@@ -82,21 +87,21 @@ TABLES: tuple[Table, ...] = (
           "set.", "dynamics", ("Model",),
           (Column("SSDE (m)", "ssde_m", 3), Column("ADE@10 (m)", "ade10_m", 3), Column("FDE@10 (m)", "fde10_m", 3)),
           tuple(Row((LABELS[f],), {"family": f}, f"s2s distill --model {f}") for f in PLAIN),
-          {"subset": "asphalt"}),
+          {"subset": "asphalt", **STUDY}),
     Table("closed-loop", "Closed-loop policy performance in the learned env on mini-val under nominal asphalt, "
           "policies trained and evaluated in the same dynamics backend, full-state observations.", "evaluation",
           ("Model",),
           (*_CLOSED_LOOP, Column("Success (%)", "success_pct"), Column("Collision (%)", "collision_pct"),
            Column("Off-road (%)", "off_road_pct")),
           tuple(Row((LABELS[f],), _traits(f), _train(f)) for f in PLAIN),
-          {"backend": "learned", "set": "mini-val", "surface": "asphalt"}),
+          {"backend": "learned", "set": "mini-val", "surface": "asphalt", **STUDY}),
     Table("ice-turning", "Closed-loop policy performance on the turning scenes under ice from t = 3 s, by "
           "training environment.", "evaluation", ("Model", "Training Env"),
           (*_CLOSED_LOOP, Column("Success (%)", "success_pct")),
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s),
                     f"{_train(f, s)}; s2s evaluate --policy {policy_name(f, s)} --scenes turning")
                 for f in CONDITIONAL for s in ("asphalt", "mixed")),
-          {"backend": "learned", "set": "turning", "surface": "ice-from-3s"}),
+          {"backend": "learned", "set": "turning", "surface": "ice-from-3s", **STUDY}),
     Table("tracking", "Tracking, steering smoothness and inference latency on Putnam Park under nominal asphalt, "
           "by observation; mean ± std over runs.", "evaluation", ("Model", "Obs"),
           (Column("CTE (m)", "cte_m", spread=True), Column("PTE (m)", "pte_m", spread=True),
@@ -121,6 +126,21 @@ TABLES: tuple[Table, ...] = (
                     f"{_train(f, 'mixed', oracle=oracle)}; {_deploy(f, 7, 'mixed', oracle=oracle)}")
                 for f in ("ddm-re-c", "trans-c") for oracle in (True, False)),
           {**PUTNAM, "ice_patches": 7}),
+    Table("redistill-model", "Re-distillation rounds (s2s dagger): open-loop error of each round's model on "
+          "the driver's held-out data and on the held-out states the policies drove into, before and after the "
+          "round.", "dynamics", ("Round",),
+          (Column("ADE@10 driver (m)", "ade10_m", 3), Column("ADE@10 driver, ice (m)", "ice_ade10_m", 3),
+           Column("Policy data, before (m)", "init_more_ade10_m", 3), Column("after (m)", "more_ade10_m", 3),
+           Column("Policy data ice, before (m)", "init_more_ice_ade10_m", 3),
+           Column("after (m)", "more_ice_ade10_m", 3)),
+          tuple(Row((str(r),), {"dagger_round": r}, f"s2s dagger --rounds {max(r, 1)}") for r in range(1, 4)),
+          made_by="dagger"),
+    Table("redistill-transfer", "Re-distillation rounds (s2s dagger): each round's policy on the held-out track "
+          "in PyBullet; round 0 is the starting policy; mean ± std over runs.", "evaluation", ("Round",),
+          (Column("CTE (m)", "cte_m", spread=True), Column("HE (rad)", "he_rad", 3, spread=True),
+           Column("Dist. (%)", "distance_pct", 1, spread=True), Column("Laps", "laps_completed", 0)),
+          tuple(Row((str(r),), {"dagger_round": r}, f"s2s dagger --rounds {max(r, 1)}") for r in range(0, 4)),
+          {"backend": "pybullet"}, made_by="dagger"),
     Table("efficiency", "Throughput of the learned env against the PyBullet env on the same task, measured side "
           "by side on one machine (env steps per second; 150 M steps is the paper's training budget).",
           "evaluation", ("Model",),
@@ -130,13 +150,13 @@ TABLES: tuple[Table, ...] = (
            Column("150 M steps, PyBullet (h)", "hours_150m_pybullet", 0)),
           tuple(Row((LABELS[f],), _traits(f), f"{_train(f)}; s2s efficiency --policy {policy_name(f)}")
                 for f in PLAIN),
-          {"measure": "efficiency"}),
+          {"measure": "efficiency", **STUDY}),
 )
 
 # What a row may select on: the metadata contracts of the artifacts its table reads (s2s.core.artifacts).
 SELECTABLE = {
-    "dynamics": metadata_fields(DynamicsMeta),
-    "evaluation": metadata_fields(EvaluationMeta, DeploymentMeta, EfficiencyMeta, PolicyMeta),
+    "dynamics": metadata_fields(DynamicsMeta, RoundMeta),
+    "evaluation": metadata_fields(EvaluationMeta, DeploymentMeta, EfficiencyMeta, PolicyMeta, RoundMeta),
 }
 
 

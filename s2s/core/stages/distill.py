@@ -135,9 +135,12 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     # 3. Open-loop evaluation on held-out asphalt windows, beside the constant-velocity baseline.
     metrics, by_step = _evaluate(model, windows, sources.val[0], cfg, dt, device)
     if len(datasets) > 1:
-        more, by_step["more_datasets"] = _evaluate(model, windows, np.concatenate(sources.val[1:]), cfg, dt, device,
-                                                   drift=False)
+        more_val = np.concatenate(sources.val[1:])
+        more, by_step["more_datasets"] = _evaluate(model, windows, more_val, cfg, dt, device, drift=False)
         metrics.update({f"more_{k}": v for k, v in more.items()})
+        if init:  # the same windows before this round: what the added data taught
+            before, _ = _evaluate(load_model(init.root, device), windows, more_val, cfg, dt, device, drift=False)
+            metrics.update({f"init_more_{k}": v for k, v in before.items() if "cv_" not in k})
     metrics.update(best_val_loss=result.best_val_loss, epochs=result.epochs_run, train_windows=len(train),
                    train_minutes=round(result.wall_s / 60, 2))
     # 4. Publish weights, spec and curve.
@@ -147,7 +150,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
         (out.path / DYNAMICS.training).write_text(strict_json.dumps({
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
             "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
-            "datasets": [{"ref": d.ref, "first_episode": first, "train_episodes": len(tr), "val_episodes": len(va)}
+            "datasets": [{"ref": d.ref, "digest": d.digest, "first_episode": first, "train_episodes": len(tr),
+                          "val_episodes": len(va)}
                          for d, first, tr, va in zip(datasets, sources.first_episode, sources.train, sources.val)],
             "init": init.ref if init else None,
         }))

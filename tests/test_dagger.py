@@ -1,0 +1,75 @@
+"""`s2s dagger` at toy scale: a round end to end, resumed after a failure, with its lineage and its tables."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from s2s.core.errors import S2SError
+from s2s.core.pipeline import stages as stage_table
+from s2s.core.registry import Registry
+from tests.conftest import Cli
+
+TINY_TRAIN = ("--set", "env.worlds=16", "--set", "ppo.minibatch=1024", "--set", "policy.backbone=32",
+              "--set", "evaluate=false", "--steps", "4096")
+TINY_DISTILL = ("--set", "epochs=1", "--set", "windows_per_epoch=1024", "--set", "eval_windows=200",
+                "--set", "d_model=16", "--set", "hidden=16", "--set", "layers=1", "--set", "horizon=4")
+ROUND = ("dagger", "--policy", "p0", "--rounds", "1", "--duration", "10s", "--ice-patches", "1",
+         "--set", "workers=1", "--set", "train_steps=4096", "--set", "distill_minutes=0.02", "--set", "runs=1")
+
+
+@pytest.fixture(scope="module")
+def start(tmp_path_factory) -> Registry:
+    """Round 0: a short scripted dataset, a model on it and a policy trained in it (toy sizes)."""
+    registry = Registry(tmp_path_factory.mktemp("dagger") / "registry")
+    cli = Cli(registry.root)
+    for args in (("collect", "--duration", "40s", "--set", "raw_log=false", "--set", "driver.supervisor.episode_s=4"),
+                 ("distill", "--model", "ddm-re-c", *TINY_DISTILL, "--name", "d0"),
+                 ("scenes", "generate", "--set", "count=8"),
+                 ("train", "--dynamics", "d0", "--surface-schedule", "mixed", *TINY_TRAIN, "--name", "p0")):
+        result = cli(*args)
+        assert result.exit_code == 0, f"{args[0]}: {result.stderr}"
+    yield registry
+    registry.close()
+
+
+def test_a_round_resumes_after_a_failure_and_records_its_lineage(start: Registry, monkeypatch) -> None:
+    cli = Cli(start.root)
+
+    def killed(*args, **kwargs):
+        raise S2SError("the machine went down")
+
+    monkeypatch.setitem(stage_table.STAGES, "train", dataclasses.replace(stage_table.STAGES["train"], run=killed))
+    assert cli(*ROUND).exit_code != 0  # stopped at round 1's training
+    monkeypatch.undo()
+    result = cli("--json", *ROUND)
+    assert result.exit_code == 0, result.stderr
+    steps = {s["id"]: s for s in json.loads(result.stdout)["steps"]}
+    assert [i for i, s in steps.items() if s["skipped"]] == [
+        "dagger/r0/evaluate", "dagger/r0/deploy", "dagger/r1/collect", "dagger/r1/distill"]
+    # Lineage: the round's data from p0, its model from d0 and that data, its policy from p0 and that model.
+    get = lambda step: start.get(steps[step]["ref"])  # noqa: E731
+    names = lambda version: sorted(start.resolve(p).name for p in version.parents)  # noqa: E731
+    assert names(get("dagger/r1/collect")) == ["p0"]
+    assert names(get("dagger/r1/distill")) == sorted(["d0", "p0-data-r1", "pybullet-mixed"])
+    assert names(get("dagger/r1/train")) == sorted(["p0", "p0-dyn-r1", "scenes-train"])
+    assert get("dagger/r1/deploy").metadata["dagger_round"] == 1
+    assert get("dagger/r0/deploy").metadata["dagger_start"].startswith("p0")
+    rounds = json.loads(result.stdout)["rounds"]
+    assert [row["round"] for row in rounds] == [0, 1]
+    assert rounds[1]["ADE@10 policy data, before (m)"] is not None and rounds[1]["Dist. (%)"] is not None
+
+
+def test_the_rounds_fill_their_report_tables_and_stay_out_of_the_studys(start: Registry) -> None:
+    cli = Cli(start.root)
+    assert cli(*ROUND).exit_code == 0  # done already by the test above, or now
+    report = cli("report", "--table", "redistill-transfer", "--set", "figures=false")
+    assert report.exit_code == 0, report.stderr
+    rows = [line for line in report.stdout.splitlines() if line.startswith("| 0 ") or line.startswith("| 1 ")]
+    assert len(rows) == 2 and all("—" not in row for row in rows), report.stdout
+    # The deployments of p0 and its round-1 policy carry the traits of a ddm-re-c mixed policy, but the
+    # paper's closed-loop table (the study's own evaluations) does not read them.
+    closed = cli("report", "--table", "ice-turning", "--set", "figures=false")
+    assert "eval-p0" not in closed.stdout and "p0-r1" not in closed.stdout
