@@ -10,6 +10,7 @@ import pytest
 from s2s.core.errors import S2SError
 from s2s.core.pipeline import stages as stage_table
 from s2s.core.registry import Registry
+from s2s.core.report.build import MISSING
 from tests.conftest import Cli
 
 TINY_TRAIN = ("--set", "env.worlds=16", "--set", "ppo.minibatch=1024", "--set", "policy.backbone=32",
@@ -17,7 +18,8 @@ TINY_TRAIN = ("--set", "env.worlds=16", "--set", "ppo.minibatch=1024", "--set", 
 TINY_DISTILL = ("--set", "epochs=1", "--set", "windows_per_epoch=1024", "--set", "eval_windows=200",
                 "--set", "d_model=16", "--set", "hidden=16", "--set", "layers=1", "--set", "horizon=4")
 ROUND = ("dagger", "--policy", "p0", "--rounds", "1", "--duration", "10s", "--ice-patches", "1",
-         "--set", "workers=1", "--set", "train_steps=4096", "--set", "distill_minutes=0.02", "--set", "runs=1")
+         "--set", "workers=1", "--set", "train_steps=4096", "--set", "distill_minutes=0.02", "--set", "runs=1",
+         "--set", "eval_scenes=scenes-train")
 
 
 @pytest.fixture(scope="module")
@@ -65,10 +67,10 @@ def test_a_round_resumes_after_a_failure_and_records_its_lineage(start: Registry
 def test_the_rounds_fill_their_report_tables_and_stay_out_of_the_studys(start: Registry) -> None:
     cli = Cli(start.root)
     assert cli(*ROUND).exit_code == 0  # done already by the test above, or now
-    report = cli("report", "--table", "redistill-transfer", "--set", "figures=false")
+    report = cli("report", "--table", "redistill-model", "--set", "figures=false")
     assert report.exit_code == 0, report.stderr
-    rows = [line for line in report.stdout.splitlines() if line.startswith("| 0 ") or line.startswith("| 1 ")]
-    assert len(rows) == 2 and all("—" not in row for row in rows), report.stdout
+    filled = [line for line in report.stdout.splitlines() if line.startswith("| 1 ")]
+    assert len(filled) == 1 and MISSING not in filled[0], report.stdout
     # The deployments of p0 and its round-1 policy carry the traits of a ddm-re-c mixed policy, but the
     # paper's closed-loop table (the study's own evaluations) does not read them.
     closed = cli("report", "--table", "ice-turning", "--set", "figures=false")

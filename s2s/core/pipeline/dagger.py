@@ -13,7 +13,7 @@ high-fidelity simulator and trains again on it:
               r−1's model with the same recipe and split; its metrics include the error on the policy data
               before the round (``init_more_*``) and after (``more_*``)
     train     round r−1's policy trained further in round r's model (its own training config otherwise)
-    evaluate  closed loop in the learned env on mini-val
+    evaluate  closed loop in the learned env on mini-val (``eval_scenes``)
     deploy    on the held-out track (``dev-circuit`` by default) with ``ice_patches`` patches
 
 Round 0 (the starting policy) is evaluated and deployed the same way, for comparison. Every step is an
@@ -55,6 +55,8 @@ class DaggerConfig(Config):
     train_steps: int = option(600_000, "PPO env steps of each round's training (from the previous policy).",
                               ge=1)
     lr: float = option(3e-4, "PPO learning rate of each round's training (a fine-tuning rate).", gt=0)
+    eval_scenes: str = option("mini-val", "Scenes of the closed-loop evaluation in the learned env (a named set "
+                                          "or a scenes ref).")
     track: str = option("dev-circuit", "Held-out deployment track; an evaluation track only confirms.")
     ice_patches: int = option(7, "Ice patches on the deployment track.", ge=0, le=64)
     runs: int = option(3, "Deployment runs per round.", ge=1, le=1000)
@@ -108,8 +110,8 @@ def plan(cfg: DaggerConfig, start: Start) -> list[Step]:
 
 
 def _measure(r: int, policy: str, cfg: DaggerConfig) -> list[Step]:
-    """Round r's policy closed loop in its learned env (mini-val) and on the held-out track."""
-    return [Step(f"dagger/r{r}/evaluate", "evaluate", {"policy": policy, "scenes": "mini-val"}),
+    """Round r's policy closed loop in its learned env and on the held-out track."""
+    return [Step(f"dagger/r{r}/evaluate", "evaluate", {"policy": policy, "scenes": cfg.eval_scenes}),
             Step(f"dagger/r{r}/deploy", "deploy", {"policy": policy, "track": cfg.track,
                                                    "ice_patches": cfg.ice_patches, "runs": cfg.runs,
                                                    "seed": cfg.seed})]

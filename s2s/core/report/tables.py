@@ -76,7 +76,8 @@ def _expert_rows(patches: int, second: str) -> tuple[Row, ...]:
 # policies share their traits: a selected None means "not recorded".
 STUDY = {"dagger_round": None}
 # Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
-PUTNAM = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope", **STUDY}
+PUTNAM_PROTOCOL = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
+PUTNAM = {**PUTNAM_PROTOCOL, **STUDY}
 
 
 _CLOSED_LOOP = (Column("CTE (m)", "cte_m"), Column("ADE (m)", "ade_m"), Column("FDE (m)", "fde_m"),
@@ -135,12 +136,16 @@ TABLES: tuple[Table, ...] = (
            Column("after (m)", "more_ice_ade10_m", 3)),
           tuple(Row((str(r),), {"dagger_round": r}, f"s2s dagger --rounds {max(r, 1)}") for r in range(1, 4)),
           made_by="dagger"),
-    Table("redistill-transfer", "Re-distillation rounds (s2s dagger): each round's policy on the held-out track "
-          "in PyBullet; round 0 is the starting policy; mean ± std over runs.", "evaluation", ("Round",),
+    Table("redistill-transfer", "Re-distillation rounds (s2s dagger): each round's policy on Putnam Park, on "
+          "asphalt and with 7 ice patches (a confirmation: the rounds are chosen on the development track); round 0 "
+          "is the starting policy; mean ± std over runs.", "evaluation", ("Round", "Track"),
           (Column("CTE (m)", "cte_m", spread=True), Column("HE (rad)", "he_rad", 3, spread=True),
            Column("Dist. (%)", "distance_pct", 1, spread=True), Column("Laps", "laps_completed", 0)),
-          tuple(Row((str(r),), {"dagger_round": r}, f"s2s dagger --rounds {max(r, 1)}") for r in range(0, 4)),
-          {"backend": "pybullet"}, made_by="dagger"),
+          tuple(Row((str(r), "Asphalt" if patches == 0 else "7 ice patches"),
+                    {"dagger_round": r, "ice_patches": patches},
+                    f"s2s dagger --rounds {max(r, 1)} --track putnam --ice-patches {patches}")
+                for r in range(0, 4) for patches in (0, 7)),
+          PUTNAM_PROTOCOL, made_by="dagger"),
     Table("efficiency", "Throughput of the learned env against the PyBullet env on the same task, measured side "
           "by side on one machine (env steps per second; 150 M steps is the paper's training budget).",
           "evaluation", ("Model",),
