@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from dataclasses import asdict
 
 import pytest
 
+from s2s.core.artifacts import DeploymentMeta, RoundMeta
 from s2s.core.errors import S2SError
 from s2s.core.pipeline import stages as stage_table
 from s2s.core.registry import Registry
-from s2s.core.report.build import MISSING
+from s2s.core.report.build import MISSING, build
+from s2s.core.report.tables import BY_KEY
 from tests.conftest import Cli
 
 TINY_TRAIN = ("--set", "env.worlds=16", "--set", "ppo.minibatch=1024", "--set", "policy.backbone=32",
@@ -61,17 +64,36 @@ def test_a_round_resumes_after_a_failure_and_records_its_lineage(start: Registry
     assert get("dagger/r0/deploy").metadata["dagger_start"].startswith("p0")
     rounds = json.loads(result.stdout)["rounds"]
     assert [row["round"] for row in rounds] == [0, 1]
-    assert rounds[1]["ADE@10 policy data, before (m)"] is not None and rounds[1]["Dist. (%)"] is not None
+    assert rounds[1]["Policy data, before (m)"] is not None and rounds[1]["Dist. (%)"] is not None
+    assert rounds[1]["policy"] == steps["dagger/r1/train"]["ref"] and rounds[0]["policy"].startswith("p0")
 
 
-def test_the_rounds_fill_their_report_tables_and_stay_out_of_the_studys(start: Registry) -> None:
+def test_the_rounds_fill_their_report_table(start: Registry) -> None:
     cli = Cli(start.root)
     assert cli(*ROUND).exit_code == 0  # done already by the test above, or now
     report = cli("report", "--table", "redistill-model", "--set", "figures=false")
     assert report.exit_code == 0, report.stderr
     filled = [line for line in report.stdout.splitlines() if line.startswith("| 1 ")]
     assert len(filled) == 1 and MISSING not in filled[0], report.stdout
-    # The deployments of p0 and its round-1 policy carry the traits of a ddm-re-c mixed policy, but the
-    # paper's closed-loop table (the study's own evaluations) does not read them.
-    closed = cli("report", "--table", "ice-turning", "--set", "figures=false")
-    assert "eval-p0" not in closed.stdout and "p0-r1" not in closed.stdout
+
+
+def _putnam_deployment(registry: Registry, name: str, distance: float, **stamp) -> None:
+    """A deployment's metadata as `s2s deploy` records it for a DDM + Re-C asphalt + ice policy on Putnam
+    with 7 patches (files do not matter to the table)."""
+    traits = {"family": "ddm-re-c", "surface_schedule": "mixed", "obs": "full", "oracle_label": False,
+              "last_action": True, "train_seed": 0}
+    meta = DeploymentMeta("pybullet", "policy", "putnam", 7, 1.0, "race-envelope")
+    with registry.publish(name, "evaluation", metrics={"distance_pct": distance}) as out:
+        (out.path / "deployment.json").write_text("{}")
+        out.metadata.update(asdict(meta), policy=f"{name}-policy", **traits, **stamp)
+
+
+def test_the_studys_table_skips_a_rounds_deployment_and_the_rounds_table_takes_it(registry: Registry) -> None:
+    _putnam_deployment(registry, "study", 40.0)
+    _putnam_deployment(registry, "round", 90.0, **asdict(RoundMeta(1, "p@sha256:00")))  # newer, same traits
+    study = build(registry, BY_KEY["ice-patch"])
+    row = next(i for i, cells in enumerate(study.cells) if cells[:2] == ["DDM + Re-C", "Asphalt + Ice"])
+    assert [v.name for v in study.groups[row]] == ["study"]
+    rounds = build(registry, BY_KEY["redistill-transfer"])
+    taken = {tuple(cells[:2]): [v.name for v in group] for cells, group in zip(rounds.cells, rounds.groups)}
+    assert taken[("1", "7 ice patches")] == ["round"] and taken[("0", "7 ice patches")] == []

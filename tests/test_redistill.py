@@ -60,10 +60,14 @@ def test_the_policy_drives_its_share_and_is_the_datasets_parent(policy_data) -> 
     assert float(pc.max(policy_rows.column("vx")).as_py()) > 10.0  # it starts at the road's speed
 
 
-def test_adding_the_policy_leaves_the_scripted_drivers_data_as_it_was(policy_data) -> None:
+def test_the_scripted_share_of_a_policy_collect_is_not_a_copy_of_the_plain_collect(policy_data) -> None:
+    """Same seed, same layout: were the scripted rows the plain dataset's, distilling both would put the same
+    episodes on both sides of the split."""
     _, with_policy, scripted = policy_data
     ours = _rows(with_policy).filter(pc.not_equal(_rows(with_policy).column("maneuver"), "policy"))
-    assert ours.equals(_rows(scripted).slice(0, ours.num_rows))
+    theirs = _rows(scripted).slice(0, ours.num_rows)
+    assert ours.num_rows == 100
+    assert not np.allclose(ours.column("x").to_numpy(), theirs.column("x").to_numpy())
 
 
 def test_a_policy_at_another_control_rate_is_refused(policy_data) -> None:
@@ -114,9 +118,16 @@ def test_distill_on_two_datasets_from_a_warm_start(policy_data) -> None:
     assert "more_datasets" in json.loads(version.path("open_loop.json").read_text())
 
 
+def test_a_dataset_given_twice_is_refused(policy_data) -> None:
+    registry, _, scripted = policy_data
+    result = Cli(registry.root)("distill", *TINY_DISTILL, "--dataset", scripted.ref, "--dataset", scripted.ref)
+    assert result.exit_code != 0 and result.stderr.count("\n") == 1 and "given twice" in result.stderr
+
+
 @pytest.mark.parametrize("change, message", [
-    (("--set", "horizon=6"), "its horizon is 4, this distillation's 6"),
-    (("--model", "trans"), "its family is 'ddm', this distillation's 'trans'"),
+    (("--set", "horizon=6"), "its horizon is not this distillation's (4; this distillation's 6)"),
+    (("--model", "trans"), "its family is not this distillation's ('ddm'; this distillation's 'trans')"),
+    (("--set", "hidden=32"), "its hidden is not this distillation's (16; this distillation's 32)"),
 ])
 def test_a_warm_start_that_does_not_fit_is_one_line(policy_data, change, message) -> None:
     registry, _, scripted = policy_data

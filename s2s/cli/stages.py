@@ -253,7 +253,8 @@ def dagger(
     ctx: typer.Context,
     policy: Annotated[Optional[str], typer.Option("--policy", help="Starting policy (default: the newest).")] = None,
     rounds: Annotated[Optional[int], typer.Option("--rounds", help="Rounds of collect → distill → train.")] = None,
-    duration: Annotated[Optional[str], typer.Option("--duration", help="Policy driving per round: 30m, 1h.")] = None,
+    duration: Annotated[Optional[str], typer.Option(
+        "--duration", help="Driving per layout per round (the policy drives `share` of it): 30m, 1h.")] = None,
     track: Annotated[Optional[str], typer.Option("--track", help="Held-out deployment track.")] = None,
     ice_patches: Annotated[Optional[int], typer.Option("--ice-patches", help="Ice patches on it.")] = None,
     plan_only: Annotated[Optional[bool], typer.Option(

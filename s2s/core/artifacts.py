@@ -13,7 +13,7 @@ Torch-free and registry-free: it only names things, so the CLI, the report and t
 from __future__ import annotations
 
 import math
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from collections.abc import Mapping
 from typing import Any, Protocol, TypeVar
 
@@ -205,6 +205,17 @@ class RoundMeta(Metadata):
 
     dagger_round: int
     dagger_start: str
+
+    @classmethod
+    def carried(cls, version: Stored) -> dict[str, Any]:
+        """The round fields of ``version`` (checked) when it belongs to a round, else nothing."""
+        return asdict(cls.of(version)) if version.metadata.get("dagger_round") is not None else {}
+
+
+def policy_traits(version: Stored) -> dict[str, Any]:
+    """What an evaluation, a deployment or a measurement of a policy copies from it: its traits, and its
+    round when it was made by ``s2s dagger`` (so the study's tables never read it)."""
+    return PolicyMeta.of(version).traits() | RoundMeta.carried(version)
 
 
 def metadata_fields(*classes: type) -> frozenset[str]:

@@ -71,15 +71,13 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
     from s2s.core.sim import PyBulletCar
 
     surface = layout_surface(spec, task.layout)
-    # Policy tasks draw from their own stream, so adding them leaves the scripted slices' data unchanged.
-    stream = [spec.seed, LAYOUTS.index(task.layout), task.chunk + 1] + ([1] if task.driver == POLICY else [])
-    rng = np.random.default_rng(np.random.SeedSequence(stream))
+    rng = np.random.default_rng(np.random.SeedSequence(_stream(task, spec)))
     car = PyBulletCar(spec.vehicle, surface, spec.rates)
     rows = RowBuffer()
     log = RawLogWriter(Path(task.log_path), _log_metadata(spec, task)) if task.log_path else None
     ns = lambda tick: tick * 1_000_000_000 // spec.rates.physics_hz  # noqa: E731 — exact for any rate
     viz_every = max(1, spec.rates.physics_hz // spec.viz_hz)
-    tick = 0
+    tick, threads = 0, torch.get_num_threads()
     try:
         if log:
             log.write_surface(0, surface.to_json()["patches"])
@@ -119,7 +117,18 @@ def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
         if log:
             log.abandon()  # any other failure: the .partial file stays for `s2s logs recover`
         car.close()
+        torch.set_num_threads(threads)
     return rows.to_table()
+
+
+def _stream(task: RecordingTask, spec: RecordingSpec) -> list[int]:
+    """The task's random stream. A collect with a policy draws all of its tasks — the scripted ones too —
+    from streams of their own: were its scripted slices the same seed's slices of a plain collect, distilling
+    the two datasets together would put the same episodes on both sides of the split."""
+    base = [spec.seed, LAYOUTS.index(task.layout), task.chunk + 1]
+    if spec.policy is None:
+        return base
+    return base + [1 if task.driver == POLICY else 2]
 
 
 def _control_steps(car: Simulator, task: RecordingTask, spec: RecordingSpec,
@@ -127,7 +136,8 @@ def _control_steps(car: Simulator, task: RecordingTask, spec: RecordingSpec,
     if task.driver == SCRIPTED:
         return drive(car, task.steps, spec.driver, rng)
     assert spec.policy is not None
-    torch.set_num_threads(1)  # one car's forward pass: more threads only contend with the other workers
+    torch.set_num_threads(1)  # one car's forward pass: more threads only contend with the other workers (reset
+    # by record() afterwards: with one worker the task runs in the caller's process)
     policy = load_policy(Path(spec.policy.folder), "cpu", spec.policy.ref)
     car_size = (spec.vehicle.body_length_m, spec.vehicle.body_width_m)
     controller = PolicyController(policy, car_size, excitation(spec.policy.driver, spec.rates.control_dt, rng))

@@ -32,6 +32,7 @@ from s2s.core.transfer.reference import LapReference
 
 MANEUVER = "policy"  # the dataset's maneuver column for policy-driven steps
 TRACK_STEP = 2  # keep every 2nd point of the generator's 0.5 m path: a 1 m centre-line, as shipped tracks
+MIN_ARENA_M = 1000.0  # the side of arena a road course of ≥ 700 m fits in (the collection arena's default)
 
 
 @dataclass(frozen=True)
@@ -91,20 +92,22 @@ def excitation(cfg: PolicyDriverConfig, dt: float, rng: np.random.Generator) -> 
     return Excitation(cfg.noise, cfg.noise_time_s, dt, rng) if max(cfg.noise) > 0 else None
 
 
-def _road(cfg: PolicyDriverConfig, arena_m: float, rng: np.random.Generator) -> LapReference:
-    """A road course placed at random inside the arena (with a road width to spare at its edge), and its
-    reference speed; the corridor that ends an episode is the road plus ``cfg.slack_m`` each side."""
-    width = float(rng.uniform(*cfg.road_width_m))
-    path = course_centre(rng, width)
-    xy = path.xy[::TRACK_STEP]
-    room = arena_m / 2 - width - np.abs(xy).max(axis=0)
-    if (room < 0).any():
-        raise ConfigError(f"the collection arena ({arena_m:g} m) is too small for a road course of "
-                          f"{np.ptp(xy, axis=0).max():.0f} m; give driver.supervisor.arena_m ≥ 1000")
+def _road(cfg: PolicyDriverConfig, arena_m: float, rng: np.random.Generator, attempts: int = 20) -> LapReference:
+    """A road course placed at random inside the arena (a road width clear of its edge), drawn again while
+    one does not fit, and its reference speed; the corridor that ends an episode is the road plus
+    ``cfg.slack_m`` each side."""
+    for _ in range(attempts):
+        width = float(rng.uniform(*cfg.road_width_m))
+        xy = course_centre(rng, width).xy[::TRACK_STEP]
+        room = arena_m / 2 - width - np.abs(xy).max(axis=0)
+        if (room >= 0).all():
+            break
+    else:
+        raise ConfigError(f"the collection arena ({arena_m:g} m) holds none of {attempts} road courses; give "
+                          f"driver.supervisor.arena_m ≥ {MIN_ARENA_M:g}")
     xy = xy + rng.uniform(-room, room)
     half = np.full(len(xy), width / 2 + cfg.slack_m)
     track = Track("policy-road", xy, half, half, closed=False, source="s2s collect --policy")
     limits = replace(PROFILES["race-envelope"], lateral_fraction=float(rng.uniform(*cfg.lateral_fraction)),
                      max_speed_mps=float(rng.uniform(*cfg.top_speed_mps)))
     return LapReference(track, speed_profile(track, limits))
-

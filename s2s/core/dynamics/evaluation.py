@@ -115,20 +115,24 @@ def straight_line_drift(predict: Predictor, horizon: int, dt: float, speed_mps: 
 def held_out_errors(model: DynamicsModel, windows: Windows, episodes: np.ndarray, dt: float, cap: int, seed: int,
                     device: torch.device = torch.device("cpu")) -> tuple[dict[str, float], dict[str, dict]]:
     """The open-loop metrics of ``model`` and of constant velocity on the windows of ``episodes`` whose whole
-    history and rollout lie on one surface (asphalt; also ice for a conditional model), at most ``cap`` per
-    surface drawn with ``seed``: ``{ssde_m, ade10_m, fde10_m, cv_*, eval_windows}`` with ``ice_`` before the
-    ice ones, and per surface the mean error after each rollout step (``{surface: {"model": […],
-    "constant_velocity": […]}}``, what ``open_loop.json`` holds)."""
+    history and rollout lie on asphalt — for a conditional model also those wholly on ice, and those in
+    which the surface changes — at most ``cap`` per group drawn with ``seed``: ``{ssde_m, ade10_m, fde10_m,
+    cv_*, eval_windows}``, prefixed ``ice_`` / ``transition_`` for the other groups, and per group the mean
+    error after each rollout step (``{group: {"model": […], "constant_velocity": […]}}``, what
+    ``open_loop.json`` holds)."""
     windows = windows.with_rollout(ROLLOUT)
     held_out = windows.in_episodes(episodes)
-    surfaces = [("asphalt", cv.ASPHALT)] + ([("ice", cv.ICE)] if model.conditional else [])
+    asphalt, ice = windows.on_surface(cv.ASPHALT, rollout=ROLLOUT), windows.on_surface(cv.ICE, rollout=ROLLOUT)
+    groups = [("asphalt", asphalt)]
+    if model.conditional:  # and the windows in which the surface changes: entering or leaving a patch
+        groups += [("ice", ice), ("transition", ~asphalt & ~ice)]
     metrics: dict[str, float] = {}
     by_step: dict[str, dict[str, list[float]]] = {}
-    for name, sid in surfaces:
-        subset = sample_windows(windows.subset(held_out & windows.on_surface(sid, rollout=ROLLOUT)), cap, seed)
+    for name, mask in groups:
+        subset = sample_windows(windows.subset(held_out & mask), cap, seed)
         ours = open_loop(model_predictor(model), subset, ROLLOUT, device=device)
         baseline = open_loop(constant_velocity(dt), subset, ROLLOUT, device=device)
-        prefix = "" if name == "asphalt" else "ice_"
+        prefix = "" if name == "asphalt" else f"{name}_"
         by_step[name] = {"model": ours.pop("by_step_m"), "constant_velocity": baseline.pop("by_step_m")}
         metrics.update({f"{prefix}{k}": v for k, v in ours.items() if k != "windows"})
         metrics.update({f"{prefix}cv_{k}": v for k, v in baseline.items() if k != "windows"})

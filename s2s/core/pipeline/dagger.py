@@ -83,12 +83,14 @@ def run(cfg: DaggerConfig, registry: Registry, show_progress: bool = True, log=p
     """Run (or list) every round's steps; one line per step."""
     start = starting_point(registry, cfg.policy)
     steps = plan(cfg, start)
-    stamps = {step.id: asdict(RoundMeta(round_of(step), start.policy.ref)) for step in steps}
+    stamps = {step.id: asdict(RoundMeta(round_of(step), _pinned(start.policy))) for step in steps}  # also in each key
     return run_steps(steps, registry, Runner("dagger", cfg.device, cfg.plan_only, show_progress, stamps), log)
 
 
 def starting_point(registry: Registry, ref: str) -> Start:
-    policy = registry.input(ref, "policy", "policy; run `s2s train` first or pass --policy")
+    # Without a ref, the newest policy that is not itself a round's (so that a rerun resumes the same chain).
+    policy = registry.input(ref, "policy", "policy; run `s2s train` first or pass --policy",
+                            where=lambda v: v.metadata.get("dagger_round") is None)
     dynamics = registry.resolve(PolicyMeta.of(policy).dynamics, kind="dynamics")
     scenes = next((v for v in _parents(registry, policy) if v.kind == "scenes"), None)
     if scenes is None:
@@ -156,8 +158,7 @@ def _dotted(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def _datasets_of(registry: Registry, dynamics: Version) -> list[Version]:
     """The datasets a model was distilled on, the one its metrics are measured on first."""
     parents = [v for v in _parents(registry, dynamics) if v.kind == "dataset"]
-    training = json.loads(dynamics.path(DYNAMICS.training).read_text())
-    listed = training.get("datasets") or [{"ref": DynamicsMeta.of(dynamics).dataset}]
+    listed = _listed_datasets(dynamics)
     found = []
     for entry in listed:
         match = [v for v in parents if v.digest == entry.get("digest") or v.ref == entry["ref"]]
@@ -166,6 +167,19 @@ def _datasets_of(registry: Registry, dynamics: Version) -> list[Version]:
                               "this registry; re-distillation needs the data it was distilled from")
         found.append(match[0])
     return found
+
+
+def _listed_datasets(dynamics: Version) -> list[dict[str, str]]:
+    """``training.json``'s ``datasets`` entries (``{ref, digest}``), or the one dataset of an older model;
+    a malformed file (someone else's registry) is one line."""
+    try:
+        training = json.loads(dynamics.path(DYNAMICS.training).read_text())
+        listed = training.get("datasets") or [{"ref": DynamicsMeta.of(dynamics).dataset}]
+        if not all(isinstance(e, dict) and isinstance(e.get("ref"), str) for e in listed):
+            raise ValueError("an entry of 'datasets' without a ref")
+    except (OSError, ValueError, AttributeError) as err:
+        raise ConfigError(f"dynamics {dynamics.ref}: {DYNAMICS.training} cannot be read ({err})") from None
+    return listed
 
 
 def _parents(registry: Registry, version: Version) -> list[Version]:

@@ -83,12 +83,14 @@ class Runner:
 
 def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = print) -> list[Outcome]:
     """Run the steps in order, skipping those whose key is already published (a rerun resumes)."""
+    for step in steps:  # every step's config checked before the first one runs, inputs as placeholders
+        _config(step, STAGES[step.stage], {}, runner.device)
     made: dict[str, Version] = {}
     outcomes = []
     for i, step in enumerate(steps, 1):
         stage = STAGES[step.stage]
         config = _config(step, stage, made, runner.device)
-        key = step_key(step.stage, config)
+        key = step_key(step.stage, config, runner.stamps.get(step.id))
         # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
         done = None if step.stage == "report" else \
             registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
@@ -110,11 +112,12 @@ def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = 
     return outcomes
 
 
-def step_key(stage: str, config: Config) -> str:
+def step_key(stage: str, config: Config, stamps: dict[str, Any] | None = None) -> str:
     """Same stage, same resolved config (inputs pinned by digest) → same key; where it runs is left out. A
-    stage whose artifacts changed meaning declares a ``REVISION``: its older steps are then done again."""
+    stage whose artifacts changed meaning declares a ``REVISION``: its older steps are then done again. A
+    runner's ``stamps`` (a re-distillation round's) key too, so no other plan's step is taken for it."""
     what = {k: v for k, v in config.to_dict().items() if k not in RUN_ONLY}
-    keyed: dict[str, Any] = {"stage": stage, "config": what}
+    keyed: dict[str, Any] = {"stage": stage, "config": what, **({"stamps": stamps} if stamps else {})}
     revision = STAGES[stage].revision
     if revision is not None:
         keyed["revision"] = revision

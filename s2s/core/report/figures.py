@@ -30,10 +30,11 @@ def _figure(width: float = 8.0, height: float = 5.0):  # noqa: ANN202
 
 def _newest_each(registry: Registry, kind: str, where: Callable[[Version], bool],
                  key: Callable[[Version], tuple]) -> list[Version]:
-    """The newest version for each distinct ``key`` among those ``where`` accepts, sorted by key."""
+    """The newest version for each distinct ``key`` among the study's versions ``where`` accepts (never a
+    re-distillation round's: the figures are the paper's), sorted by key."""
     chosen: dict[tuple, Version] = {}
     for version in sorted(registry.list(kind=kind), key=lambda v: v.created):
-        if where(version):
+        if where(version) and version.metadata.get("dagger_round") is None:
             chosen[key(version)] = version
     return [chosen[k] for k in sorted(chosen, key=str)]
 

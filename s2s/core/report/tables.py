@@ -131,9 +131,10 @@ TABLES: tuple[Table, ...] = (
           "the driver's held-out data and on the held-out states the policies drove into, before and after the "
           "round.", "dynamics", ("Round",),
           (Column("ADE@10 driver (m)", "ade10_m", 3), Column("ADE@10 driver, ice (m)", "ice_ade10_m", 3),
-           Column("Policy data, before (m)", "init_more_ade10_m", 3), Column("after (m)", "more_ade10_m", 3),
+           Column("Policy data, before (m)", "init_more_ade10_m", 3),
+           Column("Policy data, after (m)", "more_ade10_m", 3),
            Column("Policy data ice, before (m)", "init_more_ice_ade10_m", 3),
-           Column("after (m)", "more_ice_ade10_m", 3)),
+           Column("Policy data ice, after (m)", "more_ice_ade10_m", 3)),
           tuple(Row((str(r),), {"dagger_round": r}, f"s2s dagger --rounds {max(r, 1)}") for r in range(1, 4)),
           made_by="dagger"),
     Table("redistill-transfer", "Re-distillation rounds (s2s dagger): each round's policy on Putnam Park, on "

@@ -37,7 +37,7 @@ from s2s.core.data.dataset import SCHEMA, SCHEMA_ID, schema_json, summarize, wri
 from s2s.core.data.recording import (POLICY, SCRIPTED, PolicySource, RecordingSpec, RecordingTask, layout_surface,
                                      record)
 from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
-from s2s.core.driving.policy_driver import PolicyDriverConfig
+from s2s.core.driving.policy_driver import MIN_ARENA_M, PolicyDriverConfig
 from s2s.core.driving.session import DriverConfig
 from s2s.core.errors import ConfigError, Interrupted, RegistryError
 from s2s.core.parallel import run_tasks
@@ -87,6 +87,9 @@ class CollectConfig(Config):
                 check_name(self.name)
             except RegistryError as err:
                 raise ConfigError(f"CollectConfig.name: {err}") from None
+        if self.policy and self.driver.supervisor.arena_m < MIN_ARENA_M:
+            raise ConfigError(f"CollectConfig.driver.supervisor.arena_m = {self.driver.supervisor.arena_m:g}: a "
+                              f"policy's road courses need an arena of at least {MIN_ARENA_M:g} m")
         if self.rates.physics_hz % self.viz_hz:
             raise ConfigError(f"CollectConfig.viz_hz = {self.viz_hz}: must divide physics_hz ({self.rates.physics_hz})")
 

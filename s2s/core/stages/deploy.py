@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import DEPLOYMENT as FILES, DeploymentMeta, PolicyMeta
+from s2s.core.artifacts import DEPLOYMENT as FILES, DeploymentMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
 from s2s.core.policy.bundle import load_policy
@@ -234,7 +234,7 @@ def _driver(cfg: DeployConfig, registry: Registry, reference: LapReference, surf
 
 def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
     version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    traits = PolicyMeta.of(version).traits()
+    traits = policy_traits(version)
     policy = load_policy(version.root, resolve_device(cfg.device), version.ref)
     dynamics = registry.resolve(policy.info["dynamics"], kind="dynamics")
     vehicle, rates = car_of(registry, dynamics)

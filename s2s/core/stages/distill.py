@@ -56,8 +56,8 @@ class DistillConfig(Config):
     more_datasets: tuple[str, ...] = option((), "More dataset refs to train on beside `dataset` (e.g. a "
                                                 "policy's own states, `s2s collect --policy`), each split by "
                                                 "episode on its own; same car and control rate.")
-    init: str = option("", "Dynamics ref to start from (a warm start): same family, horizon and dt; its sizes "
-                           "and normalisation are kept.")
+    init: str = option("", "Dynamics ref to start from (a warm start): the same model — family, horizon, dt, "
+                           "sizes and car; its normalisation is kept.")
     subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
                                  "bicycle/ddm/trans, all for the conditional models, as in the paper).",
                          choices=("auto", "asphalt", "all"))
@@ -108,6 +108,7 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # 1. The datasets, as windows split by episode (each source on its own).
+    init = registry.get(cfg.init, kind="dynamics") if cfg.init else None
     dataset = registry.input(cfg.dataset, "dataset", "dataset; run `s2s collect` first or pass --dataset")
     datasets = [dataset, *(registry.get(ref, kind="dataset") for ref in cfg.more_datasets)]
     dt = _common_control_period(datasets)
@@ -123,7 +124,6 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     # 2. The model — fresh, with its normalisation from the training split, or the warm start — and the fit.
     spec = ModelSpec(cfg.model, cfg.horizon, dt, cfg.d_model, cfg.layers, cfg.heads, cfg.hidden,
                      _vehicle_constants(dataset))
-    init = registry.get(cfg.init, kind="dynamics") if cfg.init else None
     model = _warm_start(init, spec) if init else _fresh_model(spec, windows, train)
     model.to(device)
     progress = Progress(f"distill {cfg.model}", cfg.epochs, "epochs", enabled=show_progress)
@@ -164,15 +164,19 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
 
 
 def _common_control_period(datasets: list[Version]) -> float:
-    """The datasets' control period (s); refused when they differ in rate or car (one model, one car)."""
+    """The datasets' control period (s); refused when one is given twice, or they differ in rate, car or
+    tyre-road coefficients (one model learns one car)."""
     first = datasets[0]
-    for other in datasets[1:]:
+    for k, other in enumerate(datasets[1:], 1):
+        if other.digest in {d.digest for d in datasets[:k]}:
+            raise ConfigError(f"dataset {other.ref}: given twice; its episodes would be on both sides of the split")
         if DatasetMeta.of(other).control_hz != DatasetMeta.of(first).control_hz:
             raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded at {DatasetMeta.of(first).control_hz} "
                               f"and {DatasetMeta.of(other).control_hz} Hz; one model learns one control rate")
-        if other.config.get("vehicle") != first.config.get("vehicle"):
-            raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded with different vehicles; one model "
-                              "learns one car")
+        for key, what in (("vehicle", "vehicles"), ("surface_types", "tyre-road coefficients")):
+            if other.config.get(key) != first.config.get(key):
+                raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded with different {what}; one "
+                                  "model learns one car")
     return 1.0 / DatasetMeta.of(first).control_hz
 
 
@@ -186,13 +190,14 @@ def _fresh_model(spec: ModelSpec, windows: Windows, train: Windows) -> DynamicsM
 
 
 def _warm_start(init: Version, spec: ModelSpec) -> DynamicsModel:
-    """The ``init`` model to train further: its weights and normalisation (the weights are fitted to it)."""
+    """The ``init`` model to train further — its weights and normalisation (the weights are fitted to it) —
+    refused unless it is the model ``spec`` describes."""
     model = load_model(init.root)
-    theirs = model.spec
-    for label, ours, their in (("family", spec.family, theirs.family), ("horizon", spec.horizon, theirs.horizon),
-                               ("dt", spec.dt, theirs.dt)):
-        if ours != their:
-            raise ConfigError(f"init = {init.ref}: its {label} is {their!r}, this distillation's {ours!r}")
+    theirs, ours = model.spec.to_dict(), spec.to_dict()
+    for label in ours:  # family, H, dt, sizes and the car: the weights fit only the model they were made for
+        if ours[label] != theirs[label]:
+            detail = "" if label == "vehicle" else f" ({theirs[label]!r}; this distillation's {ours[label]!r})"
+            raise ConfigError(f"init = {init.ref}: its {label} is not this distillation's{detail}")
     return model.train()
 
 

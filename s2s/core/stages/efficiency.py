@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import EFFICIENCY, EfficiencyMeta, PolicyMeta
+from s2s.core.artifacts import EFFICIENCY, EfficiencyMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.policy.bundle import Policy, load_policy
@@ -73,7 +73,7 @@ def run(cfg: EfficiencyConfig, registry: Registry, show_progress: bool = True) -
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    traits = PolicyMeta.of(policy_version).traits()
+    traits = policy_traits(policy_version)
     policy = load_policy(policy_version.root, "cpu", policy_version.ref)
     dynamics = registry.get(policy.info["dynamics"], kind="dynamics")
     name = registry.check_publishable(cfg.name or f"efficiency-{policy_version.name}", "evaluation")

@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import EVALUATION, EvaluationMeta, PolicyMeta
+from s2s.core.artifacts import EVALUATION, EvaluationMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import S2SError
@@ -69,7 +69,7 @@ def run(cfg: EvaluateConfig, registry: Registry, show_progress: bool = True) -> 
     seed_everything(cfg.seed)
     device = resolve_device(cfg.device)
     policy_version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
-    traits = PolicyMeta.of(policy_version).traits()
+    traits = policy_traits(policy_version)
     policy = load_policy(policy_version.root, device, policy_version.ref)
     dynamics = registry.get(cfg.dynamics or policy.info["dynamics"], kind="dynamics")
     scenes = scene_set(registry, cfg.scenes) if cfg.scenes in SETS else registry.get(cfg.scenes, kind="scenes")
