@@ -74,7 +74,11 @@ def test_the_rounds_fill_their_report_table(start: Registry) -> None:
     report = cli("report", "--table", "redistill-model", "--set", "figures=false")
     assert report.exit_code == 0, report.stderr
     filled = [line for line in report.stdout.splitlines() if line.startswith("| 1 ")]
-    assert len(filled) == 1 and MISSING not in filled[0], report.stdout
+    assert len(filled) == 1, report.stdout
+    # Round 1's model on the driver's data and on the policy's, before and after (seconds of toy driving hold
+    # no window wholly on ice, so the ice columns may stay empty).
+    driver, _, before, after = [cell.strip() for cell in filled[0].strip("|").split("|")][1:5]
+    assert MISSING not in (driver, before, after) and float(before) > 0 and float(after) > 0
 
 
 def _putnam_deployment(registry: Registry, name: str, distance: float, **stamp) -> None:
