@@ -235,12 +235,9 @@ def reproduce(
     if s.print_config:
         return print_config(s, cfg)
     out = console()
-    log = (lambda line: None) if s.json else (lambda line: out.print(line, soft_wrap=True, markup=False))
-    outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=log)
+    outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=_step_log(s))
     ran = [o for o in outcomes if o.version is not None and not o.skipped]
-    summary = {"profile": cfg.profile, "steps": [{"id": o.step.id, "ref": o.version.ref if o.version else None,
-                                                   "skipped": o.skipped, "seconds": round(o.seconds, 1)}
-                                                  for o in outcomes]}
+    summary = {"profile": cfg.profile, "steps": _steps(outcomes)}
     report = outcomes[-1].version if ran and outcomes[-1].step.stage == "report" else None
     emit(s, summary, lambda: out.print(
         (printed(report) + "\n" if report else "") + f"reproduce --profile {cfg.profile}: {len(ran)} steps run, "
@@ -271,13 +268,21 @@ def dagger(
                                                     "plan_only": plan_only})
     if s.print_config:
         return print_config(s, cfg)
-    out = console()
-    log = (lambda line: None) if s.json else (lambda line: out.print(line, soft_wrap=True, markup=False))
-    outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=log)
+    outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=_step_log(s))
     rows = rounds_table(outcomes)
-    summary = {"steps": [{"id": o.step.id, "ref": o.version.ref if o.version else None, "skipped": o.skipped,
-                          "seconds": round(o.seconds, 1)} for o in outcomes], "rounds": rows}
-    emit(s, summary, lambda: out.print("\n".join(render(rows)), soft_wrap=True, markup=False) if rows else None)
+    emit(s, {"steps": _steps(outcomes), "rounds": rows},
+         lambda: console().print("\n".join(render(rows)), soft_wrap=True, markup=False) if rows else None)
+
+
+def _step_log(s: Any) -> Callable[[str], None]:
+    """Where a plan's one line per step goes: the console, or nowhere under --json."""
+    return (lambda line: None) if s.json else (lambda line: console().print(line, soft_wrap=True, markup=False))
+
+
+def _steps(outcomes: list) -> list[dict[str, Any]]:
+    """The JSON summary of a plan's steps: id, the artifact's ref, whether it was already done, seconds."""
+    return [{"id": o.step.id, "ref": o.version.ref if o.version else None, "skipped": o.skipped,
+             "seconds": round(o.seconds, 1)} for o in outcomes]
 
 
 def register(app: typer.Typer) -> None:
