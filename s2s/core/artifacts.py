@@ -186,6 +186,7 @@ class DeploymentMeta(Metadata):
     ice_patches: int
     speed_scale: float
     reference: str
+    ice_mu: float  # friction on the patches (recorded since 2026-12-17; earlier deployments drove μ 0.15)
 
 
 @dataclass(frozen=True)

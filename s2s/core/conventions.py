@@ -92,6 +92,11 @@ REF_POSITION = slice(REF_X, REF_Y + 1)
 # Surface labels σ: the integer id is what models embed and what Parquet columns store.
 SURFACES: tuple[str, ...] = ("asphalt", "ice")
 ASPHALT, ICE = range(2)
+# Peak tyre-road friction of each surface in the simulator (dimensionless). Ice is calibrated to the source
+# simulator the paper used: BeamNG's ground models give ice 0.40 static / 0.20 sliding friction against
+# asphalt's 0.98 / 0.70, i.e. 29-41 % of asphalt's grip; a cornering tyre on ice slides, so the sliding
+# ratio is taken (docs/deploy.md, "The ice's grip").
+ASPHALT_MU, ICE_MU = 1.0, 0.3
 
 TWO_PI = 2.0 * math.pi
 

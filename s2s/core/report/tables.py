@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from s2s.core import conventions as cv
 from s2s.core.artifacts import (DeploymentMeta, DynamicsMeta, EfficiencyMeta, EvaluationMeta, PolicyMeta, RoundMeta,
                                 metadata_fields)
 from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
@@ -78,6 +79,8 @@ STUDY = {"dagger_round": None}
 # Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
 PUTNAM_PROTOCOL = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
 PUTNAM = {**PUTNAM_PROTOCOL, **STUDY}
+# ... and the ice-patch tables those on the simulator's ice (deployments before 2026-12-17 drove μ 0.15).
+PUTNAM_ICE = {**PUTNAM, "ice_patches": 7, "ice_mu": cv.ICE_MU}
 
 
 _CLOSED_LOOP = (Column("CTE (m)", "cte_m"), Column("ADE (m)", "ade_m"), Column("FDE (m)", "fde_m"),
@@ -118,7 +121,7 @@ TABLES: tuple[Table, ...] = (
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s), f"{_train(f, s)}; {_deploy(f, 7, s)}")
                 for f, s in (("ddm", "asphalt"), ("ddm-re-c", "asphalt"), ("ddm-re-c", "mixed"),
                              ("trans-c", "asphalt"), ("trans-c", "mixed"))) + _expert_rows(7, "Not trained"),
-          {**PUTNAM, "ice_patches": 7}),
+          PUTNAM_ICE),
     Table("label-ablation", "Ground-truth surface labels in the observation, under the Putnam ice patches "
           "(policies trained on asphalt + ice).", "evaluation", ("Model", "Label"),
           (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True),
@@ -126,7 +129,7 @@ TABLES: tuple[Table, ...] = (
           tuple(Row((LABELS[f], "Yes" if oracle else "No"), _traits(f, "mixed", oracle=oracle),
                     f"{_train(f, 'mixed', oracle=oracle)}; {_deploy(f, 7, 'mixed', oracle=oracle)}")
                 for f in ("ddm-re-c", "trans-c") for oracle in (True, False)),
-          {**PUTNAM, "ice_patches": 7}),
+          PUTNAM_ICE),
     Table("redistill-model", "Re-distillation rounds (s2s dagger): open-loop error of each round's model on "
           "the driver's held-out data and on the held-out states the policies drove into, before and after the "
           "round.", "dynamics", ("Round",),
@@ -143,7 +146,7 @@ TABLES: tuple[Table, ...] = (
           (Column("CTE (m)", "cte_m", spread=True), Column("HE (rad)", "he_rad", 3, spread=True),
            Column("Dist. (%)", "distance_pct", 1, spread=True), Column("Laps", "laps_completed", 0)),
           tuple(Row((str(r), "Asphalt" if patches == 0 else "7 ice patches"),
-                    {"dagger_round": r, "ice_patches": patches},
+                    {"dagger_round": r, "ice_patches": patches, **({"ice_mu": cv.ICE_MU} if patches else {})},
                     f"s2s dagger --rounds {max(r, 1)} --track putnam --ice-patches {patches}")
                 for r in range(0, 4) for patches in (0, 7)),
           PUTNAM_PROTOCOL, made_by="dagger"),

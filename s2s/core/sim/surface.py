@@ -23,10 +23,11 @@ from s2s.core.sim.tyre import SurfaceType
 class SurfaceTypes(Config):
     """Tyre-road coefficients per surface label."""
 
-    asphalt: SurfaceType = option(default_factory=lambda: SurfaceType(mu=1.0, b=10.0, c=1.9, e=0.97),
-                                  doc="Dry asphalt (μ ≈ 1.0).")
-    ice: SurfaceType = option(default_factory=lambda: SurfaceType(mu=0.15, b=4.0, c=2.0, e=1.0),
-                              doc="Ice (μ ≈ 0.1–0.2): lower grip and a much softer tyre curve.")
+    asphalt: SurfaceType = option(default_factory=lambda: SurfaceType(mu=cv.ASPHALT_MU, b=10.0, c=1.9, e=0.97),
+                                  doc="Dry asphalt (μ 1.0).")
+    ice: SurfaceType = option(default_factory=lambda: SurfaceType(mu=cv.ICE_MU, b=4.0, c=2.0, e=1.0),
+                              doc="Ice (μ 0.3, BeamNG's ice relative to its asphalt): lower grip and a much "
+                                  "softer tyre curve.")
 
     def by_id(self) -> tuple[SurfaceType, ...]:
         """Coefficients indexed by surface id (conventions.SURFACES order)."""

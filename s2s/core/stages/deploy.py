@@ -154,7 +154,8 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
         out.metrics.update(metrics)
         out.metadata.update(asdict(DeploymentMeta(
             backend="pybullet", controller=cfg.controller, track=track.name, ice_patches=cfg.ice_patches,
-            speed_scale=float(cfg.speed_scale), reference=reference_name)), losses=lines, **driver.metadata)
+            speed_scale=float(cfg.speed_scale), reference=reference_name, ice_mu=cfg.ice.mu)), losses=lines,
+            **driver.metadata)
     assert out.version is not None
     return out.version
 

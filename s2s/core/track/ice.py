@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.track.track import Track, TrackError
 
@@ -24,7 +25,8 @@ class IcePatchConfig(Config):
     length_m: float = option(40.0, "Length of the full-ice part of each patch along the centre-line.", gt=0)
     zone_m: float = option(10.0, "Length of each entry and exit zone, where grip ramps.", ge=0)
     zone_steps: int = option(3, "Grip steps in each zone (linear between asphalt and ice).", ge=1, le=20)
-    mu: float = option(0.15, "Friction on the ice (the simulator's ice surface; μ ≈ 0.1–0.2).", gt=0, le=1)
+    mu: float = option(cv.ICE_MU, "Friction on the ice (the simulator's ice surface, whose μ the collected data "
+                                  "have).", gt=0, le=1)
     margin_m: float = option(2.0, "How far the patches reach beyond each track edge.", ge=0)
 
 
