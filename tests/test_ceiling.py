@@ -60,7 +60,7 @@ def test_the_privileged_speed_target_slows_only_where_the_grip_is_low() -> None:
     far = track.sample(factor, track.wrap(sites[0].s1 + track.length / 2))
     assert on_ice < 0.6 and far == pytest.approx(1.0)
     assert np.all(factor <= 1.0) and np.all(target > 0)
-    # it brakes no harder than the profile allows on the grip it brakes on (ice: 0.15 of asphalt's)
+    # it brakes no harder than the profile allows on the grip it brakes on (ice: 0.3 of asphalt's)
     dv2 = np.diff(target**2) / np.diff(track.s[:-1])
     mu = np.array([surface.grip_at(x, y)[1].mu for x, y in track.xy])
     assert np.all(dv2 >= -2 * SpeedProfileConfig().brake_mps2 * np.maximum(mu[1:], mu[:-1]) - 1e-6)

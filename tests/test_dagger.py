@@ -8,6 +8,7 @@ from dataclasses import asdict
 
 import pytest
 
+from s2s.core import conventions as cv
 from s2s.core.artifacts import DeploymentMeta, RoundMeta
 from s2s.core.errors import S2SError
 from s2s.core.pipeline import stages as stage_table
@@ -86,7 +87,7 @@ def _putnam_deployment(registry: Registry, name: str, distance: float, **stamp) 
     with 7 patches (files do not matter to the table)."""
     traits = {"family": "ddm-re-c", "surface_schedule": "mixed", "obs": "full", "oracle_label": False,
               "last_action": True, "train_seed": 0}
-    meta = DeploymentMeta("pybullet", "policy", "putnam", 7, 1.0, "race-envelope")
+    meta = DeploymentMeta("pybullet", "policy", "putnam", 7, 1.0, "race-envelope", cv.ICE_MU)
     with registry.publish(name, "evaluation", metrics={"distance_pct": distance}) as out:
         (out.path / "deployment.json").write_text("{}")
         out.metadata.update(asdict(meta), policy=f"{name}-policy", **traits, **stamp)

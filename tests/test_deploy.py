@@ -157,9 +157,9 @@ def test_ice_patches_lower_grip_with_graded_entry_and_exit_zones() -> None:
     surface = ice_surface_map(track, [site], cfg, SurfaceTypes())
     at = lambda s: surface.grip_at(*track.position(s))  # noqa: E731
     label, grip = at((site.s0 + site.s1) / 2)
-    assert label == cv.ICE and grip.mu == pytest.approx(0.15)
+    assert label == cv.ICE and grip.mu == pytest.approx(cv.ICE_MU)
     zone = [at(site.s0 - cfg.zone_m + 1.5 + 3.0 * k)[1].mu for k in range(3)]
-    assert zone == pytest.approx([0.7875, 0.575, 0.3625])  # asphalt 1.0 → ice 0.15 in three steps
+    assert zone == pytest.approx([0.825, 0.65, 0.475])  # asphalt 1.0 → ice 0.3 in three steps
     assert at(site.s1 + cfg.zone_m + 5.0) == (cv.ASPHALT, SurfaceTypes().asphalt)
 
 
@@ -204,7 +204,8 @@ def test_a_deployment_carries_its_contract_and_the_policy_traits_the_report_sele
     reg, summary, _, policy_ref = deployed
     version = reg.get(summary["ref"], kind="evaluation")
     assert DeploymentMeta.of(version) == DeploymentMeta(backend="pybullet", controller="policy", track="oval",
-                                                        ice_patches=1, speed_scale=1.0, reference="race-envelope")
+                                                        ice_patches=1, speed_scale=1.0, reference="race-envelope",
+                                                        ice_mu=cv.ICE_MU)
     traits = PolicyMeta.of(reg.get(policy_ref)).traits()
     assert {k: version.metadata[k] for k in traits} == traits and version.metadata["policy"] == policy_ref
 

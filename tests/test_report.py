@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from s2s.cli.app import app
+from s2s.core import conventions as cv
 from s2s.core.registry import Registry
 from s2s.core.report.tables import TABLES
 from tests.helpers.models import publish_model, publish_policy
@@ -147,18 +148,21 @@ def test_only_seeds_measured_the_same_way_are_averaged(registry: Registry) -> No
     assert "| 0.25 |" in row and "Over several training seeds" not in result.stdout
 
 
-def test_expert_rows_read_expert_deployments_only(registry: Registry) -> None:
-    putnam = {key: DEPLOY_META[key] for key in ("backend", "track", "speed_scale", "reference")}
-    _evaluation(registry, "deploy-expert", {**putnam, "ice_patches": 7, "controller": "expert"},
-                {"distance_pct": 28.0, "he_rad": 0.01})
-    _evaluation(registry, "deploy-policy", {**DEPLOY_META, "ice_patches": 7, "family": "ddm", "controller": "policy"},
+def test_ice_rows_read_deployments_on_the_protocols_ice_and_expert_rows_expert_ones_only(registry: Registry) -> None:
+    putnam = {**{key: DEPLOY_META[key] for key in ("backend", "track", "speed_scale", "reference")},
+              "ice_patches": 7, "ice_mu": cv.ICE_MU}
+    _evaluation(registry, "deploy-expert", {**putnam, "controller": "expert"}, {"distance_pct": 28.0, "he_rad": 0.01})
+    _evaluation(registry, "deploy-policy", {**DEPLOY_META, **putnam, "family": "ddm", "controller": "policy"},
                 {"distance_pct": 55.0, "he_rad": 0.2})
-    _evaluation(registry, "deploy-old", {**putnam, "ice_patches": 7, "controller": "expert-privileged",
-                                         "reference": "grip-limit"}, {"distance_pct": 99.0})
+    _evaluation(registry, "deploy-old", {**putnam, "controller": "expert-privileged", "reference": "grip-limit"},
+                {"distance_pct": 99.0})
+    old_ice = {key: value for key, value in putnam.items() if key != "ice_mu"}  # before ice_mu: μ 0.15
+    _evaluation(registry, "deploy-harsh-ice", {**DEPLOY_META, **old_ice, "family": "ddm-re-c", "controller": "policy"},
+                {"distance_pct": 77.0})
     result = _report(registry, "--table", "ice-patch", "--set", "figures=false")
     rows = {line.split("|")[1].strip(): line for line in result.stdout.splitlines() if line.startswith("| ")}
     assert "28.0" in rows["Expert"] and "55.0" not in rows["Expert"]
-    assert "99.0" not in result.stdout and "55.0" in rows["DDM"]
+    assert "99.0" not in result.stdout and "55.0" in rows["DDM"] and "77.0" not in result.stdout
     assert rows["Expert, privileged"] == "| Expert, privileged | Not trained | — | — |"  # the grip-limit run: not read
 
 

@@ -139,7 +139,7 @@ def test_the_surface_is_read_under_each_wheel() -> None:
     car.reset(speed=5.0)
     wheels = car.step(0.0, 0.0).wheels
     assert wheels.surface == (cv.ICE, cv.ASPHALT, cv.ICE, cv.ASPHALT)
-    assert wheels.mu == (0.15, 1.0, 0.15, 1.0)
+    assert wheels.mu == (cv.ICE_MU, cv.ASPHALT_MU, cv.ICE_MU, cv.ASPHALT_MU)
     assert sum(wheels.fz) == pytest.approx(car.params.mass_kg * G, rel=0.02)
 
 

@@ -68,7 +68,8 @@ def test_every_maneuver_gives_finite_references() -> None:
     cfg = ManeuverConfig()
     seen = set()
     for _ in range(400):
-        m = sample_maneuver(rng, cfg, speed=float(rng.uniform(0, 30)), grip=float(rng.choice([1.0, 0.15])))
+        grip = float(rng.choice([cv.ASPHALT_MU, cv.ICE_MU]))
+        m = sample_maneuver(rng, cfg, speed=float(rng.uniform(0, 30)), grip=grip)
         seen.add(m.kind)
         for t in np.linspace(0, m.duration, 7):
             ref = m.reference(float(t), 10.0)
