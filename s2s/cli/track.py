@@ -86,3 +86,96 @@ def import_zaggy(
     save_track(track, out)
     emit(s, {"name": track.name, "length_m": round(track.length, 2), "points": len(track.xy), "out": str(out)},
          lambda: console().print(f"wrote {out}: {track.name}, {track.length:.1f} m, {len(track.xy)} points"))
+
+
+@app.command("import-lap")
+def import_lap(
+    ctx: typer.Context,
+    source: Annotated[Path, typer.Argument(help="Telemetry: .csv (units in parentheses, e.g. x(m)) or .parquet.")],
+    out: Annotated[Path, typer.Option("--out", help="Track file to write (s2s.track/1 JSON).")],
+    lap: Annotated[Optional[int], typer.Option("--lap", help="Lap to take (0-based); default the fastest.")] = None,
+    start: Annotated[Optional[str], typer.Option(
+        "--start", help="Start line through the drive's point nearest X,Y (m); default its fastest point.")] = None,
+    column: Annotated[Optional[list[str]], typer.Option(
+        "--column", help="ROLE=NAME: the column holding time, x, y, speed, vx or vy; repeatable.")] = None,
+    width: Annotated[Optional[float], typer.Option("--width", help="Track width (m), split evenly.")] = None,
+    w_left: Annotated[Optional[float], typer.Option("--w-left", help="Centre-line to left edge (m).")] = None,
+    w_right: Annotated[Optional[float], typer.Option("--w-right", help="Centre-line to right edge (m).")] = None,
+    name: Annotated[str, typer.Option("--name", help="Track name; default the file's stem.")] = "",
+    json_flag: JsonOpt = False,
+) -> None:
+    """Turn a recorded drive into a track: split it into laps, take the fastest complete one (or --lap),
+    its path as the centre-line and its speed as the reference lap."""
+    from s2s.core.telemetry.laps import choose_lap, gate_at, split_laps
+    from s2s.core.telemetry.table import ColumnMap, read_telemetry
+    from s2s.core.track.io import save_track
+    from s2s.core.track.recorded import lap_rows, lap_track, path_offsets
+
+    s = state(ctx, json_flag)
+    cfg = _lap_conversion(width, w_left, w_right)
+    drive = read_telemetry(source, ColumnMap(_pairs(column or [], "--column")))
+    gate = gate_at(drive, _point(start) if start else None)
+    laps = split_laps(drive, gate)
+    chosen = choose_lap(laps, drive, lap)
+    track = lap_track(drive, chosen, gate, cfg, name or source.stem.split(".")[0])
+    save_track(track, out)
+    offsets = path_offsets(track, drive, chosen)
+    rows = lap_rows(drive, laps, gate, cfg)
+    summary = {"out": str(out), "name": track.name, "length_m": round(track.length, 2), "lap": chosen.index,
+               "laps": rows, "max_offset_m": round(float(offsets.max()), 3),
+               "mean_offset_m": round(float(offsets.mean()), 3)}
+    emit(s, summary, lambda: _print_laps(summary))
+
+
+def _lap_conversion(width: float | None, w_left: float | None, w_right: float | None):
+    from s2s.core.errors import ConfigError
+    from s2s.core.track.recorded import LapConversion
+
+    if width is not None and (w_left is not None or w_right is not None):
+        raise ConfigError("--width sets both sides: leave out --w-left and --w-right, or give those two")
+    if width is not None:
+        w_left = w_right = width / 2
+    sides = {key: value for key, value in (("w_left_m", w_left), ("w_right_m", w_right)) if value is not None}
+    bad = [f"{key} = {value:g}" for key, value in sides.items() if not value > 0]
+    if bad:
+        raise ConfigError(f"track widths must be positive: {', '.join(bad)}")
+    return LapConversion(**sides)
+
+
+def _pairs(items: list[str], flag: str) -> dict[str, str]:
+    from s2s.core.errors import ConfigError
+
+    pairs = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise ConfigError(f"{flag} {item!r}: use ROLE=NAME, e.g. time=timestamp")
+        pairs[key.strip()] = value.strip()
+    return pairs
+
+
+def _point(text: str) -> tuple[float, float]:
+    from s2s.core.errors import ConfigError
+
+    parts = text.split(",")
+    try:
+        x, y = (float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(f"--start {text!r}: use X,Y in metres, e.g. 120.5,-40") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ConfigError(f"--start {text!r}: X and Y must be finite")
+    return x, y
+
+
+def _print_laps(summary: dict) -> None:
+    from rich.table import Table
+
+    table = Table("lap", "time (s)", "length (m)", "top (m/s)", "mean (m/s)", "peak lateral (m/s²)")
+    for row in summary["laps"]:
+        mark = " *" if row["lap"] == summary["lap"] else ""
+        table.add_row(f"{row['lap']}{mark}", f"{row['time_s']:.2f}", f"{row['length_m']:.1f}",
+                      f"{row['top_speed_mps']:.1f}", f"{row['mean_speed_mps']:.1f}", f"{row['peak_lateral_mps2']:.2f}")
+    console().print(table)
+    console().print(f"wrote {summary['out']}: {summary['name']}, {summary['length_m']:.1f} m from lap "
+                    f"{summary['lap']} (* above); the centre-line keeps within {summary['max_offset_m']:.2f} m of "
+                    f"the driven line (mean {summary['mean_offset_m']:.2f} m)")

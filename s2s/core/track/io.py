@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -54,13 +55,20 @@ def load_track(name_or_path: str | Path) -> Track:
 
 
 def save_track(track: Track, path: Path) -> None:
-    """Write ``track`` as ``s2s.track/1`` JSON (coordinates to the millimetre)."""
+    """Write ``track`` as ``s2s.track/1`` JSON (coordinates to the millimetre), whole or not at all."""
+    path = Path(path)
+    if path.is_dir():
+        raise TrackError(f"track file {path}: is a folder; name the file to write")
+    if not path.parent.is_dir():
+        raise TrackError(f"track file {path}: folder {path.parent} does not exist")
     doc: dict = {"format": FORMAT, "name": track.name, "closed": track.closed,
                  "length_m": round(track.length, 3), "source": track.source, "notes": list(track.notes)}
     columns = {"x_m": track.xy[:, 0], "y_m": track.xy[:, 1], "w_left_m": track.w_left, "w_right_m": track.w_right,
                "z_m": track.z, "v_ref_mps": track.v_ref}
     doc.update({key: np.round(v, 3).tolist() for key, v in columns.items() if v is not None})
-    path.write_text(strict_json.dumps(doc, indent=None), encoding="utf-8")
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(strict_json.dumps(doc, indent=None), encoding="utf-8")
+    os.replace(partial, path)
 
 
 def _from_json(text: str, path: Path) -> Track:
