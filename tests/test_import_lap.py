@@ -10,6 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from s2s.core.geometry import offset_polyline
 from s2s.core.sim import PyBulletCar, VehicleParams
 from s2s.core.telemetry.laps import choose_lap, gate_at, split_laps
 from s2s.core.telemetry.table import ColumnMap, TelemetryError, read_telemetry
@@ -140,3 +141,24 @@ def test_a_drive_that_never_closes_a_lap_is_refused_and_nothing_is_written(tmp_p
     result = cli("track", "import-lap", str(path), "--out", str(tmp_path / "lap.json"))
     assert result.exit_code != 0 and "no complete lap" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and not list(tmp_path.glob("*.json*"))
+
+
+def test_widths_come_from_boundary_files_in_either_order(drive, tmp_path: Path, cli) -> None:
+    circuit = oval(straight=120.0, radius=45.0)
+    files = []
+    for side, offset in (("inner", -4.0), ("outer", 3.0)):  # the oval runs clockwise: its inside is on the right
+        edge = offset_polyline(np.vstack([circuit.xy, circuit.xy[:1]]), offset)
+        path = tmp_path / f"{side}.csv"
+        path.write_text("x,y,z\n" + "\n".join(f"{x:.3f},{y:.3f},0" for x, y in edge) + "\n")
+        files.append(str(path))
+    source = str(_foreign_csv(drive, tmp_path / "d.csv"))
+    for order in (files, files[::-1]):
+        result = cli("track", "import-lap", source, "--out", str(tmp_path / "lap.json"), "--bounds", *order, *MAPPING)
+        assert result.exit_code == 0, result.output
+        track = load_track(tmp_path / "lap.json")
+        assert np.abs(track.w_left + track.w_right - 7.0).max() < 0.2  # the edges are 7 m apart everywhere
+        assert abs(np.median(track.w_left) - 3.0) < 0.3 and abs(np.median(track.w_right) - 4.0) < 0.3
+    result = cli("track", "import-lap", source, "--out", str(tmp_path / "bad.json"), "--bounds", files[0], files[0],
+                 *MAPPING)
+    assert result.exit_code != 0 and "both lie on the same side" in result.stderr
+    assert not (tmp_path / "bad.json").exists()

@@ -101,6 +101,8 @@ def import_lap(
     width: Annotated[Optional[float], typer.Option("--width", help="Track width (m), split evenly.")] = None,
     w_left: Annotated[Optional[float], typer.Option("--w-left", help="Centre-line to left edge (m).")] = None,
     w_right: Annotated[Optional[float], typer.Option("--w-right", help="Centre-line to right edge (m).")] = None,
+    bounds: Annotated[Optional[tuple[Path, Path]], typer.Option(
+        "--bounds", help="Widths from two boundary files (x, y CSV; inner and outer, either order).")] = None,
     name: Annotated[str, typer.Option("--name", help="Track name; default the file's stem.")] = "",
     json_flag: JsonOpt = False,
 ) -> None:
@@ -108,16 +110,18 @@ def import_lap(
     its path as the centre-line and its speed as the reference lap."""
     from s2s.core.telemetry.laps import choose_lap, gate_at, split_laps
     from s2s.core.telemetry.table import ColumnMap, read_telemetry
+    from s2s.core.track.bounds import Bounds
     from s2s.core.track.io import save_track
     from s2s.core.track.recorded import lap_rows, lap_track, path_offsets
 
     s = state(ctx, json_flag)
-    cfg = _lap_conversion(width, w_left, w_right)
+    cfg = _lap_conversion(width, w_left, w_right, bounds is not None)
+    edges = Bounds.read(*bounds) if bounds else None
     drive = read_telemetry(source, ColumnMap(_pairs(column or [], "--column")))
     gate = gate_at(drive, _point(start) if start else None)
     laps = split_laps(drive, gate)
     chosen = choose_lap(laps, drive, lap)
-    track = lap_track(drive, chosen, gate, cfg, name or source.stem.split(".")[0])
+    track = lap_track(drive, chosen, gate, cfg, name or source.stem.split(".")[0], edges)
     save_track(track, out)
     offsets = path_offsets(track, drive, chosen)
     rows = lap_rows(drive, laps, gate, cfg)
@@ -127,10 +131,12 @@ def import_lap(
     emit(s, summary, lambda: _print_laps(summary))
 
 
-def _lap_conversion(width: float | None, w_left: float | None, w_right: float | None):
+def _lap_conversion(width: float | None, w_left: float | None, w_right: float | None, bounds: bool):
     from s2s.core.errors import ConfigError
     from s2s.core.track.recorded import LapConversion
 
+    if bounds and (width, w_left, w_right) != (None, None, None):
+        raise ConfigError("--bounds gives the widths: leave out --width, --w-left and --w-right")
     if width is not None and (w_left is not None or w_right is not None):
         raise ConfigError("--width sets both sides: leave out --w-left and --w-right, or give those two")
     if width is not None:

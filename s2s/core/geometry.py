@@ -71,3 +71,24 @@ def segment_boxes(segments: object, half_thickness: float) -> tuple:
     length = (dx * dx + dy * dy) ** 0.5
     safe = length + (length == 0) * 1.0  # a zero-length segment keeps an arbitrary axis
     return (x0 + x1) / 2, (y0 + y1) / 2, dx / safe, dy / safe, length / 2, half_thickness + 0 * length
+
+
+def nearest_on_polyline(points: np.ndarray, polyline: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """For each of ``points [M, 2]`` (m), the nearest point on ``polyline [N, 2]`` (m; ``closed``: its last
+    point joins its first) and the distance to it: ``([M, 2], [M])``. Brute force over segments, in chunks."""
+    a = np.asarray(polyline, dtype=np.float64)
+    b = np.roll(a, -1, axis=0) if closed else a[1:]
+    a = a if closed else a[:-1]
+    ab = b - a
+    length2 = np.maximum(np.sum(ab**2, axis=1), 1e-12)
+    pts = np.asarray(points, dtype=np.float64)
+    nearest, distance = np.empty_like(pts), np.empty(len(pts))
+    for start in range(0, len(pts), 256):
+        chunk = pts[start:start + 256, None, :]
+        w = np.clip(np.sum((chunk - a) * ab, axis=2) / length2, 0.0, 1.0)
+        foot = a + w[..., None] * ab
+        gap = np.linalg.norm(chunk - foot, axis=2)
+        best = np.argmin(gap, axis=1)
+        rows = np.arange(len(best))
+        nearest[start:start + 256], distance[start:start + 256] = foot[rows, best], gap[rows, best]
+    return nearest, distance

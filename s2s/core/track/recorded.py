@@ -14,8 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from s2s.core.config import Config, option
+from s2s.core.geometry import nearest_on_polyline
 from s2s.core.telemetry.laps import Gate, Lap
 from s2s.core.telemetry.table import Telemetry
+from s2s.core.track.bounds import Bounds, with_bounds
 from s2s.core.track.spline import fit_curve
 from s2s.core.track.track import Track, TrackError
 
@@ -32,8 +34,10 @@ class LapConversion(Config):
     w_right_m: float = option(4.5, "Distance from the centre-line to the right edge (m).", gt=0)
 
 
-def lap_track(drive: Telemetry, lap: Lap, gate: Gate, cfg: LapConversion, name: str) -> Track:
-    """Lap ``lap`` of ``drive`` as a closed track starting at ``gate``."""
+def lap_track(drive: Telemetry, lap: Lap, gate: Gate, cfg: LapConversion, name: str,
+              bounds: Bounds | None = None) -> Track:
+    """Lap ``lap`` of ``drive`` as a closed track starting at ``gate``; widths from ``bounds`` if given, else
+    ``cfg``'s."""
     rows = slice(lap.first, lap.last + 1)
     samples = np.column_stack([drive.xy[rows], drive.speed[rows]])
     moving = np.concatenate([[True], np.linalg.norm(np.diff(samples[:, :2], axis=0), axis=1) > 1e-3])
@@ -45,10 +49,12 @@ def lap_track(drive: Telemetry, lap: Lap, gate: Gate, cfg: LapConversion, name: 
     fitted = np.roll(fitted, -int(np.argmin(np.linalg.norm(fitted[:, :2] - gate.point, axis=1))), axis=0)
     width = np.ones(len(fitted))
     notes = (f"Recorded lap {lap.index} of {drive.source}: {lap.time_s:.2f} s, {lap.length_m:.1f} m driven.",
-             f"Spline knots every {cfg.knot_spacing_m:g} m, smoothing {cfg.smoothing:g}; widths given, "
-             f"{cfg.w_left_m:g} m left and {cfg.w_right_m:g} m right.")
-    return Track(name, fitted[:, :2], width * cfg.w_left_m, width * cfg.w_right_m, closed=True,
-                 v_ref=np.maximum(fitted[:, 2], 0.1), source=f"recorded lap: {drive.source}", notes=notes)
+             f"Spline knots every {cfg.knot_spacing_m:g} m, smoothing {cfg.smoothing:g}.")
+    track = Track(name, fitted[:, :2], width * cfg.w_left_m, width * cfg.w_right_m, closed=True,
+                  v_ref=np.maximum(fitted[:, 2], 0.1), source=f"recorded lap: {drive.source}",
+                  notes=notes if bounds else (*notes, f"Widths given: {cfg.w_left_m:g} m left, {cfg.w_right_m:g} m "
+                                                      "right."))
+    return with_bounds(track, bounds) if bounds else track
 
 
 def peak_lateral_mps2(track: Track) -> float:
@@ -64,16 +70,7 @@ def peak_lateral_mps2(track: Track) -> float:
 def path_offsets(track: Track, drive: Telemetry, lap: Lap) -> np.ndarray:
     """``[M]`` distance (m) from each of the lap's samples to the fitted centre-line: how far the fit strays
     from the line the car drove (corner cutting shows as large offsets at the apexes)."""
-    points = drive.xy[lap.first:lap.last + 1]
-    a = track.xy
-    ab = np.roll(a, -1, axis=0) - a  # closed: the last segment returns to the first point
-    length2 = np.maximum(np.sum(ab**2, axis=1), 1e-12)
-    out = np.empty(len(points))
-    for start in range(0, len(points), 256):
-        chunk = points[start:start + 256, None, :]
-        w = np.clip(np.sum((chunk - a) * ab, axis=2) / length2, 0.0, 1.0)
-        out[start:start + 256] = np.min(np.linalg.norm(chunk - (a + w[..., None] * ab), axis=2), axis=1)
-    return out
+    return nearest_on_polyline(drive.xy[lap.first:lap.last + 1], track.xy, closed=True)[1]
 
 
 def lap_rows(drive: Telemetry, laps: list[Lap], gate: Gate, cfg: LapConversion) -> list[dict]:
