@@ -162,3 +162,40 @@ def test_widths_come_from_boundary_files_in_either_order(drive, tmp_path: Path, 
                  *MAPPING)
     assert result.exit_code != 0 and "both lie on the same side" in result.stderr
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_an_mcap_topic_of_json_messages_gives_the_same_track_as_the_csv(drive, tmp_path: Path, cli) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "drive.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema("odom", "jsonschema", b"{}")
+        odom = writer.register_channel("/odom", "json", schema)
+        other = writer.register_channel("/status", "json", schema)
+        for k in range(len(drive["t"])):
+            stamp = int(round(drive["t"][k] * 1e9)) + 1_692_117_187_000_000_000
+            message = {"pose": {"px": drive["x"][k], "py": drive["y"][k], "yaw": 0.0},
+                       "twist": {"vx": drive["vx"][k], "vy": drive["vy"][k]}, "frame": "map"}
+            writer.add_message(odom, log_time=stamp, data=json.dumps(message).encode(), publish_time=stamp)
+            writer.add_message(other, log_time=stamp, data=b'{"ok": true}', publish_time=stamp)
+        writer.finish()
+    result = cli("track", "import-lap", str(path), "--out", str(tmp_path / "a.json"), "--column", "x=px",
+                 "--column", "y=pose.py")
+    assert result.exit_code != 0 and "--topic" in result.stderr  # two JSON topics: which one?
+    result = cli("track", "import-lap", str(path), "--out", str(tmp_path / "a.json"), "--topic", "/odom",
+                 "--column", "x=px", "--column", "y=pose.py")
+    assert result.exit_code == 0, result.output
+    cli("track", "import-lap", str(_foreign_csv(drive, tmp_path / "d.csv")), "--out", str(tmp_path / "b.json"),
+        *MAPPING)
+    a, b = load_track(tmp_path / "a.json"), load_track(tmp_path / "b.json")
+    assert a.length == pytest.approx(b.length, abs=0.05) and np.abs(a.v_ref - b.v_ref).max() < 0.05
+
+
+def test_a_file_that_is_not_mcap_is_one_line_naming_it(tmp_path: Path) -> None:
+    path = tmp_path / "drive.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
+    with pytest.raises(TelemetryError, match="not a readable MCAP file") as err:
+        read_telemetry(path)
+    assert str(path) in str(err.value)

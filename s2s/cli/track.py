@@ -91,13 +91,15 @@ def import_zaggy(
 @app.command("import-lap")
 def import_lap(
     ctx: typer.Context,
-    source: Annotated[Path, typer.Argument(help="Telemetry: .csv (units in parentheses, e.g. x(m)) or .parquet.")],
+    source: Annotated[Path, typer.Argument(
+        help="Telemetry: .csv (units in parentheses, e.g. x(m)), .parquet or .mcap (JSON messages).")],
     out: Annotated[Path, typer.Option("--out", help="Track file to write (s2s.track/1 JSON).")],
     lap: Annotated[Optional[int], typer.Option("--lap", help="Lap to take (0-based); default the fastest.")] = None,
     start: Annotated[Optional[str], typer.Option(
         "--start", help="Start line through the drive's point nearest X,Y (m); default its fastest point.")] = None,
     column: Annotated[Optional[list[str]], typer.Option(
         "--column", help="ROLE=NAME: the column holding time, x, y, speed, vx or vy; repeatable.")] = None,
+    topic: Annotated[str, typer.Option("--topic", help="An MCAP file's topic to read.")] = "",
     width: Annotated[Optional[float], typer.Option("--width", help="Track width (m), split evenly.")] = None,
     w_left: Annotated[Optional[float], typer.Option("--w-left", help="Centre-line to left edge (m).")] = None,
     w_right: Annotated[Optional[float], typer.Option("--w-right", help="Centre-line to right edge (m).")] = None,
@@ -117,7 +119,7 @@ def import_lap(
     s = state(ctx, json_flag)
     cfg = _lap_conversion(width, w_left, w_right, bounds is not None)
     edges = Bounds.read(*bounds) if bounds else None
-    drive = read_telemetry(source, ColumnMap(_pairs(column or [], "--column")))
+    drive = read_telemetry(source, ColumnMap(_pairs(column or [], "--column"), topic))
     gate = gate_at(drive, _point(start) if start else None)
     laps = split_laps(drive, gate)
     chosen = choose_lap(laps, drive, lap)

@@ -1,10 +1,15 @@
-"""Someone else's time series as named columns in SI units: CSV or Parquet, any sample rate.
+"""Someone else's time series as named columns in SI units: CSV, Parquet or MCAP, any sample rate.
 
 A column name may carry its unit in parentheses (``time(s)``, ``vx(m/s)``, ``wheel_fl(kmph)``); the header
 line of a CSV may start with ``#`` (``# time(s),x(m),…``). Values are converted to SI (s, m, m/s, rad) on
 read; a unit that does not parse is an error naming the column. A :class:`ColumnMap` says which column
 plays which role (``time``, ``x``, ``y``, ``speed``, ``vx``, ``vy``); without one, common names are
 recognised (``time``/``t``/``timestamp``, ``x``, ``y``, ``speed``/``v``, ``vx``, ``vy``).
+
+An MCAP file is read from one topic of JSON-encoded messages (``ColumnMap.topic``; by default the only
+JSON topic, or s2s's own ``/vehicle/state``): each message's numeric fields become columns named by their
+dotted path (``pose.position.x``), plus ``log_time(ns)``; a default name also matches a path's last part
+when only one path ends in it.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from s2s.core.errors import S2SError
 
 ROLES = ("time", "x", "y", "speed", "vx", "vy")
 # Names recognised for a role when no mapping names its column (compared without units, case-insensitive).
-DEFAULT_NAMES = {"time": ("time", "t", "timestamp", "stamp", "time_s"), "x": ("x", "x_m", "pos_x"),
+DEFAULT_NAMES = {"time": ("time", "t", "timestamp", "stamp", "time_s", "log_time"), "x": ("x", "x_m", "pos_x"),
                  "y": ("y", "y_m", "pos_y"), "speed": ("speed", "v", "speed_mps"), "vx": ("vx", "v_x"),
                  "vy": ("vy", "v_y")}
 # What each unit is in SI, by the kind of quantity a role holds.
@@ -44,6 +49,7 @@ class ColumnMap:
     included or not); roles left out are looked up by :data:`DEFAULT_NAMES`."""
 
     columns: dict[str, str] = field(default_factory=dict)
+    topic: str = ""  # an MCAP file's topic to read
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.columns) - set(ROLES))
@@ -75,9 +81,9 @@ def read_telemetry(path: Path, mapping: ColumnMap | None = None) -> Telemetry:
     """The drive in ``path`` (``.csv`` or ``.parquet``): time, position and speed in SI units.
 
     Speed is the ``speed`` column, else the norm of ``vx`` (and ``vy``), else derived from the positions."""
-    path = Path(path)
-    columns = _read_columns(path)
-    roles = _resolve(columns, mapping or ColumnMap(), path)
+    path, mapping = Path(path), mapping or ColumnMap()
+    columns = _read_columns(path, mapping.topic)
+    roles = _resolve(columns, mapping, path)
     values = {role: _si(columns[name], role, name, path) for role, name in roles.items()}
     for role in ("time", "x", "y"):
         if role not in values:
@@ -94,15 +100,21 @@ def read_telemetry(path: Path, mapping: ColumnMap | None = None) -> Telemetry:
     return Telemetry(str(path), t - t[0], xy, _speed(values, xy, t))
 
 
-def _read_columns(path: Path) -> dict[str, np.ndarray]:
+def _read_columns(path: Path, topic: str) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise TelemetryError(f"telemetry {path}: no such file")
     suffix = path.suffix.lower()
+    if topic and suffix != ".mcap":
+        raise TelemetryError(f"telemetry {path}: --topic {topic} is for an MCAP file")
     if suffix == ".csv":
         return _read_csv(path)
     if suffix == ".parquet":
         return _read_parquet(path)
-    raise TelemetryError(f"telemetry {path}: unknown format {suffix or '(none)'}; s2s reads .csv and .parquet")
+    if suffix == ".mcap":
+        from s2s.core.telemetry.mcap_source import read_topic
+
+        return read_topic(path, topic)
+    raise TelemetryError(f"telemetry {path}: unknown format {suffix or '(none)'}; s2s reads .csv, .parquet and .mcap")
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -145,21 +157,39 @@ def _read_parquet(path: Path) -> dict[str, np.ndarray]:
 
 def _resolve(columns: dict[str, np.ndarray], mapping: ColumnMap, path: Path) -> dict[str, str]:
     """Role → source column name."""
-    by_bare = {split_name(name)[0].lower(): name for name in columns}
     roles = {}
     for role in ROLES:
         wanted = mapping.columns.get(role)
         if wanted is not None:
-            found = wanted if wanted in columns else by_bare.get(split_name(wanted)[0].lower())
+            found = wanted if wanted in columns else _by_name(columns, (wanted,), role, path, mapped=True)
             if found is None:
                 raise TelemetryError(f"telemetry {path}: --column {role}={wanted}: no such numeric column "
                                      f"(found: {', '.join(columns)})")
             roles[role] = found
             continue
-        found = next((by_bare[name] for name in DEFAULT_NAMES[role] if name in by_bare), None)
+        found = _by_name(columns, DEFAULT_NAMES[role], role, path)
         if found is not None:
             roles[role] = found
     return roles
+
+
+def _by_name(columns: dict[str, np.ndarray], names: tuple[str, ...], role: str, path: Path,
+             mapped: bool = False) -> str | None:
+    """The column whose name (unit aside, case-insensitive) is one of ``names``, in their order; else the one
+    whose dotted path ends in it. Two paths ending in the same name are refused as ambiguous."""
+    bare = {column: split_name(column)[0].lower() for column in columns}
+    for name in (split_name(n)[0].lower() for n in names):
+        exact = [column for column, b in bare.items() if b == name]
+        if exact:
+            return exact[0]
+        tails = [column for column, b in bare.items() if b.rsplit(".", 1)[-1] == name]
+        if len(tails) > 1:
+            flag = f"--column {role}={names[0]}" if mapped else f"--column {role}=NAME"
+            raise TelemetryError(f"telemetry {path}: {flag}: several columns could be {role} ({', '.join(tails)}); "
+                                 "name one in full")
+        if tails:
+            return tails[0]
+    return None
 
 
 def _si(values: np.ndarray, role: str, column: str, path: Path) -> np.ndarray:
