@@ -8,7 +8,7 @@ import typer
 from typer.core import TyperGroup
 
 import s2s
-from s2s.cli import logs, registry, scenes, stages, track
+from s2s.cli import importing, logs, registry, scenes, stages, track
 from s2s.cli.common import (
     DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt, printable,
 )
@@ -46,6 +46,7 @@ app.add_typer(registry.app, name="registry")
 app.add_typer(logs.app, name="logs")
 app.add_typer(scenes.app, name="scenes")
 app.add_typer(track.app, name="track")
+app.add_typer(importing.app, name="import")
 stages.register(app)
 
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from s2s.core.config import Config
 from s2s.core.registry import Registry, Version
-from s2s.core.stages import collect, deploy, distill, efficiency, evaluate, report, scenes, train
+from s2s.core.stages import collect, deploy, distill, efficiency, evaluate, import_dataset, report, scenes, train
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,7 @@ STAGES: dict[str, Stage] = {
     "scenes": Stage(scenes.ScenesConfig, scenes.run, "scenes"),
     "scenes-import": Stage(scenes.ImportConfig, scenes.run_import, "scenes"),
     "collect": Stage(collect.CollectConfig, collect.run, "dataset"),
+    "dataset-import": Stage(import_dataset.ImportConfig, import_dataset.run, "dataset"),
     "distill": Stage(distill.DistillConfig, distill.run, "dynamics", revision=distill.REVISION),  # the only one
     "train": Stage(train.TrainConfig, train.run, "policy", run_kwargs={"resume": True}),
     "evaluate": Stage(evaluate.EvaluateConfig, evaluate.run, "evaluation"),

@@ -34,7 +34,9 @@ DEFAULT_NAMES = {"time": ("time", "t", "timestamp", "stamp", "time_s", "log_time
 UNITS = {"time": {"s": 1.0, "sec": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9},
          "length": {"m": 1.0, "km": 1e3, "mm": 1e-3, "cm": 1e-2, "ft": 0.3048},
          "speed": {"m/s": 1.0, "mps": 1.0, "km/h": 1 / 3.6, "kmph": 1 / 3.6, "kph": 1 / 3.6, "mph": 0.44704,
-                   "ft/s": 0.3048}}
+                   "ft/s": 0.3048},
+         "angle": {"rad": 1.0, "deg": math.pi / 180},
+         "angular rate": {"rad/s": 1.0, "deg/s": math.pi / 180}}
 KIND = {"time": "time", "x": "length", "y": "length", "speed": "speed", "vx": "speed", "vy": "speed"}
 _NAME_AND_UNIT = re.compile(r"^\s*(?P<name>[^()]*?)\s*(?:\((?P<unit>[^()]*)\))?\s*$")
 
@@ -82,9 +84,9 @@ def read_telemetry(path: Path, mapping: ColumnMap | None = None) -> Telemetry:
 
     Speed is the ``speed`` column, else the norm of ``vx`` (and ``vy``), else derived from the positions."""
     path, mapping = Path(path), mapping or ColumnMap()
-    columns = _read_columns(path, mapping.topic)
+    columns = read_columns(path, mapping.topic)
     roles = _resolve(columns, mapping, path)
-    values = {role: _si(columns[name], role, name, path) for role, name in roles.items()}
+    values = {role: to_si(columns[name], KIND[role], name, path) for role, name in roles.items()}
     for role in ("time", "x", "y"):
         if role not in values:
             raise TelemetryError(f"telemetry {path}: no {role} column (found: {', '.join(columns)}); name it with "
@@ -100,7 +102,7 @@ def read_telemetry(path: Path, mapping: ColumnMap | None = None) -> Telemetry:
     return Telemetry(str(path), t - t[0], xy, _speed(values, xy, t))
 
 
-def _read_columns(path: Path, topic: str) -> dict[str, np.ndarray]:
+def read_columns(path: Path, topic: str = "") -> dict[str, np.ndarray]:
     if not path.is_file():
         raise TelemetryError(f"telemetry {path}: no such file")
     suffix = path.suffix.lower()
@@ -161,20 +163,20 @@ def _resolve(columns: dict[str, np.ndarray], mapping: ColumnMap, path: Path) -> 
     for role in ROLES:
         wanted = mapping.columns.get(role)
         if wanted is not None:
-            found = wanted if wanted in columns else _by_name(columns, (wanted,), role, path, mapped=True)
+            found = wanted if wanted in columns else find_column(columns, (wanted,), role, path, mapped=True)
             if found is None:
                 raise TelemetryError(f"telemetry {path}: --column {role}={wanted}: no such numeric column "
                                      f"(found: {', '.join(columns)})")
             roles[role] = found
             continue
-        found = _by_name(columns, DEFAULT_NAMES[role], role, path)
+        found = find_column(columns, DEFAULT_NAMES[role], role, path)
         if found is not None:
             roles[role] = found
     return roles
 
 
-def _by_name(columns: dict[str, np.ndarray], names: tuple[str, ...], role: str, path: Path,
-             mapped: bool = False) -> str | None:
+def find_column(columns: dict[str, np.ndarray], names: tuple[str, ...], role: str, path: Path,
+                mapped: bool = False) -> str | None:
     """The column whose name (unit aside, case-insensitive) is one of ``names``, in their order; else the one
     whose dotted path ends in it. Two paths ending in the same name are refused as ambiguous."""
     bare = {column: split_name(column)[0].lower() for column in columns}
@@ -192,16 +194,18 @@ def _by_name(columns: dict[str, np.ndarray], names: tuple[str, ...], role: str, 
     return None
 
 
-def _si(values: np.ndarray, role: str, column: str, path: Path) -> np.ndarray:
+def to_si(values: np.ndarray, kind: str | None, column: str, path: Path) -> np.ndarray:
+    """``values`` of ``column`` in SI, by the unit in its name (none: already SI); ``kind`` is a key of
+    :data:`UNITS`, or ``None`` for a quantity kept in its own units (a pedal's %, a brake pressure)."""
     unit = split_name(column)[1]
-    table = UNITS[KIND[role]]
-    if unit is not None and unit.lower() not in table:
-        raise TelemetryError(f"telemetry {path}: column {column!r}: unit {unit!r} is not a {KIND[role]} unit "
+    table = UNITS.get(kind, {}) if kind else {}
+    if kind and unit is not None and unit.lower() not in table:
+        raise TelemetryError(f"telemetry {path}: column {column!r}: unit {unit!r} is not a {kind} unit "
                              f"({', '.join(table)})")
     if not np.all(np.isfinite(values)):
         bad = int(np.argmax(~np.isfinite(values)))
         raise TelemetryError(f"telemetry {path}: column {column!r} is not a number at sample {bad}")
-    return values * (table[unit.lower()] if unit is not None else 1.0)
+    return values * (table[unit.lower()] if kind and unit is not None else 1.0)
 
 
 def _speed(values: dict[str, np.ndarray], xy: np.ndarray, t: np.ndarray) -> np.ndarray:
