@@ -82,6 +82,9 @@ class Resampling(Config):
 
     gap_s: float = option(0.5, "A longer gap between two samples ends an episode (s).", gt=0)
     min_episode_s: float = option(3.0, "Shorter stretches are dropped (s): too short for a training window.", gt=0)
+    max_episode_s: float = option(60.0, "Longer stretches are cut into episodes of this length (s), so that a "
+                                        "single long drive still splits into training and validation episodes.",
+                                  gt=0)
     surface: str = option("asphalt", "Surface label of every row when the log has no surface column.",
                           choices=cv.SURFACES)
     layout: str = option("asphalt", "The layout column's value: what the log was driven on.",
@@ -96,9 +99,9 @@ def import_log(path: Path, topic: str, columns: LogColumns, commands: CommandMap
     if not np.all(np.diff(t) > 0):
         bad = int(np.argmax(np.diff(t) <= 0)) + 1
         raise TelemetryError(f"log {path}: time is not strictly increasing (sample {bad})")
-    breaks = np.flatnonzero(np.diff(t) > resampling.gap_s) + 1
+    gaps = np.flatnonzero(np.diff(t) > resampling.gap_s) + 1
     tables, episode = [], first_episode
-    for rows in np.split(np.arange(len(t)), breaks):
+    for rows in (piece for stretch in np.split(np.arange(len(t)), gaps) for piece in _cut(stretch, t, resampling)):
         if t[rows[-1]] - t[rows[0]] < resampling.min_episode_s:
             continue
         tables.append(_episode({k: v[rows] for k, v in values.items()}, t[rows], episode, commands, resampling,
@@ -108,6 +111,15 @@ def import_log(path: Path, topic: str, columns: LogColumns, commands: CommandMap
         raise TelemetryError(f"log {path}: no stretch of at least {resampling.min_episode_s:g} s without a gap "
                              f"longer than {resampling.gap_s:g} s")
     return pa.concat_tables(tables)
+
+
+def _cut(rows: np.ndarray, t: np.ndarray, resampling: Resampling) -> list[np.ndarray]:
+    """A gap-free stretch of sample indices cut into pieces of at most ``max_episode_s``; consecutive pieces
+    share their boundary sample, so no step between them is lost."""
+    starts = t[rows[0]] + resampling.max_episode_s * np.arange(1, int((t[rows[-1]] - t[rows[0]]) //
+                                                                      resampling.max_episode_s) + 1)
+    bounds = [0, *np.searchsorted(t[rows], starts).tolist(), len(rows)]
+    return [rows[max(a - 1, 0):b] for a, b in zip(bounds, bounds[1:]) if b > a]
 
 
 def _roles(path: Path, topic: str, columns: LogColumns) -> dict[str, np.ndarray]:
