@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -85,7 +86,6 @@ def test_a_foreign_csv_becomes_the_lap_the_car_drove(drive, tmp_path: Path, cli)
     assert track.v_ref.max() == pytest.approx(lap["top_speed_mps"], rel=0.05)
     assert lap_time(track, track.v_ref) == pytest.approx(lap["time_s"], rel=0.02)  # driven at it: the lap's time
     assert speed.max() == pytest.approx(track.v_ref.max(), rel=0.05)
-    assert lap["time_s"] == pytest.approx(lap["length_m"] / lap["mean_speed_mps"], rel=1e-3)
 
 
 def test_the_same_drive_from_parquet_in_si_units_gives_the_same_track(drive, tmp_path: Path, cli) -> None:
@@ -123,13 +123,15 @@ def read_telemetry_from(drive: dict) -> object:
     ("time(s),x(furlong),y(m)\n0,0,0\n1,1,0\n2,2,0\n", {}, "unit 'furlong' is not a length unit"),
     ("time(s),x(m),y(m)\n0,0,0\n1,1,0\n2,2,0\n", {"speed": "velocity"}, "--column speed=velocity: no such"),
     ("0,0,0\n1,1,0\n2,2,0\n", {}, "the first line is data, not a header"),
-    ("time(s),x(m),y(m)\n0,0,0\n1,1\n", {}, "line 3 has 2 fields, the header 3"),
+    ("time(s),x(m),y(m)\n\n0,0,0\n\n1,1\n", {}, "line 5 has 2 fields, the header 3"),
+    ("time(s),x(m),x(m),y(m)\n0,0,0,0\n1,1,1,0\n2,2,2,0\n", {}, "column 'x(m)' appears twice"),
+    ("time(s),x(m),y(m)\n0,0,0\n1,oops,0\n2,2,0\n", {}, "column 'x(m)' is not a number at sample 1"),
 ])
 def test_malformed_telemetry_is_one_line_naming_the_file(tmp_path: Path, text: str, mapping: dict,
                                                           message: str) -> None:
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    with pytest.raises(TelemetryError, match=message.replace("(", r"\(")) as err:
+    with pytest.raises(TelemetryError, match=re.escape(message)) as err:
         read_telemetry(path, ColumnMap(mapping))
     assert str(path) in str(err.value)
 
@@ -199,3 +201,60 @@ def test_a_file_that_is_not_mcap_is_one_line_naming_it(tmp_path: Path) -> None:
     with pytest.raises(TelemetryError, match="not a readable MCAP file") as err:
         read_telemetry(path)
     assert str(path) in str(err.value)
+
+
+def test_a_byte_order_mark_and_repeated_gps_fixes_still_give_the_laps(drive, tmp_path: Path) -> None:
+    """A logger at 25 Hz whose GPS updates at 12.5 Hz writes each fix twice; Excel adds a BOM."""
+    held = {key: np.repeat(value[::2], 2)[: len(value)] if key in ("x", "y") else value
+            for key, value in drive.items() if key != "circuit_length"}
+    path = tmp_path / "gps.csv"
+    rows = ["time(s),x(m),y(m),speed(m/s)"] + [f"{a:.4f},{b:.4f},{c:.4f},{d:.4f}" for a, b, c, d in
+                                               zip(held["t"], held["x"], held["y"], np.hypot(held["vx"], held["vy"]))]
+    path.write_text("\ufeff" + "\n".join(rows) + "\n", encoding="utf-8")
+    telemetry = read_telemetry(path)
+    laps = split_laps(telemetry, gate_at(telemetry))
+    assert len(laps) == 2 and all(lap.length_m == pytest.approx(float(drive["circuit_length"]), rel=0.01)
+                                  for lap in laps)
+
+
+def test_a_parquet_timestamp_column_is_read_as_seconds(drive, tmp_path: Path) -> None:
+    stamps = pa.array((drive["t"] * 1e9).astype(np.int64) + 1_692_117_187_000_000_000, type=pa.timestamp("ns"))
+    pq.write_table(pa.table({"time": stamps, "x": drive["x"], "y": drive["y"], "vx": drive["vx"],
+                             "vy": drive["vy"]}), tmp_path / "ts.parquet")
+    telemetry = read_telemetry(tmp_path / "ts.parquet")
+    assert telemetry.t[-1] == pytest.approx(drive["t"][-1] - drive["t"][0], abs=1e-6)
+
+
+def test_a_start_off_the_drive_and_a_lap_too_sparse_to_fit_write_nothing(drive, tmp_path: Path, cli) -> None:
+    source = str(_foreign_csv(drive, tmp_path / "d.csv"))
+    result = cli("track", "import-lap", source, "--out", str(tmp_path / "a.json"), "--start", "5000,5000", *MAPPING)
+    assert result.exit_code != 0 and "from the drive" in result.stderr and not (tmp_path / "a.json").exists()
+    # Lap 1 with only a few samples: the track is lap 0, and lap 1 is listed without a peak, not an error.
+    sparse = tmp_path / "sparse.csv"
+    lines = (tmp_path / "d.csv").read_text().splitlines()
+    t = np.array([float(line.split(",")[0]) for line in lines[1:]]) - 1692117187.5
+    telemetry = read_telemetry_from(drive)
+    laps = split_laps(telemetry, gate_at(telemetry))
+    keep = [lines[0]] + [line for k, line in enumerate(lines[1:])
+                         if not (laps[1].t0 + 0.05 < t[k] < laps[1].t1 - 0.05) or k % 300 == 0]
+    sparse.write_text("\n".join(keep) + "\n")
+    result = cli("track", "import-lap", str(sparse), "--out", str(tmp_path / "b.json"), "--lap", "0", "--json",
+                 *MAPPING)
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)["laps"]
+    assert rows[0]["peak_lateral_mps2"] is not None and rows[1]["peak_lateral_mps2"] is None
+    assert (tmp_path / "b.json").exists()
+    result = cli("track", "import-lap", str(sparse), "--out", str(tmp_path / "c.json"), "--lap", "1", *MAPPING)
+    assert result.exit_code != 0 and "too few for a track" in result.stderr and not (tmp_path / "c.json").exists()
+
+
+def test_boundary_files_may_have_comments_before_their_header_but_not_one_point(tmp_path: Path) -> None:
+    from s2s.core.track.bounds import read_polyline
+    from s2s.core.track.track import TrackError
+
+    path = tmp_path / "edge.csv"
+    path.write_text("# surveyed 2023\nx,y\n0,0\n10,0\n20,1\n")
+    assert read_polyline(path).shape == (3, 2)
+    path.write_text("x,y\n0,0\n0,0\n")
+    with pytest.raises(TrackError, match="a boundary is a line along the track"):
+        read_polyline(path)

@@ -124,9 +124,9 @@ def import_lap(
     laps = split_laps(drive, gate)
     chosen = choose_lap(laps, drive, lap)
     track = lap_track(drive, chosen, gate, cfg, name or source.stem.split(".")[0], edges)
-    save_track(track, out)
     offsets = path_offsets(track, drive, chosen)
     rows = lap_rows(drive, laps, gate, cfg)
+    save_track(track, out)  # last: a refused input writes nothing
     summary = {"out": str(out), "name": track.name, "length_m": round(track.length, 2), "lap": chosen.index,
                "laps": rows, "max_offset_m": round(float(offsets.max()), 3),
                "mean_offset_m": round(float(offsets.mean()), 3)}
@@ -182,7 +182,8 @@ def _print_laps(summary: dict) -> None:
     for row in summary["laps"]:
         mark = " *" if row["lap"] == summary["lap"] else ""
         table.add_row(f"{row['lap']}{mark}", f"{row['time_s']:.2f}", f"{row['length_m']:.1f}",
-                      f"{row['top_speed_mps']:.1f}", f"{row['mean_speed_mps']:.1f}", f"{row['peak_lateral_mps2']:.2f}")
+                      f"{row['top_speed_mps']:.1f}", f"{row['mean_speed_mps']:.1f}",
+                      "—" if row["peak_lateral_mps2"] is None else f"{row['peak_lateral_mps2']:.2f}")
     console().print(table)
     console().print(f"wrote {summary['out']}: {summary['name']}, {summary['length_m']:.1f} m from lap "
                     f"{summary['lap']} (* above); the centre-line keeps within {summary['max_offset_m']:.2f} m of "

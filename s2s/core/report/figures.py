@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from s2s.core import conventions as cv
 from s2s.core.artifacts import DEPLOYMENT, DYNAMICS, POLICY
 from s2s.core.registry import Registry, Version
 from s2s.core.report.tables import EXPERT_LABELS, LABELS, PUTNAM, SCHEDULES
@@ -97,7 +98,7 @@ def _has(version: Version, *files: str) -> bool:
 def _deployments(registry: Registry, patches: int, *files: str) -> list[Version]:
     """The newest deployment on the tables' Putnam protocol with ``patches`` ice patches of each policy and
     each expert (holding ``files``)."""
-    wanted = {**PUTNAM, "ice_patches": patches}
+    wanted = {**PUTNAM, "ice_patches": patches, **({"ice_mu": cv.ICE_MU} if patches else {})}  # as the tables
     return _newest_each(registry, "evaluation",
                         lambda v: all(v.metadata.get(k) == value for k, value in wanted.items()) and _has(v, *files),
                         lambda v: (v.metadata.get("controller") or "policy",

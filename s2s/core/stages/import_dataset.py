@@ -54,6 +54,13 @@ class ImportConfig(Config):
         self.check_with(name=lambda v: v and check_name(v))
         if not self.sources:
             raise ConfigError("s2s import dataset: name at least one log file")
+        shortest = 2 * self.rates.control_dt
+        if self.resampling.min_episode_s < shortest:
+            raise ConfigError(f"resampling.min_episode_s = {self.resampling.min_episode_s:g}: an episode needs at "
+                              f"least two steps ({shortest:g} s at {self.rates.control_hz} Hz)")
+        if self.resampling.max_episode_s < self.resampling.min_episode_s:
+            raise ConfigError(f"resampling.max_episode_s = {self.resampling.max_episode_s:g}: shorter than "
+                              f"min_episode_s ({self.resampling.min_episode_s:g}), so every episode would be dropped")
 
     @property
     def dataset_name(self) -> str:
@@ -66,9 +73,13 @@ def run(cfg: ImportConfig, registry: Registry, show_progress: bool = True) -> Ve
     tables, sources, episode = [], [], 0
     for source in cfg.sources:  # every log is read and checked before anything is published
         path = Path(source)
+        digest, size = hash_file(path) if path.is_file() else ("", 0)
+        twice = next((s["path"] for s in sources if digest and s["sha256"] == digest), None)
+        if twice is not None:
+            raise ConfigError(f"log {path}: the same file as {twice}; its episodes would be on both sides of the "
+                              "training / validation split")
         table = import_log(path, cfg.topic, cfg.columns, cfg.commands, cfg.resampling, cfg.vehicle,
                            cfg.surface_types, dt, episode)
-        digest, size = hash_file(path)
         count = len(np.unique(table.column("episode").to_numpy()))
         sources.append({"path": str(path), "sha256": digest, "bytes": size, "rows": table.num_rows,
                         "episodes": count})

@@ -17,6 +17,7 @@ from s2s.core.telemetry.table import Telemetry, TelemetryError
 
 GATE_HALF_WIDTH_M = 30.0  # how far from the start point a crossing still counts (wider than any track)
 MIN_LAP_M = 100.0  # a "lap" shorter than this is the car wandering about the gate, not a lap
+MIN_MOVE_M = 0.05  # positions closer than this are the same fix
 
 
 @dataclass(frozen=True)
@@ -47,18 +48,22 @@ class Gate:
 
 
 def gate_at(drive: Telemetry, start: tuple[float, float] | None = None) -> Gate:
-    """The gate through the sample nearest ``start`` (default: the fastest sample)."""
+    """The gate through the sample nearest ``start`` (default: the fastest sample), across the direction from
+    the nearest distinct positions before and after it (a logger may repeat a GPS fix)."""
     if start is None:
         index = int(np.argmax(drive.speed))
     else:
-        index = int(np.argmin(np.linalg.norm(drive.xy - np.asarray(start, dtype=np.float64), axis=1)))
-    lo, hi = max(index - 1, 0), min(index + 1, len(drive.xy) - 1)
-    tangent = drive.xy[hi] - drive.xy[lo]
-    norm = float(np.linalg.norm(tangent))
-    if norm < 1e-6:
-        raise TelemetryError(f"telemetry {drive.source}: the car stands still at the start line; name a start "
-                             "on the track with --start X,Y")
-    return Gate(drive.xy[index].copy(), tangent / norm)
+        gaps = np.linalg.norm(drive.xy - np.asarray(start, dtype=np.float64), axis=1)
+        index = int(np.argmin(gaps))
+        if gaps[index] > GATE_HALF_WIDTH_M:
+            raise TelemetryError(f"telemetry {drive.source}: --start {start[0]:g},{start[1]:g} is {gaps[index]:.0f} m "
+                                 f"from the drive; name a point on it (within {GATE_HALF_WIDTH_M:g} m)")
+    moved = np.linalg.norm(drive.xy - drive.xy[index], axis=1) > MIN_MOVE_M
+    before, after = np.flatnonzero(moved[:index]), np.flatnonzero(moved[index + 1:]) + index + 1
+    if not len(before) and not len(after):
+        raise TelemetryError(f"telemetry {drive.source}: the car never moves; there is no lap to find")
+    tangent = drive.xy[after[0] if len(after) else index] - drive.xy[before[-1] if len(before) else index]
+    return Gate(drive.xy[index].copy(), tangent / float(np.linalg.norm(tangent)))
 
 
 def split_laps(drive: Telemetry, gate: Gate) -> list[Lap]:
@@ -67,13 +72,14 @@ def split_laps(drive: Telemetry, gate: Gate) -> list[Lap]:
     across = (drive.xy - gate.point) @ np.array([-gate.direction[1], gate.direction[0]])
     crossings = []
     for k in np.flatnonzero((along[:-1] < 0) & (along[1:] >= 0)):
-        w = -along[k] / (along[k + 1] - along[k])
+        w = -along[k] / (along[k + 1] - along[k])  # where on the segment k → k + 1 the gate is crossed
         if abs(across[k] + w * (across[k + 1] - across[k])) <= GATE_HALF_WIDTH_M:
-            crossings.append((k, float(drive.t[k] + w * (drive.t[k + 1] - drive.t[k]))))
+            crossings.append((k, w, float(drive.t[k] + w * (drive.t[k + 1] - drive.t[k]))))
     step = np.linalg.norm(np.diff(drive.xy, axis=0), axis=1)
     laps: list[Lap] = []
-    for (k0, t0), (k1, t1) in zip(crossings, crossings[1:]):
-        length = float(step[k0:k1 + 1].sum())
+    for (k0, w0, t0), (k1, w1, t1) in zip(crossings, crossings[1:]):
+        # From the first crossing to the second: the rest of segment k0, the whole ones between, part of k1.
+        length = float((1 - w0) * step[k0] + step[k0 + 1:k1].sum() + w1 * step[k1])
         if length < MIN_LAP_M:
             continue
         inside = drive.speed[k0 + 1:k1 + 1]

@@ -22,34 +22,41 @@ LOG_TIME = "log_time(ns)"
 
 
 def read_topic(path: Path, topic: str = "") -> dict[str, np.ndarray]:
-    """``{column: [N]}`` from the messages of ``topic`` (default: the only JSON topic, or ``/vehicle/state``)."""
-    rows: list[dict[str, float]] = []
+    """``{column: [N]}`` from the messages of ``topic`` (default: ``/vehicle/state``, else the only JSON
+    topic). A file without a summary section (a recorder that stopped early) is scanned message by message."""
     try:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
-            chosen = _topic(reader, topic, path)
-            for _schema, _channel, message in reader.iter_messages(topics=[chosen], log_time_order=True):
-                row = {LOG_TIME: float(message.log_time)}
-                _flatten(json.loads(message.data), "", row)
-                rows.append(row)
+            summary = reader.get_summary()
+            encodings = {c.topic: c.message_encoding for c in summary.channels.values()} if summary else None
+            rows: dict[str, list[dict[str, float]]] = {}
+            seen: dict[str, str] = {}
+            for _schema, channel, message in reader.iter_messages(log_time_order=summary is not None):
+                seen.setdefault(channel.topic, channel.message_encoding)
+                if channel.message_encoding == "json" and (not topic or channel.topic == topic):
+                    row = {LOG_TIME: float(message.log_time)}
+                    _flatten(json.loads(message.data), "", row)
+                    rows.setdefault(channel.topic, []).append(row)
     except (McapError, OSError, ValueError, RecursionError, EOFError) as err:
         raise TelemetryError(f"telemetry {path}: not a readable MCAP file ({type(err).__name__}: {err})") from None
-    if not rows:
+    chosen = _topic(encodings if encodings is not None else seen, topic, path)
+    messages = rows.get(chosen, [])
+    if not messages:
         raise TelemetryError(f"telemetry {path}: topic {chosen} has no messages")
-    names = list(dict.fromkeys(name for row in rows for name in row))
-    return {name: np.array([row.get(name, np.nan) for row in rows], dtype=np.float64) for name in names}
+    names = list(dict.fromkeys(name for row in messages for name in row))
+    return {name: np.array([row.get(name, np.nan) for row in messages], dtype=np.float64) for name in names}
 
 
-def _topic(reader: Any, topic: str, path: Path) -> str:
-    summary = reader.get_summary()
-    channels = list(summary.channels.values()) if summary is not None else []
-    json_topics = sorted({c.topic for c in channels if c.message_encoding == "json"})
+def _topic(encodings: dict[str, str], topic: str, path: Path) -> str:
+    """The topic to read, given each topic's message encoding."""
+    json_topics = sorted(name for name, encoding in encodings.items() if encoding == "json")
     if topic:
-        known = {c.topic: c.message_encoding for c in channels}
-        if topic not in known:
-            raise TelemetryError(f"telemetry {path}: no topic {topic} (topics: {', '.join(sorted(known)) or 'none'})")
-        if known[topic] != "json":
-            raise TelemetryError(f"telemetry {path}: topic {topic} is {known[topic]}-encoded; s2s reads JSON messages")
+        if topic not in encodings:
+            known = ", ".join(sorted(encodings)) or "none"
+            raise TelemetryError(f"telemetry {path}: no topic {topic} (topics: {known})")
+        if encodings[topic] != "json":
+            raise TelemetryError(f"telemetry {path}: topic {topic} is {encodings[topic]}-encoded; s2s reads JSON "
+                                 "messages")
         return topic
     if STATE_TOPIC in json_topics:
         return STATE_TOPIC

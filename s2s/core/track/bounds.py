@@ -21,9 +21,9 @@ CLOSED_GAP = 0.05  # a boundary whose end is this share of its length from its s
 
 def read_polyline(path: Path) -> np.ndarray:
     """``[N, 2]`` x, y (m) from a boundary file."""
-    rows = []
+    rows, header_seen = [], False
     try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
+        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise TrackError(f"boundary file {path}: cannot be read ({err})") from None
     for number, line in enumerate(lines, start=1):
@@ -33,15 +33,18 @@ def read_polyline(path: Path) -> np.ndarray:
         try:
             x, y = float(cells[0]), float(cells[1])
         except (ValueError, IndexError):
-            if not rows and number == 1:
-                continue  # a header line
+            if not rows and not header_seen:
+                header_seen = True  # the header line, before the first point
+                continue
             raise TrackError(f"boundary file {path}: line {number} is not x, y numbers") from None
         if not (np.isfinite(x) and np.isfinite(y)):
             raise TrackError(f"boundary file {path}: line {number} is not finite")
         rows.append((x, y))
-    if len(rows) < 2:
-        raise TrackError(f"boundary file {path}: {len(rows)} points; need at least 2")
-    return np.array(rows)
+    points = np.array(rows, dtype=np.float64).reshape(-1, 2)
+    if len(points) < 2 or arc_length(points)[-1] < 1.0:
+        raise TrackError(f"boundary file {path}: {len(points)} points spanning {arc_length(points)[-1]:.1f} m; a "
+                         "boundary is a line along the track")
+    return points
 
 
 @dataclass(frozen=True)
@@ -77,5 +80,8 @@ def with_bounds(track: Track, bounds: Bounds) -> Track:
     left_is_first = sides[0] > 0
     w_left = np.where(left_is_first, gaps[0], gaps[1])
     w_right = np.where(left_is_first, gaps[1], gaps[0])
-    return Track(track.name, track.xy, w_left, w_right, track.closed, track.z, track.v_ref, track.source,
-                 (*track.notes, f"Widths from the boundaries {sources[0]} and {sources[1]}."))
+    try:
+        return Track(track.name, track.xy, w_left, w_right, track.closed, track.z, track.v_ref, track.source,
+                     (*track.notes, f"Widths from the boundaries {sources[0]} and {sources[1]}."))
+    except TrackError as err:
+        raise TrackError(f"boundaries {sources[0]} and {sources[1]}: {err}") from None

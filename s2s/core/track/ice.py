@@ -25,8 +25,8 @@ class IcePatchConfig(Config):
     length_m: float = option(40.0, "Length of the full-ice part of each patch along the centre-line.", gt=0)
     zone_m: float = option(10.0, "Length of each entry and exit zone, where grip ramps.", ge=0)
     zone_steps: int = option(3, "Grip steps in each zone (linear between asphalt and ice).", ge=1, le=20)
-    mu: float = option(cv.ICE_MU, "Friction on the ice (the simulator's ice surface, whose μ the collected data "
-                                  "have).", gt=0, le=1)
+    mu: float = option(cv.ICE_MU, "Friction on the ice (by default the simulator's ice, which collections since "
+                                  "2026-12-17 drive on).", gt=0, le=1)
     margin_m: float = option(2.0, "How far the patches reach beyond each track edge.", ge=0)
 
 

@@ -75,8 +75,14 @@ def path_offsets(track: Track, drive: Telemetry, lap: Lap) -> np.ndarray:
 
 def lap_rows(drive: Telemetry, laps: list[Lap], gate: Gate, cfg: LapConversion) -> list[dict]:
     """One summary per lap: time (s), length driven (m), top and mean speed (m/s), peak lateral
-    acceleration on its fitted line (m/s²)."""
+    acceleration on its fitted line (m/s²; None for a lap too sparse to fit)."""
     return [{"lap": lap.index, "time_s": round(lap.time_s, 3), "length_m": round(lap.length_m, 1),
              "top_speed_mps": round(lap.top_speed_mps, 2), "mean_speed_mps": round(lap.mean_speed_mps, 2),
-             "peak_lateral_mps2": round(peak_lateral_mps2(lap_track(drive, lap, gate, cfg, "lap")), 2)}
-            for lap in laps]
+             "peak_lateral_mps2": _peak_lateral(drive, lap, gate, cfg)} for lap in laps]
+
+
+def _peak_lateral(drive: Telemetry, lap: Lap, gate: Gate, cfg: LapConversion) -> float | None:
+    try:
+        return round(peak_lateral_mps2(lap_track(drive, lap, gate, cfg, "lap")), 2)
+    except TrackError:
+        return None
