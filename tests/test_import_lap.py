@@ -258,3 +258,21 @@ def test_boundary_files_may_have_comments_before_their_header_but_not_one_point(
     path.write_text("x,y\n0,0\n0,0\n")
     with pytest.raises(TrackError, match="a boundary is a line along the track"):
         read_polyline(path)
+
+
+def test_an_xy_centre_line_becomes_a_track_closed_when_its_ends_meet(tmp_path: Path, cli) -> None:
+    circuit = oval(straight=120.0, radius=45.0)
+    sparse = circuit.xy[::5]  # every 5 m
+    path = tmp_path / "centre.csv"
+    path.write_text("x,y\n" + "\n".join(f"{x:.3f},{y:.3f}" for x, y in sparse) + "\n")
+    result = cli("track", "import-xy", str(path), "--out", str(tmp_path / "loop.json"), "--w-left", "3",
+                 "--w-right", "4", "--json")
+    assert result.exit_code == 0, result.output
+    track = load_track(tmp_path / "loop.json")
+    assert track.closed and track.length == pytest.approx(circuit.length, rel=0.01) and track.v_ref is None
+    assert np.allclose(track.w_left, 3.0) and np.allclose(track.w_right, 4.0)
+    assert [t.direction for t in track.turns()] == [t.direction for t in circuit.turns()]
+    half = tmp_path / "half.csv"
+    half.write_text("x,y\n" + "\n".join(f"{x:.3f},{y:.3f}" for x, y in sparse[: len(sparse) // 2]) + "\n")
+    assert cli("track", "import-xy", str(half), "--out", str(tmp_path / "road.json")).exit_code == 0
+    assert not load_track(tmp_path / "road.json").closed

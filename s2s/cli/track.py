@@ -133,6 +133,40 @@ def import_lap(
     emit(s, summary, lambda: _print_laps(summary))
 
 
+@app.command("import-xy")
+def import_xy(
+    ctx: typer.Context,
+    source: Annotated[Path, typer.Argument(help="A centre-line: CSV of x, y in metres, one point per row.")],
+    out: Annotated[Path, typer.Option("--out", help="Track file to write (s2s.track/1 JSON).")],
+    open_track: Annotated[bool, typer.Option("--open", help="A stretch of road, not a lap (default: a lap "
+                                                           "when the ends meet).")] = False,
+    width: Annotated[Optional[float], typer.Option("--width", help="Track width (m), split evenly.")] = None,
+    w_left: Annotated[Optional[float], typer.Option("--w-left", help="Centre-line to left edge (m).")] = None,
+    w_right: Annotated[Optional[float], typer.Option("--w-right", help="Centre-line to right edge (m).")] = None,
+    bounds: Annotated[Optional[tuple[Path, Path]], typer.Option(
+        "--bounds", help="Widths from two boundary files (x, y CSV; either order).")] = None,
+    knots: Annotated[float, typer.Option("--knot-spacing", help="Spline knot spacing (m).")] = 3.0,
+    name: Annotated[str, typer.Option("--name", help="Track name; default the file's stem.")] = "",
+    json_flag: JsonOpt = False,
+) -> None:
+    """Turn a metric x/y centre-line into a track file: fitted, resampled every metre, widths given or from
+    boundaries; its reference lap is computed when deployed."""
+    from s2s.core.track.bounds import Bounds, read_polyline
+    from s2s.core.track.io import save_track
+    from s2s.core.track.recorded import polyline_track
+
+    s = state(ctx, json_flag)
+    cfg = _lap_conversion(width, w_left, w_right, bounds is not None).replace(knot_spacing_m=knots)
+    edges = Bounds.read(*bounds) if bounds else None
+    track = polyline_track(read_polyline(source), str(source), cfg, name or source.stem.split(".")[0],
+                           False if open_track else None, edges)
+    save_track(track, out)
+    emit(s, {"out": str(out), "name": track.name, "length_m": round(track.length, 2), "closed": track.closed,
+             "points": len(track.xy)},
+         lambda: console().print(f"wrote {out}: {track.name}, {track.length:.1f} m, "
+                                 f"{'closed' if track.closed else 'open'}, {len(track.xy)} points"))
+
+
 def _lap_conversion(width: float | None, w_left: float | None, w_right: float | None, bounds: bool):
     from s2s.core.errors import ConfigError
     from s2s.core.track.recorded import LapConversion

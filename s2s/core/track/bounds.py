@@ -1,9 +1,10 @@
 """Track widths from boundary polylines: each centre-line point's distance to the edge on either side.
 
-A boundary file is a CSV of ``x, y`` (m, the track's frame; more columns, such as ``z``, are ignored), one
-point per row, with or without a header line; ``#`` lines are comments. A boundary whose ends meet (within
-5 % of its length) is a loop. The two boundaries may be given in either order: at each centre-line point
-one must lie to its left and the other to its right.
+A polyline file (a boundary, or a centre-line for ``s2s track import-xy``) is a CSV of ``x, y`` (m, the
+track's frame; more columns, such as ``z``, are ignored), one point per row, with or without a header line;
+``#`` lines are comments. A polyline whose ends meet (within 5 % of its length) is a loop. The two
+boundaries may be given in either order: at each centre-line point one must lie to its left and the other
+to its right.
 """
 
 from __future__ import annotations
@@ -47,6 +48,11 @@ def read_polyline(path: Path) -> np.ndarray:
     return points
 
 
+def is_loop(points: np.ndarray) -> bool:
+    """Whether a polyline ``[N, 2]`` (m) ends where it starts (within ``CLOSED_GAP`` of its length)."""
+    return bool(np.linalg.norm(points[-1] - points[0]) <= CLOSED_GAP * arc_length(points)[-1])
+
+
 @dataclass(frozen=True)
 class Bounds:
     """Two boundary polylines ``[N, 2]`` (m) and the files they came from (named in errors and notes)."""
@@ -66,8 +72,7 @@ def with_bounds(track: Track, bounds: Bounds) -> Track:
     sources = bounds.sources
     sides, gaps = [], []
     for bound in (bounds.first, bounds.second):
-        loop = np.linalg.norm(bound[-1] - bound[0]) <= CLOSED_GAP * arc_length(bound)[-1]
-        nearest, gap = nearest_on_polyline(track.xy, bound, closed=bool(loop))
+        nearest, gap = nearest_on_polyline(track.xy, bound, closed=is_loop(bound))
         offset = nearest - track.xy
         sides.append(np.sign(tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]))
         gaps.append(gap)

@@ -17,7 +17,7 @@ from s2s.core.config import Config, option
 from s2s.core.geometry import nearest_on_polyline
 from s2s.core.telemetry.laps import Gate, Lap
 from s2s.core.telemetry.table import Telemetry
-from s2s.core.track.bounds import Bounds, with_bounds
+from s2s.core.track.bounds import Bounds, is_loop, with_bounds
 from s2s.core.track.spline import fit_curve
 from s2s.core.track.track import Track, TrackError
 
@@ -52,6 +52,22 @@ def lap_track(drive: Telemetry, lap: Lap, gate: Gate, cfg: LapConversion, name: 
              f"Spline knots every {cfg.knot_spacing_m:g} m, smoothing {cfg.smoothing:g}.")
     track = Track(name, fitted[:, :2], width * cfg.w_left_m, width * cfg.w_right_m, closed=True,
                   v_ref=np.maximum(fitted[:, 2], 0.1), source=f"recorded lap: {drive.source}",
+                  notes=notes if bounds else (*notes, f"Widths given: {cfg.w_left_m:g} m left, {cfg.w_right_m:g} m "
+                                                      "right."))
+    return with_bounds(track, bounds) if bounds else track
+
+
+def polyline_track(points: np.ndarray, source: str, cfg: LapConversion, name: str, closed: bool | None = None,
+                   bounds: Bounds | None = None) -> Track:
+    """A centre-line polyline ``[N, 2]`` (m) as a track: fitted, resampled every metre, closed if its ends
+    meet (or as ``closed`` says); no reference speed (``s2s deploy`` computes one)."""
+    loop = is_loop(points) if closed is None else closed
+    if loop and np.linalg.norm(points[-1] - points[0]) < 1e-6:
+        points = points[:-1]  # a closing point that repeats the first
+    fitted = fit_curve(points, closed=loop, knot_spacing=cfg.knot_spacing_m, smoothing=cfg.smoothing)
+    width = np.ones(len(fitted))
+    notes = (f"Centre-line from {source}: {len(points)} points, spline knots every {cfg.knot_spacing_m:g} m.",)
+    track = Track(name, fitted, width * cfg.w_left_m, width * cfg.w_right_m, closed=loop, source=f"polyline: {source}",
                   notes=notes if bounds else (*notes, f"Widths given: {cfg.w_left_m:g} m left, {cfg.w_right_m:g} m "
                                                       "right."))
     return with_bounds(track, bounds) if bounds else track
