@@ -167,11 +167,14 @@ def small_registry(tmp_path_factory) -> Registry:
 
 
 BRIEF = dict(epochs=15, batch_size=128, warmup_steps=50, eval_windows=1500, device="cpu")
+# The physics-based families learn from a few thousand windows an epoch, and each window costs them most.
+PHYSICS_BRIEF = dict(BRIEF, windows_per_epoch=3072)
 
 
 @pytest.mark.parametrize("family", FAMILIES)
 def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry, family: str) -> None:
-    version = distill(DistillConfig(model=family, **BRIEF), small_registry, show_progress=False)
+    brief = BRIEF if family.startswith("trans") else PHYSICS_BRIEF
+    version = distill(DistillConfig(model=family, **brief), small_registry, show_progress=False)
     m = version.metrics
     assert m["ade10_m"] < m["cv_ade10_m"], f"{family}: ADE@10 {m['ade10_m']:.3f} ≥ baseline {m['cv_ade10_m']:.3f}"
     assert version.ref == f"dyn-{family}:v1" and version.parents[0].startswith("pybullet-mixed@sha256:")
