@@ -402,3 +402,16 @@ def test_copying_a_folder_does_not_copy_its_permissions(registry: Registry, tmp_
         src.chmod(0o755)
     assert [f.path for f in v.files] == ["sub/f.txt"]
     assert list(registry.layout.tmp.iterdir()) == []
+
+
+def test_a_fresh_checkout_ships_nothing_in_its_default_registry_folder() -> None:
+    """`make demo` publishes into ./registry: a tracked file there (a README, say) made a fresh clone's
+    folder a stranger's, which s2s rightly refuses to adopt, and the demo failed at its first stage."""
+    import subprocess
+
+    from tests.conftest import REPO
+
+    tracked = subprocess.run(["git", "ls-files", "registry"], cwd=REPO, capture_output=True, text=True)
+    if tracked.returncode != 0:
+        pytest.skip("not a git checkout")
+    assert tracked.stdout.strip() == ""
