@@ -78,7 +78,8 @@ def peak_lateral_mps2(track: Track) -> float:
     assert track.v_ref is not None
     step = track.length / len(track.xy)
     window = max(1, int(round(LATERAL_SMOOTH_M / step)))
-    kappa = np.convolve(np.concatenate([track.curvature()[-window:], track.curvature(), track.curvature()[:window]]),
+    curvature = track.curvature()
+    kappa = np.convolve(np.concatenate([curvature[-window:], curvature, curvature[:window]]),
                         np.ones(window) / window, mode="same")[window:-window]
     return float(np.max(track.v_ref**2 * np.abs(kappa)))
 
