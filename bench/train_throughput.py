@@ -138,20 +138,20 @@ def main() -> None:
     args = parser.parse_args()
     bank = SceneBank.from_scenes(generate_set("train", 200), torch.device("cpu"))
     lines = [{"what": "peak", "gflops": round(matmul_peak_gflops(), 1), "threads": torch.get_num_threads()}]
-    _print(lines[-1], args.out)
+    emit(lines[-1], args.out)
     peak = lines[0]["gflops"]
     for family in args.families:
         for rows in args.sizes:
             line = rollout(family, bank, rows, args.batches)
-            _print({**line, "peak_share": round(line["gflops"] / peak, 4)}, args.out)
+            emit({**line, "peak_share": round(line["gflops"] / peak, 4)}, args.out)
     trunks = {"shared": [True], "twice": [False], "both": [False, True]}[args.trunk]
     for family in args.ppo_families:
         for share in trunks:
             line = ppo(family, bank, args.ppo_rows, args.ppo_iterations, share)
-            _print({**line, "update_peak_share": round(line["update_gflops"] / peak, 4)}, args.out)
+            emit({**line, "update_peak_share": round(line["update_gflops"] / peak, 4)}, args.out)
 
 
-def _print(line: dict, out: str | None) -> None:
+def emit(line: dict, out: str | None) -> None:
     text = json.dumps(line)
     print(text, flush=True)
     if out:

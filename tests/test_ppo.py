@@ -4,6 +4,7 @@ hand-worked values."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from s2s.core.policy.network import ActorCritic, PolicySpec
@@ -136,3 +137,37 @@ def test_the_clipped_objective_matches_hand_worked_values_on_two_samples() -> No
     normalised = torch.tensor([1.0, -1.0]) / torch.tensor([1.0, -1.0]).std()
     expected = -torch.stack([torch.minimum(r * a, r.clamp(0.8, 1.2) * a) for r, a in zip(ratios, normalised)]).mean()
     assert torch.allclose(loss["loss_objective"], expected, atol=1e-4), (loss["loss_objective"], expected)
+
+
+def test_the_update_trains_off_onednn_and_every_other_pass_keeps_the_process_setting() -> None:
+    """oneDNN keeps a compiled kernel per input shape; the update's last minibatch has a new shape every
+    iteration, and those kernels pinned freed memory until a training process had grown by ~8 MB an
+    iteration (docs/train.md, Memory). The gradient passes run on ATen's kernels; the collector's and
+    GAE's passes (fixed shapes) keep whatever the process had."""
+    from s2s.core.rl.ppo import TrainingState, train_ppo
+
+    env, net, _ = _policy_in_env(4, 4, 4)
+    seen: list[tuple[bool, bool]] = []
+    net.encoder.register_forward_pre_hook(
+        lambda *_: seen.append((torch.is_grad_enabled(), torch.backends.mkldnn.enabled)))
+    settings = PPOSettings(rollout_steps=8, minibatch=48, epochs=1)
+    optimizer = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    train_ppo(env, net, settings, 2 * env.rows * 8, TrainingState(), optimizer)
+    training = [onednn for grad, onednn in seen if grad]
+    others = [onednn for grad, onednn in seen if not grad]
+    assert training and not any(training)
+    assert others and all(onednn == torch.backends.mkldnn.enabled for onednn in others)
+
+
+@pytest.mark.parametrize("before", [True, False])
+def test_leaving_the_onednn_free_block_restores_the_setting_even_on_an_error(before: bool) -> None:
+    from s2s.core.rl.ppo import _without_onednn
+
+    torch.backends.mkldnn.enabled = before
+    try:
+        with pytest.raises(RuntimeError), _without_onednn():
+            assert not torch.backends.mkldnn.enabled
+            raise RuntimeError("a failing update")
+        assert torch.backends.mkldnn.enabled == before
+    finally:
+        torch.backends.mkldnn.enabled = True

@@ -9,7 +9,8 @@ rollout and the next update see the same normalisation.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -196,6 +197,19 @@ def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: t
     # Parked and padding rows drove nothing. The trunk output stored at collection time is stale: drop it,
     # so the loss can only use the one its own actor pass computes.
     flat = flat[flat["active"].squeeze(-1)].exclude(HIDDEN, ("next", HIDDEN))
+    with _without_onednn():
+        row = _minibatch_steps(flat, loss_fn, net, optimizer, settings)
+    net.update_normalization(flat["ego"], flat["waypoints"])
+    row["lr"] = optimizer.param_groups[0]["lr"]
+    row["agent_steps"] = int(flat.shape[0])
+    row["mean_reward"] = float(flat["next", "reward"].mean()) if flat.shape[0] else 0.0
+    return row
+
+
+def _minibatch_steps(flat, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: torch.optim.Optimizer,  # noqa: ANN001
+                     settings: PPOSettings) -> dict[str, float]:
+    """``epochs`` passes of shuffled minibatches over the active samples ``flat``; returns the losses and
+    entropy averaged over the gradient steps."""
     totals = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0, "entropy": 0.0}
     batches = 0
     for _ in range(settings.epochs):
@@ -211,12 +225,23 @@ def _update(data, gae: GAE, loss_fn: ClipPPOLoss, net: ActorCritic, optimizer: t
             for k in totals:
                 totals[k] += float(losses[k].detach())
             batches += 1
-    net.update_normalization(flat["ego"], flat["waypoints"])
-    row = {k: v / max(batches, 1) for k, v in totals.items()}
-    row["lr"] = optimizer.param_groups[0]["lr"]
-    row["agent_steps"] = int(flat.shape[0])
-    row["mean_reward"] = float(flat["next", "reward"].mean()) if flat.shape[0] else 0.0
-    return row
+    return {k: v / max(batches, 1) for k, v in totals.items()}
+
+
+@contextmanager
+def _without_onednn() -> Iterator[None]:
+    """CPU ops run on ATen's own kernels, not oneDNN's, while the update trains. oneDNN compiles and keeps
+    a kernel for every input shape it meets, and the update's last minibatch has a new shape every
+    iteration (the count of active samples varies): those small, long-lived allocations pinned freed
+    tensor memory in the heap, and a training process grew without bound (docs/train.md, Memory).
+    Set directly rather than through ``torch.backends.mkldnn.flags``, which also resets oneDNN's
+    precision settings."""
+    enabled = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = enabled
 
 
 def _budget_used(state: TrainingState, total_steps: int, max_seconds: float) -> float:
