@@ -9,7 +9,7 @@ prints one JSON line every ``--every`` iterations and a summary (MiB throughout)
 
     {"what": "rss", "iteration": …, "rss_mib": …, "peak_mib": …, "wall_s": …}
     {"what": "memory", "family": …, "rows": …, "rss_mean_mib": …, "growth_mib": …, "growth_pct": …,
-     "slope_mib_per_iteration": …, "band_pct": …, "peak_mib": …, "torch": …, "threads": …}
+     "slope_mib_per_iteration": …, "band_pct": …, "peak_mib": …, "torch": …, "threads": …, "heap": …}
 
 Over the readings from iteration ``--warmup`` on (each taken after an iteration's update): their mean,
 the least-squares slope, ``growth`` = slope × measured iterations (and as % of the mean), ``band_pct`` the
@@ -26,7 +26,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from train_throughput import emit, make_env
+from train_throughput import add_heap_option, emit, make_env
+
+from s2s.core import heap
 
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.rl.bank import SceneBank
@@ -49,7 +51,9 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--every", type=int, default=10, help="read the resident memory this often")
     parser.add_argument("--out", default=None)
+    add_heap_option(parser)
     args = parser.parse_args()
+    heap.configure(args.heap)
     if args.rows % 4 or args.iterations < 2 * args.every:
         parser.error("--rows must be a multiple of 4 and --iterations at least twice --every")
     torch.manual_seed(0)
@@ -76,7 +80,8 @@ def main() -> None:
                   on_iteration=on_iteration)
     emit({"what": "memory", "family": args.family, "rows": env.rows, "warmup": args.warmup,
             "iterations": args.iterations, **_flatness(readings, args.iterations),
-            "peak_mib": round(memory_mib()[1], 1), "torch": torch.__version__, "threads": torch.get_num_threads()},
+            "peak_mib": round(memory_mib()[1], 1), "torch": torch.__version__, "threads": torch.get_num_threads(),
+          "heap": args.heap},
            args.out)
 
 

@@ -2,6 +2,7 @@
 
     python bench/train_throughput.py                                  # every family, N = 256 / 1024 / 4096
     python bench/train_throughput.py --families trans --sizes 4096 --ppo-iterations 6 --out bench.jsonl
+    python bench/train_throughput.py --heap system                    # glibc's heap defaults, for comparison
 
 Untrained models of the default `s2s distill` sizes stand in for distilled ones (same FLOPs). Prints one
 JSON line per measurement:
@@ -23,6 +24,7 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from s2s.core import heap
 from s2s.core.dynamics.base import ModelSpec
 from s2s.core.dynamics.families import NAMES as FAMILIES
 from s2s.core.dynamics.models import make_model
@@ -135,9 +137,12 @@ def main() -> None:
     parser.add_argument("--trunk", choices=["shared", "twice", "both"], default="both",
                         help="run the policy trunk once per minibatch (shared), per loss (twice), or compare")
     parser.add_argument("--out", default=None)
+    add_heap_option(parser)
     args = parser.parse_args()
+    heap.configure(args.heap)
     bank = SceneBank.from_scenes(generate_set("train", 200), torch.device("cpu"))
-    lines = [{"what": "peak", "gflops": round(matmul_peak_gflops(), 1), "threads": torch.get_num_threads()}]
+    lines = [{"what": "peak", "gflops": round(matmul_peak_gflops(), 1), "threads": torch.get_num_threads(),
+              "heap": args.heap}]
     emit(lines[-1], args.out)
     peak = lines[0]["gflops"]
     for family in args.families:
@@ -149,6 +154,11 @@ def main() -> None:
         for share in trunks:
             line = ppo(family, bank, args.ppo_rows, args.ppo_iterations, share)
             emit({**line, "update_peak_share": round(line["update_gflops"] / peak, 4)}, args.out)
+
+
+def add_heap_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--heap", choices=heap.MODES, default=heap.DEFAULT,
+                        help="the process's heap mode, as s2s --heap (s2s.core.heap)")
 
 
 def emit(line: dict, out: str | None) -> None:

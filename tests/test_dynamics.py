@@ -275,3 +275,26 @@ def test_query_only_last_layer_equals_the_full_encoder(conditional: bool) -> Non
     with torch.no_grad():
         torch.testing.assert_close(enc(history, query, surface), enc.norm(enc.encoder(x)[:, -1]),
                                    atol=1e-5, rtol=1e-5)
+
+
+def test_query_only_last_layer_trains_as_the_full_encoder() -> None:
+    """Distillation runs the written-out last-token attention with gradients: the same loss and weight
+    gradients as the full encoder's last token."""
+    from s2s.core.dynamics.transformer import HistoryEncoder
+
+    torch.manual_seed(1)
+    enc = HistoryEncoder(ModelSpec("trans"), 3, conditional=True).train()
+    history, query, surface = torch.randn(32, 12, 11), torch.randn(32, 3), torch.randint(0, 2, (32,))
+
+    def grads(output: torch.Tensor) -> list[torch.Tensor]:
+        enc.zero_grad()
+        output.square().sum().backward()
+        return [p.grad.clone() for p in enc.parameters()]
+
+    x = torch.cat([enc.tokens(history), enc.query(query).unsqueeze(1)], 1) + enc.position
+    full = enc.norm(enc.encoder(x + enc.surface(surface).unsqueeze(1))[:, -1])
+    expected = grads(full)
+    fast = enc(history, query, surface)
+    torch.testing.assert_close(fast, full, atol=1e-5, rtol=1e-5)
+    for got, want in zip(grads(fast), expected):
+        torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)

@@ -12,6 +12,7 @@ from s2s.cli import importing, logs, registry, scenes, stages, track
 from s2s.cli.common import (
     DEFAULT_REGISTRY, AppState, ConfigOpt, DeviceOpt, PrintConfigOpt, SeedOpt, SetOpt, printable,
 )
+from s2s.core import heap
 from s2s.core.errors import EXIT_INTERRUPTED, S2SError
 from s2s.core.registry.store import PUBLISHED
 from s2s.core.signals import settle, terminate_as_interrupt
@@ -67,10 +68,15 @@ def root(
     print_config: PrintConfigOpt = False,
     seed: SeedOpt = None,
     device: DeviceOpt = None,
+    heap_mode: Annotated[str, typer.Option(
+        "--heap", envvar=heap.ENV_VAR,
+        help="retain: large freed blocks stay in the heap for reuse (faster batched steps); system: glibc's "
+             "defaults (env S2S_HEAP).")] = heap.DEFAULT,
     version: Annotated[Optional[bool], typer.Option(
         "--version", callback=_version, is_eager=True, help="Print the version and exit.")] = None,
 ) -> None:
     """Global options; each may also follow the stage command."""
+    heap.configure(heap_mode)
     ctx.obj = AppState(registry_path=registry_path, json=json_flag, seed=seed, device=device, config=config,
                        sets=list(sets or []), print_config=print_config)
 

@@ -52,10 +52,27 @@ def _query_only(layer: nn.TransformerEncoderLayer, x: torch.Tensor) -> torch.Ten
     layer (the env calls the model once per step for thousands of cars).
     """
     h = layer.norm1(x)
-    attended, _ = layer.self_attn(h[:, -1:], h, h, need_weights=False)
-    y = x[:, -1:] + layer.dropout1(attended)
-    y = y + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(y))))))
-    return y[:, 0]
+    y = x[:, -1] + layer.dropout1(_last_token_attention(layer.self_attn, h))
+    return y + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(y))))))
+
+
+def _last_token_attention(attn: nn.MultiheadAttention, h: torch.Tensor) -> torch.Tensor:
+    """``attn(h[:, -1:], h, h)`` for ``h [B, T, d]``, as ``[B, d]``: the last token's query over every token.
+
+    Written out with ``attn``'s own weights (no dropout: the encoders here have none) because torch's
+    attention kernels spend most of their time reordering ``[B, T, heads, d / heads]`` tensors and launching
+    a kernel sized for long sequences, for one query over a dozen keys; here the scores are a product and a
+    sum over each head's features, in place in the key tensor's layout.
+    """
+    batch, tokens, d = h.shape
+    heads = attn.num_heads
+    width = d // heads
+    weight, bias = attn.in_proj_weight, attn.in_proj_bias
+    query = nn.functional.linear(h[:, -1], weight[:d], bias[:d]) * width**-0.5  # [B, d]
+    key, value = nn.functional.linear(h, weight[d:], bias[d:]).view(batch, tokens, 2, heads, width).unbind(2)
+    scores = (key * query.view(batch, 1, heads, width)).sum(-1)  # [B, T, heads]
+    mixed = (scores.softmax(dim=1).unsqueeze(-1) * value).sum(1)  # [B, heads, width]
+    return attn.out_proj(mixed.reshape(batch, d))
 
 
 class TransformerDynamics(DynamicsModel):
