@@ -148,7 +148,7 @@ def test_the_update_trains_off_onednn_and_every_other_pass_keeps_the_process_set
 
     env, net, _ = _policy_in_env(4, 4, 4)
     seen: list[tuple[bool, bool]] = []
-    net.encoder.register_forward_pre_hook(
+    net.project.register_forward_pre_hook(  # the waypoint branch, on every pass of the network
         lambda *_: seen.append((torch.is_grad_enabled(), torch.backends.mkldnn.enabled)))
     settings = PPOSettings(rollout_steps=8, minibatch=48, epochs=1)
     optimizer = torch.optim.Adam(net.parameters(), lr=settings.lr)

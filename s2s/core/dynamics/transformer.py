@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from s2s.core import conventions as cv
+from s2s.core.attention import encoder_layer, last_token_layer
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec
 from s2s.core.dynamics.physics import DeepDynamics
 
@@ -16,7 +17,8 @@ class HistoryEncoder(nn.Module):
 
     Each history row becomes a token (Linear + learned position); the query token is built by the caller
     (from the current action, or the base prediction and action). A surface embedding, when given, is added
-    to every token — the conditioning of the ``-c`` families.
+    to every token — the conditioning of the ``-c`` families. The layers run written out
+    (:mod:`s2s.core.attention`), the last one for the query token alone.
     """
 
     def __init__(self, spec: ModelSpec, query_features: int, conditional: bool):
@@ -40,39 +42,8 @@ class HistoryEncoder(nn.Module):
                 raise ValueError("this model is surface-conditioned: pass surface [B] (0 asphalt, 1 ice)")
             x = x + self.surface(surface.long()).unsqueeze(1)
         for layer in self.encoder.layers[:-1]:
-            x = layer(x)
-        return self.norm(_query_only(self.encoder.layers[-1], x))
-
-
-def _query_only(layer: nn.TransformerEncoderLayer, x: torch.Tensor) -> torch.Tensor:
-    """The last (pre-norm) layer for the query token alone, ``[B, T, d]`` → ``[B, d]``.
-
-    Its attention still reads every token, but nothing downstream needs the other tokens' outputs, so their
-    projections and feed-forward pass are skipped: the same result with about H times less work in that
-    layer (the env calls the model once per step for thousands of cars).
-    """
-    h = layer.norm1(x)
-    y = x[:, -1] + layer.dropout1(_last_token_attention(layer.self_attn, h))
-    return y + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(y))))))
-
-
-def _last_token_attention(attn: nn.MultiheadAttention, h: torch.Tensor) -> torch.Tensor:
-    """``attn(h[:, -1:], h, h)`` for ``h [B, T, d]``, as ``[B, d]``: the last token's query over every token.
-
-    Written out with ``attn``'s own weights (no dropout: the encoders here have none) because torch's
-    attention kernels spend most of their time reordering ``[B, T, heads, d / heads]`` tensors and launching
-    a kernel sized for long sequences, for one query over a dozen keys; here the scores are a product and a
-    sum over each head's features, in place in the key tensor's layout.
-    """
-    batch, tokens, d = h.shape
-    heads = attn.num_heads
-    width = d // heads
-    weight, bias = attn.in_proj_weight, attn.in_proj_bias
-    query = nn.functional.linear(h[:, -1], weight[:d], bias[:d]) * width**-0.5  # [B, d]
-    key, value = nn.functional.linear(h, weight[d:], bias[d:]).view(batch, tokens, 2, heads, width).unbind(2)
-    scores = (key * query.view(batch, 1, heads, width)).sum(-1)  # [B, T, heads]
-    mixed = (scores.softmax(dim=1).unsqueeze(-1) * value).sum(1)  # [B, heads, width]
-    return attn.out_proj(mixed.reshape(batch, d))
+            x = encoder_layer(layer, x)
+        return self.norm(last_token_layer(self.encoder.layers[-1], x))
 
 
 class TransformerDynamics(DynamicsModel):

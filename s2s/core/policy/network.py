@@ -14,6 +14,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from s2s.core.attention import encoder_layer
+
 LOG_STD_RANGE = (-5.0, 0.5)  # bounded pre-tanh scale: TanhNormal misbehaves when it saturates
 INITIAL_LOG_STD = -1.0  # σ ≈ 0.37 before tanh: exploratory without slamming the limits
 
@@ -93,7 +95,9 @@ class ActorCritic(nn.Module):
         """The shared backbone representation ``[..., backbone]`` (any leading batch dimensions)."""
         lead = ego.shape[:-1]
         tokens = self.project(self.waypoint_norm(waypoints.reshape(-1, *waypoints.shape[-2:]))) + self.positions
-        route = self.encoder(tokens).mean(dim=1)
+        for layer in self.encoder.layers:
+            tokens = encoder_layer(layer, tokens)
+        route = tokens.mean(dim=1)
         ego = self.ego(self.ego_norm(ego.reshape(-1, ego.shape[-1])))
         return self.backbone(torch.cat([ego, route], dim=-1)).reshape(*lead, -1)
 
