@@ -11,7 +11,7 @@ import torch
 from hypothesis import given, settings, strategies as st
 from torchrl.envs.utils import check_env_specs
 
-from s2s.core.geometry import boxes_overlap
+from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
@@ -114,6 +114,22 @@ def test_steering_into_a_road_edge_ends_off_road() -> None:
     assert bool(end["terminated"][0]) and float(end["reward"][0]) < -0.5
     record = env.pop_finished()
     assert record["off_road"].tolist() == [1.0] and record["diverged"].tolist() == [0.0]
+
+
+def test_the_off_road_test_finds_exactly_the_walls_a_box_by_box_test_finds() -> None:
+    """The env tests only walls near the car; a car moved anywhere within 6 m of its log and turned at random
+    is off the road exactly when its box overlaps any of its walls."""
+    env = make_env(generate_set("train", 8))
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    state = env.state.clone()
+    state[:, :2] += (torch.rand(env.rows, 2, generator=g) - 0.5) * 12.0
+    state[:, 2] = (torch.rand(env.rows, generator=g) - 0.5) * 2 * math.pi
+    b, a = env.scene[env.row_world], env.agent
+    car = env._boxes(state[:, None, :2], state[:, None, 2], env._row_size()[:, None])
+    every_wall = boxes_overlap(car, segment_boxes(env.bank.edges[b, a], env.settings.edge_half_thickness)).any(-1)
+    assert 0 < int(every_wall.sum()) < env.rows
+    assert torch.equal(env._off_road(state), every_wall)
 
 
 def test_driving_off_the_log_without_walls_diverges() -> None:

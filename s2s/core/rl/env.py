@@ -33,6 +33,7 @@ from s2s.core.tracking.observation import ObservationSpec, ego_features, waypoin
 
 OUTCOMES = ("success", "collision", "off_road", "diverged", "fault", "timeout")
 PROJECTION_WINDOW = (-4, 8)  # log steps around the car's progress searched for the projection
+WALL_FIELDS = 7  # a road-edge wall: its box (geometry.segment_boxes) and the radius of its circle
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,7 @@ class LearnedDynamicsEnv(EnvBase):
         self.state, self.history = z(n, 6), z(n, self.horizon, len(cv.HISTORY))
         self.prev_action, self.prev_accel = z(n, 2), z(n)
         self.best_s, self.surface = z(n), z(n, dtype=torch.long)
+        self.walls = z(n, self.bank.edges.shape[2], WALL_FIELDS)  # the row's road edges as boxes (_wall_boxes)
         self.sums = {k: z(n) for k in ("cross_track", "position", "heading", "speed", "steps", "reward")}
 
     def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
@@ -166,7 +168,7 @@ class LearnedDynamicsEnv(EnvBase):
         accel = (speed1 - speed0) / self.dt
         errors = step_errors(state, waypoint, cross_track, accel, self.prev_accel, action, self.prev_action, self.dt)
         collided = self._collisions(state, t1)
-        off_road = self._off_road(state, b, a)
+        off_road = self._off_road(state)
         lag = self.bank.path_s[b, a, t1] - torch.maximum(self.best_s, s_proj)
         too_far_behind = lag > torch.clamp_min(s.max_lag_s * waypoint[:, cv.REF_SPEED], s.min_lag_m)
         diverged = (cross_track > s.max_cross_track) | (errors.heading > s.max_heading_error) | too_far_behind
@@ -260,6 +262,7 @@ class LearnedDynamicsEnv(EnvBase):
         self.prev_action[rows] = actions[:, -1]
         self.prev_accel[rows] = 0.0
         self.best_s[rows] = self.bank.path_s[b, a, t0]
+        self.walls[rows] = self._wall_boxes(b, a)
         self.surface[rows] = self.schedule.initial(torch.full((len(rows),), t0 * self.dt,
                                                                       device=self.device), self.generator)
         for v in self.sums.values():
@@ -349,11 +352,27 @@ class LearnedDynamicsEnv(EnvBase):
     def _row_size(self) -> torch.Tensor:
         return self.bank.size[self.scene[self.row_world], self.agent]
 
-    def _off_road(self, state: torch.Tensor, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """``[N]`` bool: the row's box overlaps one of the road-edge segments near its log."""
-        walls = segment_boxes(self.bank.edges[b, a], self.settings.edge_half_thickness)  # each [N, S]
-        car = self._boxes(state[:, None, cv.POSITION], state[:, None, cv.YAW], self._row_size()[:, None])
-        return boxes_overlap(car, walls).any(-1)
+    def _wall_boxes(self, b: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """``[R, S, WALL_FIELDS]``: the road-edge segments near each row's log as boxes (geometry.segment_boxes
+        fields, m), then the radius of the circle around each; built once when the row gets its vehicle."""
+        walls = segment_boxes(self.bank.edges[b, a], self.settings.edge_half_thickness)
+        return torch.stack([*walls, torch.hypot(walls[4], walls[5])], -1)
+
+    def _off_road(self, state: torch.Tensor) -> torch.Tensor:
+        """``[N]`` bool: the row's box overlaps one of the road-edge walls near its log.
+
+        Two boxes can only overlap where the circles around them do, and a car is near a handful of the
+        ~100 walls it carries: the exact separating-axis test runs on those pairs alone.
+        """
+        car = self._boxes(state[:, cv.POSITION], state[:, cv.YAW], self._row_size())  # each [N]
+        walls = self.walls.unbind(-1)
+        reach = torch.hypot(car[4], car[5])[:, None] + walls[-1]
+        near = (walls[0] - car[0][:, None]) ** 2 + (walls[1] - car[1][:, None]) ** 2 <= reach**2  # [N, S]
+        rows, segments = near.nonzero(as_tuple=True)
+        touching = boxes_overlap(tuple(c[rows] for c in car), tuple(w[rows, segments] for w in walls[:-1]))
+        off_road = torch.zeros_like(self.active)
+        off_road[rows[touching]] = True
+        return off_road
 
     # --- episode statistics ----------------------------------------------------------------------
     def _accumulate(self, errors, reward: torch.Tensor) -> None:  # noqa: ANN001
