@@ -29,7 +29,6 @@ import torch
 from train_throughput import add_heap_option, emit, make_env
 
 from s2s.core import heap
-
 from s2s.core.policy.network import ActorCritic, PolicySpec
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.ppo import PPOSettings, TrainingState, save_training, train_ppo
@@ -79,10 +78,9 @@ def main() -> None:
                   save_checkpoint=lambda state: save_training(checkpoint, net, optimizer, state, env),
                   on_iteration=on_iteration)
     emit({"what": "memory", "family": args.family, "rows": env.rows, "warmup": args.warmup,
-            "iterations": args.iterations, **_flatness(readings, args.iterations),
-            "peak_mib": round(memory_mib()[1], 1), "torch": torch.__version__, "threads": torch.get_num_threads(),
-          "heap": args.heap},
-           args.out)
+          "iterations": args.iterations, **_flatness(readings, args.iterations),
+          "peak_mib": round(memory_mib()[1], 1), "torch": torch.__version__, "threads": torch.get_num_threads(),
+          "heap": args.heap}, args.out)
 
 
 def _flatness(readings: dict[int, float], iterations: int) -> dict[str, float]:

@@ -55,10 +55,8 @@ def make_env(family: str, bank: SceneBank, rows: int) -> LearnedDynamicsEnv:
 
 
 def flops_per_step(env: LearnedDynamicsEnv, net: ActorCritic) -> dict[str, float]:
-    """FLOPs of one env step (the dynamics model) and one policy forward, per row. Counted in train mode
-    (dropout is 0, so the math is the same): in eval mode torch's fused transformer kernel hides its FLOPs
-    from the counter."""
-    env.model.train()
+    """FLOPs of one env step (the dynamics model) and one policy forward, per row (the attention products
+    included: s2s's layers are written out, core.attention)."""
     td = env.reset()
     counter = FlopCounterMode(display=False)
     with torch.no_grad(), counter:

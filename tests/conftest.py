@@ -10,6 +10,7 @@ import torch
 from typer.testing import CliRunner
 
 from s2s.cli.app import app
+from s2s.core import heap
 from s2s.core.registry import Registry
 
 REPO = Path(__file__).resolve().parent.parent
@@ -27,6 +28,9 @@ def _share_the_cores_between_workers() -> None:
 
 
 _share_the_cores_between_workers()
+# In-process CLI calls would switch the whole test process to --heap retain for good, so a test's allocator
+# would depend on which tests ran before it: every test runs on glibc's defaults unless it asks otherwise.
+os.environ.setdefault(heap.ENV_VAR, heap.SYSTEM)
 
 
 @pytest.fixture

@@ -57,7 +57,8 @@ def test_the_policy_routes_waypoints_as_torchs_encoder_does() -> None:
     torch.testing.assert_close(net.features(ego, waypoints), expected, atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("overrides", [dict(dropout=0.1), dict(norm_first=False)])
+@pytest.mark.parametrize("overrides", [dict(dropout=0.1), dict(norm_first=False), dict(batch_first=False),
+                                       dict(bias=False)])
 def test_a_layer_it_would_compute_differently_is_refused(overrides: dict) -> None:
     layer = _layer(32, 2, 64, "gelu", **overrides)
     with pytest.raises(ValueError, match="attention"):

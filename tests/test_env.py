@@ -117,10 +117,15 @@ def test_steering_into_a_road_edge_ends_off_road() -> None:
 
 
 def test_the_off_road_test_finds_exactly_the_walls_a_box_by_box_test_finds() -> None:
-    """The env tests only walls near the car; a car moved anywhere within 6 m of its log and turned at random
-    is off the road exactly when its box overlaps any of its walls."""
-    env = make_env(generate_set("train", 8))
+    """The env tests only walls near the car, built when a row gets its vehicle; a car moved anywhere within
+    6 m of its log and turned at random is off the road exactly when its box overlaps any of its walls —
+    also after some worlds restarted on other scenes."""
+    env = make_env(generate_set("train", 8), sequential=False)
     env.reset()
+    restarted = torch.tensor([0, 2, 5])
+    before = env.scene[restarted].clone()
+    env._start_worlds(restarted)
+    assert not torch.equal(env.scene[restarted], before)
     g = torch.Generator().manual_seed(0)
     state = env.state.clone()
     state[:, :2] += (torch.rand(env.rows, 2, generator=g) - 0.5) * 12.0

@@ -14,7 +14,8 @@ from s2s.core import heap
 from s2s.core.errors import ConfigError
 from tests.conftest import run_s2s
 
-# A fresh process sets the mode, fills and frees a 64 MiB block, and prints how much of it stayed resident.
+# A fresh process sets the mode, fills and frees a 64 MiB block, and prints how much of it went back to the
+# kernel on free, and how much more after heap.release().
 PROBE = """
 import sys
 from pathlib import Path
@@ -28,28 +29,31 @@ print(heap.configure(sys.argv[1]))
 block = np.ones(64 * 2**20 // 8)
 before_free = resident_mib()
 del block
-print(before_free - resident_mib())
+after_free = resident_mib()
+heap.release()
+print(before_free - after_free, after_free - resident_mib())
 """
 
 glibc_only = pytest.mark.skipif(platform.libc_ver()[0] != "glibc" or not Path("/proc/self/statm").exists(),
                                 reason="the heap knobs are glibc's; the probe reads Linux's /proc")
 
 
-def _freed_mib(mode: str) -> tuple[bool, float]:
+def _freed_mib(mode: str) -> tuple[bool, float, float]:
     out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True).stdout
-    changed, freed = out.split()
-    return changed == "True", float(freed)
+    changed, freed, released = out.split()
+    return changed == "True", float(freed), float(released)
 
 
 @glibc_only
-def test_retain_keeps_a_freed_large_block_resident_for_reuse() -> None:
-    changed, freed = _freed_mib(heap.RETAIN)
-    assert changed and freed < 8, f"{freed:.0f} MiB went back to the kernel"
+def test_retain_keeps_a_freed_large_block_resident_until_released() -> None:
+    changed, freed, released = _freed_mib(heap.RETAIN)
+    assert changed and freed < 8, f"{freed:.0f} MiB went back to the kernel on free"
+    assert released > 56, f"only {released:.0f} MiB went back on release"
 
 
 @glibc_only
 def test_system_hands_a_freed_large_block_back_to_the_kernel() -> None:
-    changed, freed = _freed_mib(heap.SYSTEM)
+    changed, freed, _ = _freed_mib(heap.SYSTEM)
     assert not changed and freed > 56, f"only {freed:.0f} MiB went back"
 
 

@@ -75,7 +75,7 @@ def root(
     version: Annotated[Optional[bool], typer.Option(
         "--version", callback=_version, is_eager=True, help="Print the version and exit.")] = None,
 ) -> None:
-    """Global options; each may also follow the stage command."""
+    """Global options; each but ``--heap`` may also follow the stage command."""
     heap.configure(heap_mode)
     ctx.obj = AppState(registry_path=registry_path, json=json_flag, seed=seed, device=device, config=config,
                        sets=list(sets or []), print_config=print_config)

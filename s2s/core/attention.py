@@ -5,8 +5,8 @@ The dynamics models attend over 13 tokens and the policy over 10, for thousands 
 projection into sequence-first ``[3, T, B, d]`` tensors (and in the backward pass fills a zeroed copy of
 that tensor for each of q, k and v) and calls an attention kernel sized for long sequences. Here the
 projection stays batch-first and the heads are views of it; per row the arithmetic is the same, so the
-result equals the module's within float rounding (tests/test_attention.py),
-the state dict is the module's, and the policy's update ran 1.5× faster (docs/train.md, "Throughput").
+result equals the module's within float rounding (tests/test_attention.py), the state dict is the module's,
+and one policy layer's forward and backward ran 1.5× faster (docs/train.md, "Throughput").
 
 Both functions take an ``nn.TransformerEncoderLayer`` built with ``norm_first=True``, ``batch_first=True`` and
 dropout 0, as every layer in s2s is; anything else is refused rather than computed differently.
@@ -58,6 +58,7 @@ def _heads(attn: nn.MultiheadAttention, h: torch.Tensor) -> torch.Tensor:
 
 
 def _feed_forward(layer: nn.TransformerEncoderLayer, y: torch.Tensor) -> torch.Tensor:
+    """The layer's pre-norm feed-forward branch, ``[..., d]`` → ``[..., d]`` (the residual is the caller's)."""
     return layer.linear2(layer.activation(layer.linear1(layer.norm2(y))))
 
 

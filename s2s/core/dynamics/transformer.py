@@ -31,6 +31,7 @@ class HistoryEncoder(nn.Module):
         self.surface = nn.Embedding(len(cv.SURFACES), d) if conditional else None
         layer = nn.TransformerEncoderLayer(d, spec.heads, dim_feedforward=4 * d, dropout=0.0, batch_first=True,
                                            norm_first=True)
+        # Holds the layers (and their state-dict names); they run through core.attention, not its forward.
         self.encoder = nn.TransformerEncoder(layer, spec.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
 

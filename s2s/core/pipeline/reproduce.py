@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
@@ -106,6 +107,7 @@ def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = 
         stamps = {STEP_KEY: key, "reproduce_profile": runner.label, **runner.stamps.get(step.id, {})}
         with registry.stamped(stage.kind, **stamps):
             version = stage(config, registry, show_progress=runner.show_progress, **stage.run_kwargs)
+        heap.release()  # the next stage need not find this one's peak still resident (core.heap)
         made[step.id] = version
         outcomes.append(Outcome(step, version, False, time.perf_counter() - began))
         log(f"{counter}: published {version.ref} in {outcomes[-1].seconds:.0f} s")

@@ -82,6 +82,7 @@ class ActorCritic(nn.Module):
         self.positions = nn.Parameter(torch.randn(spec.waypoints, spec.d_model) * 0.02)
         layer = nn.TransformerEncoderLayer(spec.d_model, spec.heads, 2 * spec.d_model, dropout=0.0,
                                            activation="gelu", batch_first=True, norm_first=True)
+        # Holds the layers (and their state-dict names); they run through core.attention, not its forward.
         self.encoder = nn.TransformerEncoder(layer, spec.layers, enable_nested_tensor=False)
         self.backbone = nn.Sequential(nn.Linear(spec.ego_hidden + spec.d_model, spec.backbone), nn.ELU())
         self.actor = nn.Linear(spec.backbone, 4)
