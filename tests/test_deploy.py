@@ -266,6 +266,25 @@ def test_deploy_is_repeatable_for_a_seed(deployed) -> None:
     assert first.equals(second)
 
 
+def test_a_deployment_is_the_same_driven_on_two_workers(deployed) -> None:
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    reg, summary, root, policy = deployed
+    wide = CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", "--policy", policy, "--track",
+                                    str(root / "oval.json"), "--ice-patches", "1", "--runs", "2", "--set",
+                                    "workers=2", "--name", "two-workers"], catch_exceptions=False)
+    assert wide.exit_code == 0, wide.output
+    one, two = reg.get(summary["ref"]), reg.get("two-workers")
+    for table in ("trace.parquet", "runs.parquet"):
+        timed = [c for c in pq.read_schema(one.path(table)).names if c.startswith("latency")]
+        assert pq.read_table(one.path(table)).drop(timed).equals(pq.read_table(two.path(table)).drop(timed))
+    states = [[(t, m) for topic, t, m in read_log(v.path("deploy.mcap")) if topic == "/vehicle/state"]
+              for v in (one, two)]
+    assert len(states[0]) > 100 and states[0] == states[1]
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--track", "missing.json"], "no such file"),
     (["--ice-patches", "5"], "at most 4"),

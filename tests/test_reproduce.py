@@ -17,6 +17,7 @@ from s2s.core.pipeline.reproduce import STEP_KEY, ReproduceConfig, step_key
 from s2s.core.registry import Registry
 from s2s.core.report.build import MISSING
 from s2s.core.report.tables import TABLES
+from s2s.core.stages.collect import CollectConfig
 from s2s.core.stages.deploy import DeployConfig
 from tests.conftest import REPO, run_s2s
 
@@ -50,6 +51,9 @@ def test_seeds_train_every_policy_once_per_seed_and_keep_the_first_seeds_steps()
 def test_step_key_follows_what_a_step_makes_not_where_it_runs() -> None:
     base = DeployConfig(policy="p@sha256:" + "0" * 64, runs=2)
     assert step_key("deploy", base) == step_key("deploy", base.replace(device="cuda", threads=4))
+    assert step_key("deploy", base) == step_key("deploy", base.replace(workers=2))  # same runs, side by side
+    collect = CollectConfig(duration="1m")
+    assert step_key("collect", collect) != step_key("collect", collect.replace(workers=2))  # slices seeded apart
     assert step_key("deploy", base) != step_key("deploy", base.replace(runs=3))
     assert step_key("deploy", base) != step_key("deploy", base.replace(policy="p@sha256:" + "1" * 64))
 

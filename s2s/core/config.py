@@ -29,7 +29,7 @@ import types
 import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin
+from typing import Any, ClassVar, Literal, TypeVar, get_args, get_origin
 
 from s2s.core.errors import ConfigError, S2SError
 
@@ -61,6 +61,11 @@ def option(
 @dataclass(frozen=True)
 class Config:
     """Base class of stage configs. Subclasses override :meth:`validate` for checks across fields."""
+
+    # Fields that say where or how wide a run executes, not what it makes: a pipeline's step key leaves them
+    # out (s2s reproduce), so the same step on another device or with more workers is the same step. A stage
+    # whose output does depend on such a field (collect's slices are seeded per worker) does not list it.
+    RUN_ONLY: ClassVar[tuple[str, ...]] = ("device", "threads")
 
     def __post_init__(self) -> None:
         hints = typing.get_type_hints(type(self))

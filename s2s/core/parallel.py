@@ -10,7 +10,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
@@ -41,30 +41,43 @@ def report(amount: float) -> None:
 
 def run_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
               on_progress: Callable[[float], None] = lambda _: None) -> list[R]:
+    """``[fn(task) for task in tasks]``, in ``workers`` processes."""
+    return list(ordered_results(fn, tasks, workers, on_progress))
+
+
+def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
+                    on_progress: Callable[[float], None] = lambda _: None) -> Iterator[R]:
+    """``fn(task)`` for each task, yielded in task order as soon as it and every task before it are done (so
+    a caller can write each result away instead of holding them all)."""
     global _local_report
     if workers <= 1 or len(tasks) <= 1:
         _local_report = on_progress
         try:
-            return [fn(task) for task in tasks]
+            for task in tasks:
+                yield fn(task)
         finally:
             _local_report = None
+        return
     context = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited Bullet or torch state
     progress = context.Queue()
-    results: dict[int, R] = {}
+    finished: dict[int, R] = {}
+    following = 0  # the next task to yield
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                              initargs=(progress,)) as pool:
         pending = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
         try:
-            while pending:
+            while pending or following < len(tasks):
                 done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 _drain(progress, on_progress)
                 for future in done:
-                    results[pending.pop(future)] = future.result()
-        except KeyboardInterrupt:
+                    finished[pending.pop(future)] = future.result()
+                while following in finished:
+                    yield finished.pop(following)
+                    following += 1
+        except (KeyboardInterrupt, GeneratorExit):  # GeneratorExit: the caller stopped reading (it failed)
             _interrupt_workers(pool, list(pending))
             raise
         _drain(progress, on_progress)
-    return [results[i] for i in range(len(tasks))]
 
 
 def _drain(q: Any, on_progress: Callable[[float], None]) -> None:

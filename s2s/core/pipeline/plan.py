@@ -61,13 +61,14 @@ SCALES = {
                      distill={"epochs": 40, "max_minutes": 3.0},
                      # A step budget, not a time one: the same policies on a slow or a busy machine.
                      train={"steps": 1_200_000},
-                     deploy={"runs": 10}, efficiency={},
+                     # Two cars side by side: a deployment is the same on any number of workers.
+                     deploy={"runs": 10, "workers": 2}, efficiency={},
                      train_scenes=1000),
     # The paper's scale: 8 h of data, 14-minute distillations, 19-minute PPO runs (12 M-step budget).
     "paper": Scale(collect={"duration": "4h", "workers": 2},
                    distill={"max_minutes": 14.0},
                    train={"steps": 12_000_000, "max_minutes": 19.0},
-                   deploy={"runs": 10}, efficiency={"worlds": 1024},
+                   deploy={"runs": 10, "workers": 2}, efficiency={"worlds": 1024},
                    train_scenes=1000),
 }
 

@@ -33,7 +33,6 @@ from s2s.core.registry.refs import digest_ref
 from s2s.core.runtime import check_device
 
 STEP_KEY = "reproduce_step"  # metadata every step's artifact carries
-RUN_ONLY = ("device", "threads")  # where and how wide a step runs: not part of what it makes
 
 
 @dataclass(frozen=True)
@@ -118,7 +117,7 @@ def step_key(stage: str, config: Config, stamps: dict[str, Any] | None = None) -
     """Same stage, same resolved config (inputs pinned by digest) → same key; where it runs is left out. A
     stage whose artifacts changed meaning declares a ``REVISION``: its older steps are then done again. A
     runner's ``stamps`` (a re-distillation round's) key too, so no other plan's step is taken for it."""
-    what = {k: v for k, v in config.to_dict().items() if k not in RUN_ONLY}
+    what = {k: v for k, v in config.to_dict().items() if k not in type(config).RUN_ONLY}
     keyed: dict[str, Any] = {"stage": stage, "config": what, **({"stamps": stamps} if stamps else {})}
     revision = STAGES[stage].revision
     if revision is not None:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -38,9 +38,10 @@ from s2s.core.errors import ConfigError
 from s2s.core.policy.bundle import load_policy
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
+from s2s.core.parallel import ordered_results
 from s2s.core.registry.refs import check_name
 from s2s.core.runtime import check_device, resolve_device, seed_everything
-from s2s.core.sim import PyBulletCar, Rates, SurfaceMap, SurfaceTypes, VehicleParams
+from s2s.core.sim import Rates, SurfaceMap, SurfaceTypes, VehicleParams
 from s2s.core.track.ice import IcePatchConfig, IceSite, ice_sites
 from s2s.core.track.io import load_track, save_track
 from s2s.core.track.speed import PROFILES, SpeedProfileConfig, profile_name, speed_profile
@@ -57,11 +58,11 @@ from s2s.core.transfer.lap import (
     StartPerturbation,
     draw_start,
     lap_length,
-    run_lap,
 )
 from s2s.core.transfer.metrics import run_metrics, summarize
 from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_table
 from s2s.core.transfer.reference import LapReference
+from s2s.core.transfer.runs import RunJob, drive
 
 SPEED_SOURCES = ("auto", "computed", "track")
 CONTROLLERS = ("policy", *EXPERTS)
@@ -71,6 +72,8 @@ SHOWN_LOSSES = 10  # loss-of-control lines kept in the artifact's metadata (all 
 @dataclass(frozen=True)
 class DeployConfig(Config):
     """Which policy, on which track, under which ice, how many runs."""
+
+    RUN_ONLY: ClassVar[tuple[str, ...]] = (*Config.RUN_ONLY, "workers")
 
     policy: str = option("", "Policy ref; empty = the newest policy.")
     controller: str = option("policy", "What drives: the policy, or a non-learned ceiling — expert (pure "
@@ -100,6 +103,8 @@ class DeployConfig(Config):
     name: str = option("", "Evaluation name; empty = deploy-<policy>-<track>-ice<N>.")
     seed: int = option(0, "Seed of the start perturbations.", ge=0)
     threads: int = option(1, "Torch threads for the policy (1: a deployment's single control thread).", ge=1)
+    workers: int = option(1, "Worker processes driving runs side by side, one car each; the deployment is the "
+                             "same for any number.", ge=1, le=64)
     device: str = option("cpu", "Where the policy runs: cpu, cuda, cuda:N, auto.")
 
     def validate(self) -> None:
@@ -110,6 +115,8 @@ class DeployConfig(Config):
         if self.controller != "policy" and self.policy:
             raise ConfigError(f"--controller {self.controller} drives without a policy: leave out --policy "
                               f"{self.policy}")
+        if self.workers > 1 and self.device != "cpu":
+            raise ConfigError(f"workers = {self.workers} drive on the CPU: set device = cpu or workers = 1")
         if self.controller == "policy" and self.dataset:
             raise ConfigError("dataset = … picks an expert's car; a policy drives the car its dynamics came from")
 
@@ -162,35 +169,32 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
 
 def _drive_runs(cfg: DeployConfig, driver: _Driver, reference: LapReference, surface: SurfaceMap,
                 log: DeployLog | None, show_progress: bool) -> tuple[list[LapResult], list[dict], list[float]]:
-    """``cfg.runs`` runs from seeded starts: their results, their rows of ``runs.parquet``, and the distance
-    each had to drive (m)."""
+    """``cfg.runs`` runs from seeded starts (on ``cfg.workers`` processes): their results, their rows of
+    ``runs.parquet``, and the distance each had to drive (m)."""
     rng = np.random.default_rng(cfg.seed)
-    sim = PyBulletCar(driver.vehicle, surface, driver.rates)
+    starts = [draw_start(reference, cfg.start, rng) for _ in range(cfg.runs)]
+    jobs = [RunJob(driver.controller, driver.vehicle, surface, driver.rates, reference, cfg.limits, start,
+                   cfg.threads, log is not None) for start in starts]
     results, runs, lengths = [], [], []
     progress = Progress(f"deploy {driver.label} on {reference.track.name}", cfg.runs, "runs", show_progress)
     try:
         with progress.running():
-            for k in range(cfg.runs):
-                start = draw_start(reference, cfg.start, rng)
+            for k, driven in enumerate(ordered_results(drive, jobs, cfg.workers, progress.advance)):
                 if log:
-                    log.begin_run(k)
-                result = run_lap(sim, driver.controller, reference, start, cfg.limits, log.step if log else None)
-                if log:
-                    log.end_run(result.outcome)
+                    log.write_run(k, driven.steps, driven.result.outcome)
+                start, result = starts[k], driven.result
                 results.append(result)
                 lengths.append(lap_length(reference.track, start))
                 runs.append({"run": k, "outcome": result.outcome, "start_s_m": start.s, "start_d_m": start.d,
                              "start_heading_rad": start.heading, "start_speed_mps": start.speed,
                              **run_metrics(result, lengths[-1])})
-                progress.advance(1, f"{int(sum(r['lap_completed'] for r in runs))} laps completed")
+                progress.advance(0, f"{int(sum(r['lap_completed'] for r in runs))} laps completed")
         if log:
             log.finish()
     except BaseException:
         if log:
             log.abandon()
         raise
-    finally:
-        sim.close()
     return results, runs, lengths
 
 

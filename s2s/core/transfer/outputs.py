@@ -58,33 +58,30 @@ def runs_table(runs: list[dict]) -> pa.Table:
 
 
 class DeployLog:
-    """The deployment's MCAP file: open it, ``begin_run``/``step``/``end_run`` per run, ``finish``."""
+    """The deployment's MCAP file: open it, ``write_run`` each run in turn, ``finish``."""
 
     def __init__(self, path: Path, metadata: dict[str, str], track: Track, surface: SurfaceMap):
         self._writer = RawLogWriter(path, metadata, EXTRA_TOPICS)
         self._offset_ns = 0
         self._last_ns = 0
-        self._run = 0
         self._writer.write_lines("/track", 0, [
             ("centre-line", track.xy.tolist(), track.closed, (0.8, 0.8, 0.8, 1.0), {}),
             ("left-edge", track.edge(+1).tolist(), track.closed, (1.0, 1.0, 1.0, 1.0), {}),
             ("right-edge", track.edge(-1).tolist(), track.closed, (1.0, 1.0, 1.0, 1.0), {})], thickness=0.3)
         self._writer.write_surface(0, surface.to_json()["patches"])
 
-    def begin_run(self, run: int) -> None:
-        self._run = run
+    def write_run(self, run: int, steps: list[tuple[list, dict]], outcome: str) -> None:
+        """A whole run, after the one before it: each control step's physics states and trace row, then how
+        it ended."""
         self._offset_ns = self._last_ns + (GAP_NS if run else 0)
         self._writer.write("/episode", self._offset_ns, {"episode": run, "event": "start", "layout": "deploy"})
-
-    def step(self, states: list, row: dict) -> None:
-        for state in states:
-            self._writer.write_state(self._time(state.t), self._run, state)
-        last = states[-1]
-        self._writer.write_pose(self._time(last.t), last)
-        self._writer.write("/deploy/step", self._time(last.t), {"run": self._run, **row})
-
-    def end_run(self, outcome: str) -> None:
-        self._writer.write("/episode", self._last_ns, {"episode": self._run, "event": "end", "reason": outcome})
+        for states, row in steps:
+            for state in states:
+                self._writer.write_state(self._time(state.t), run, state)
+            last = states[-1]
+            self._writer.write_pose(self._time(last.t), last)
+            self._writer.write("/deploy/step", self._time(last.t), {"run": run, **row})
+        self._writer.write("/episode", self._last_ns, {"episode": run, "event": "end", "reason": outcome})
         self._writer.flush()
 
     def finish(self) -> None:
