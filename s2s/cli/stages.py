@@ -180,6 +180,26 @@ def describe_deployment(v: Version) -> str:
     return "\n".join([summary, *(f"  {line}" for line in v.metadata.get("losses", []))])
 
 
+@stage_command(device=False)
+def export(
+    ctx: typer.Context,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
+    fmt: Annotated[Optional[str], typer.Option("--format", help="onnx or torchscript.")] = None,
+    gaussian: Annotated[Optional[bool], typer.Option(
+        "--gaussian", help="Also output the pre-tanh Gaussian's loc and scale.")] = None,
+    check_on: Annotated[Optional[str], typer.Option(
+        "--check-on", help="Deployment whose observations check it (default: the policy's newest).")] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Artifact name.")] = None,
+    options: StageOptions = StageOptions(),
+) -> None:
+    """Export a policy's control step to ONNX or TorchScript, checked against the bundle."""
+    run_stage(ctx, "export", {"policy": policy, "format": fmt, "gaussian": gaussian, "check_on": check_on,
+                              "name": name},
+              lambda v: (f"published {v.ref}: {v.metadata['format']}, largest difference from the bundle "
+                         f"{v.metrics['max_abs_error']:.1e} on {v.metadata['checked_on']} observations ({v.root})"),
+              options=options)
+
+
 @stage_command(seed=False, device=False)
 def report(
     ctx: typer.Context,
@@ -291,6 +311,7 @@ def register(app: typer.Typer) -> None:
     app.command("train")(train)
     app.command("evaluate")(evaluate)
     app.command("deploy")(deploy)
+    app.command("export")(export)
     app.command("report")(report)
     app.command("efficiency")(efficiency)
     app.command("reproduce")(reproduce)

@@ -72,8 +72,20 @@ class EfficiencyFiles:
     summary: str = "efficiency.json"
 
 
+@dataclass(frozen=True)
+class ExportFiles:
+    onnx: str = "model.onnx"
+    torchscript: str = "model.torchscript.pt"
+    spec: str = "spec.json"  # inputs, outputs, units, frames, the car, the check (docs/export.md)
+    readme: str = "README.md"  # how to drive with it, without s2s
+
+    def model(self, fmt: str) -> str:
+        """The model file of export format ``fmt`` (``onnx`` or ``torchscript``)."""
+        return {"onnx": self.onnx, "torchscript": self.torchscript}[fmt]
+
+
 DATASET, DYNAMICS, POLICY = DatasetFiles(), DynamicsFiles(), PolicyFiles()
-EVALUATION, DEPLOYMENT, EFFICIENCY = EvaluationFiles(), DeploymentFiles(), EfficiencyFiles()
+EVALUATION, DEPLOYMENT, EFFICIENCY, EXPORT = EvaluationFiles(), DeploymentFiles(), EfficiencyFiles(), ExportFiles()
 
 
 # --- metadata ----------------------------------------------------------------------------------------
@@ -187,6 +199,18 @@ class DeploymentMeta(Metadata):
     speed_scale: float
     reference: str
     ice_mu: float  # friction on the patches (recorded since 2026-12-17; earlier deployments drove μ 0.15)
+    runtime: str = "torch"  # what ran the policy: torch, or an exported model (onnx, torchscript)
+
+
+@dataclass(frozen=True)
+class ExportMeta(Metadata):
+    """What ``s2s export`` records of an exported model: its format, what it was exported from, and the
+    largest difference from the bundle's own actions on the observations it was checked on."""
+
+    format: str  # onnx or torchscript
+    source: str  # the policy's ref
+    checked_on: str  # a deployment's ref (its recorded observations), or "sampled"
+    max_abs_error: float
 
 
 @dataclass(frozen=True)

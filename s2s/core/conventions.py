@@ -68,6 +68,7 @@ def mirror_signs(layout: Layout) -> np.ndarray:
 # Indices into STATE (and, position by position, into DELTA).
 X, Y, YAW, VX, VY, YAW_RATE = range(6)
 POSITION = slice(X, Y + 1)  # the world position (x, y) of a STATE
+POSE = slice(X, YAW + 1)  # the world pose (x, y, yaw) of a STATE
 BODY_VELOCITY = slice(VX, YAW_RATE + 1)  # the body-frame velocities (vx, vy, yaw_rate) of a STATE
 # Indices into ACTION.
 TAU, STEER = range(2)

@@ -11,6 +11,7 @@ from s2s.core.dynamics.base import DynamicsModel, ModelSpec, current_velocity, d
 from s2s.core.dynamics.models import make_model, save_model
 from s2s.core.policy.bundle import save_policy
 from s2s.core.policy.network import ActorCritic, PolicySpec
+from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import ObservationSpec
 from s2s.core.registry import Registry, Version
 
@@ -52,15 +53,26 @@ def publish_model(registry: Registry, family: str = "bicycle", name: str | None 
     return out.version
 
 
-def publish_policy(registry: Registry, dynamics: Version, name: str = "policy-test") -> Version:
-    """An untrained policy bundle (full observation) on ``dynamics``, published as kind ``policy``."""
+def publish_policy(registry: Registry, dynamics: Version, name: str = "policy-test",
+                   observation: ObservationSpec = ObservationSpec(), lively: bool = False) -> Version:
+    """An untrained policy bundle on ``dynamics``, published as kind ``policy``. ``lively``: weights and
+    observation statistics drawn so that actions span [-1, 1], under a steering envelope (for checks that
+    an untrained policy's near-zero actions would pass trivially)."""
     torch.manual_seed(0)
-    observation = ObservationSpec()
     net = ActorCritic(PolicySpec(observation.ego_dim))
+    extra = {}
+    if lively:
+        with torch.no_grad():
+            net.actor.weight.normal_(0.0, 0.5)
+            net.ego_norm.mean.normal_(0.0, 2.0)
+            net.ego_norm.var.uniform_(0.5, 20.0)
+            net.waypoint_norm.var.uniform_(1.0, 30.0)
+        extra = {"steering": SteeringEnvelope(lateral_g=0.5).to_dict()}
+    family, schedule = dynamics.metadata.get("family", "bicycle"), "asphalt"
     with registry.publish(name, "policy", config={"test": True}, parents=[dynamics]) as out:
-        save_policy(out.path, net, observation, 0.1, {"dynamics": dynamics.ref, "family": "bicycle",
-                                                      "surface_schedule": "asphalt"})
-        out.metadata.update(asdict(PolicyMeta(family="bicycle", surface_schedule="asphalt", obs="full",
-                                              oracle_label=False, dynamics=dynamics.ref,
+        save_policy(out.path, net, observation, 0.1, {"dynamics": dynamics.ref, "family": family,
+                                                      "surface_schedule": schedule, **extra})
+        out.metadata.update(asdict(PolicyMeta(family=family, surface_schedule=schedule, obs=observation.kind,
+                                              oracle_label=observation.oracle_label, dynamics=dynamics.ref,
                                               last_action=observation.last_action, train_seed=0)))
     return out.version

@@ -14,7 +14,8 @@ from typing import Any
 
 from s2s.core.config import Config
 from s2s.core.registry import Registry, Version
-from s2s.core.stages import collect, deploy, distill, efficiency, evaluate, import_dataset, report, scenes, train
+from s2s.core.stages import (collect, deploy, distill, efficiency, evaluate, export, import_dataset, report, scenes,
+                             train)
 
 
 @dataclass(frozen=True)
@@ -43,5 +44,6 @@ STAGES: dict[str, Stage] = {
     "evaluate": Stage(evaluate.EvaluateConfig, evaluate.run, "evaluation"),
     "deploy": Stage(deploy.DeployConfig, deploy.run, "evaluation"),
     "efficiency": Stage(efficiency.EfficiencyConfig, efficiency.run, "evaluation"),
+    "export": Stage(export.ExportConfig, export.run, "export"),
     "report": Stage(report.ReportConfig, report.run, "report"),
 }

@@ -25,7 +25,7 @@ HEX_RE = re.compile(r"[0-9a-f]{8,64}")
 LATEST = "latest"
 
 # The kinds stages publish. Extensions add theirs with :func:`register_kind`.
-ARTIFACT_KINDS: set[str] = {"dataset", "dynamics", "policy", "evaluation", "report", "scenes"}
+ARTIFACT_KINDS: set[str] = {"dataset", "dynamics", "policy", "evaluation", "report", "scenes", "export"}
 
 
 def register_kind(kind: str) -> None:

@@ -77,7 +77,9 @@ def _expert_rows(patches: int, second: str) -> tuple[Row, ...]:
 # policies share their traits: a selected None means "not recorded".
 STUDY = {"dagger_round": None}
 # Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
-PUTNAM_PROTOCOL = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope"}
+# The policy run by torch (its bundle), as the paper's latencies were measured; exports have their own bench.
+PUTNAM_PROTOCOL = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
+                   "runtime": "torch"}
 PUTNAM = {**PUTNAM_PROTOCOL, **STUDY}
 # ... and the ice-patch tables those on the simulator's ice (deployments before 2026-12-17 drove μ 0.15).
 PUTNAM_ICE = {**PUTNAM, "ice_patches": 7, "ice_mu": cv.ICE_MU}
@@ -106,8 +108,8 @@ TABLES: tuple[Table, ...] = (
                     f"{_train(f, s)}; s2s evaluate --policy {policy_name(f, s)} --scenes turning")
                 for f in CONDITIONAL for s in ("asphalt", "mixed")),
           {"backend": "learned", "set": "turning", "surface": "ice-from-3s", **STUDY}),
-    Table("tracking", "Tracking, steering smoothness and inference latency on Putnam Park under nominal asphalt, "
-          "by observation; mean ± std over runs.", "evaluation", ("Model", "Obs"),
+    Table("tracking", "Tracking, steering smoothness and inference latency (the bundle in torch, one thread) on "
+          "Putnam Park under nominal asphalt, by observation; mean ± std over runs.", "evaluation", ("Model", "Obs"),
           (Column("CTE (m)", "cte_m", spread=True), Column("PTE (m)", "pte_m", spread=True),
            Column("HE (rad)", "he_rad", 3, spread=True), Column("STE (m/s)", "ste_mps", spread=True),
            Column("Steer D1 (1e-2)", "steer_d1", 2, 100.0, True), Column("Inference (ms)", "latency_ms", spread=True),

@@ -32,9 +32,10 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import DEPLOYMENT as FILES, DeploymentMeta, policy_traits
+from s2s.core.artifacts import DEPLOYMENT as FILES, EXPORT, DeploymentMeta, ExportMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
+from s2s.core.export.formats import FORMATS, Loaded
 from s2s.core.policy.bundle import load_policy
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
@@ -66,6 +67,7 @@ from s2s.core.transfer.runs import RunJob, drive
 
 SPEED_SOURCES = ("auto", "computed", "track")
 CONTROLLERS = ("policy", *EXPERTS)
+RUNTIMES = ("torch", *FORMATS)
 SHOWN_LOSSES = 10  # loss-of-control lines kept in the artifact's metadata (all are in diagnostics.json)
 
 
@@ -106,6 +108,9 @@ class DeployConfig(Config):
     workers: int = option(1, "Worker processes driving runs side by side, one car each; the deployment is the "
                              "same for any number.", ge=1, le=64)
     device: str = option("cpu", "Where the policy runs: cpu, cuda, cuda:N, auto.")
+    runtime: str = option("torch", "What runs the policy: torch (its bundle), or its export run by onnxruntime "
+                                   "(onnx) or torch.jit (torchscript); s2s export makes it.", choices=RUNTIMES)
+    export: str = option("", "The export the runtime runs; empty = the policy's newest in that format.")
 
     def validate(self) -> None:
         self.check_with(device=check_device, name=lambda v: v and check_name(v))
@@ -115,6 +120,11 @@ class DeployConfig(Config):
         if self.controller != "policy" and self.policy:
             raise ConfigError(f"--controller {self.controller} drives without a policy: leave out --policy "
                               f"{self.policy}")
+        if self.runtime != "torch" and (self.controller != "policy" or self.device != "cpu"):
+            raise ConfigError(f"runtime = {self.runtime!r} runs an exported policy on the CPU: it needs controller "
+                              "= policy and device = cpu")
+        if self.export and self.runtime == "torch":
+            raise ConfigError(f"export = {self.export!r} is run by runtime onnx or torchscript, not torch")
         if self.workers > 1 and self.device != "cpu":
             raise ConfigError(f"workers = {self.workers} drive on the CPU: set device = cpu or workers = 1")
         if self.controller == "policy" and self.dataset:
@@ -161,7 +171,8 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
         out.metrics.update(metrics)
         out.metadata.update(asdict(DeploymentMeta(
             backend="pybullet", controller=cfg.controller, track=track.name, ice_patches=cfg.ice_patches,
-            speed_scale=float(cfg.speed_scale), reference=reference_name, ice_mu=cfg.ice.mu)), losses=lines,
+            speed_scale=float(cfg.speed_scale), reference=reference_name, ice_mu=cfg.ice.mu, runtime=cfg.runtime)),
+            losses=lines,
             **driver.metadata)
     assert out.version is not None
     return out.version
@@ -246,9 +257,28 @@ def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
     if abs(rates.control_dt - policy.dt) > 1e-9:
         raise ConfigError(f"policy {version.ref}: control period {policy.dt} s, but the car runs at "
                           f"{rates.control_hz} Hz")
-    controller = PolicyController(policy, (vehicle.body_length_m, vehicle.body_width_m))
-    return _Driver(controller, vehicle, rates, version.name, version.ref, [version, dynamics],
-                   {"policy": version.ref, **traits}, version.ref, dynamics.ref)
+    controller = PolicyController(policy, (vehicle.body_length_m, vehicle.body_width_m),
+                                  device=resolve_device(cfg.device))
+    exported = _export(cfg, registry, version) if cfg.runtime != "torch" else None
+    if exported is not None:
+        controller.runtime = Loaded(cfg.runtime, exported.path(EXPORT.model(cfg.runtime)), controller.step.inputs,
+                                    cfg.threads)
+    return _Driver(controller, vehicle, rates, version.name, version.ref,
+                   [version, dynamics, *([exported] if exported else [])],
+                   {"policy": version.ref, **traits, **({"export": exported.ref} if exported else {})},
+                   version.ref, dynamics.ref)
+
+
+def _export(cfg: DeployConfig, registry: Registry, policy: Version) -> Version:
+    """The export of ``policy`` in the runtime's format: the named one (checked to be that), else the newest."""
+    fits = lambda v: v.metadata.get("source") == policy.ref and v.metadata.get("format") == cfg.runtime  # noqa: E731
+    version = registry.input(cfg.export, "export", f"{cfg.runtime} export of {policy.ref}; run `s2s export --policy "
+                             f"{policy.ref} --format {cfg.runtime}` first", where=fits)
+    meta = ExportMeta.of(version)
+    if (meta.source, meta.format) != (policy.ref, cfg.runtime):
+        raise ConfigError(f"export = {cfg.export!r} is a {meta.format} export of {meta.source}, not a {cfg.runtime} "
+                          f"export of {policy.ref}")
+    return version
 
 
 def _reference_name(track: Track, cfg: DeployConfig) -> str:

@@ -29,10 +29,9 @@ import torch
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.policy.bundle import Policy
+from s2s.core.policy.step import Eager, PolicyStep, step_inputs
 from s2s.core.sim.interface import Simulator, VehicleState
 from s2s.core.track.track import Track
-from s2s.core.tracking.actuation import SteeringEnvelope
-from s2s.core.tracking.observation import ego_features, waypoint_features
 from s2s.core.transfer.reference import LapReference
 
 OUTCOMES = ("lap", "off_road", "spin", "stalled", "timeout")
@@ -113,36 +112,36 @@ class Controller(Protocol):
         (conventions.REFERENCE, world frame) and the car's unwrapped arc length ``s`` (m)."""
 
 
+Runtime = Callable[[dict[str, np.ndarray]], np.ndarray]  # step inputs {name: [1, …]} → command [1, 2]
+
+
 class PolicyController:
-    """A policy bundle's deterministic action on the observation the learned env builds; ``excitation``
-    (optional) returns a ``[2]`` perturbation added to every command, which the policy then observes as its
-    previous command (data collection)."""
+    """A policy bundle's deterministic command: its whole control step (:class:`PolicyStep`: observation,
+    network, envelope) run by ``runtime`` — torch on ``device`` by default, or an exported model (``s2s
+    deploy --runtime``). ``excitation`` (optional) returns a ``[2]`` perturbation added to every command,
+    which the policy then observes as its previous command (data collection)."""
 
     def __init__(self, policy: Policy, car_size: tuple[float, float],
-                 excitation: Callable[[], np.ndarray] | None = None):
-        self.policy, self.dt, self.waypoints = policy, policy.dt, policy.observation.waypoints
+                 excitation: Callable[[], np.ndarray] | None = None, runtime: Runtime | None = None,
+                 device: str | torch.device = "cpu"):
+        self.dt, self.waypoints = policy.dt, policy.observation.waypoints
+        self.step = PolicyStep(policy)
+        self.runtime = runtime or Eager(self.step, device)
+        self.size = np.asarray(car_size, dtype=np.float32)  # [2] body length, width (m)
         self.excitation = excitation
-        self.envelope = SteeringEnvelope.from_bundle(policy.info)
-        self.size = torch.tensor([car_size], dtype=torch.float32)  # [1, 2] body length, width (m)
         self.reset()
 
     def reset(self) -> None:
         # A run starts on the reference at zero yaw rate: the learned env's start command for that is (0, 0).
-        self.last_action = torch.zeros(1, 2)  # [1, 2] conventions.ACTION: the previous command
+        self.last_action = np.zeros(2, dtype=np.float32)  # [2] conventions.ACTION: the previous command
 
     def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
-        spec = self.policy.observation
-        velocity = torch.tensor([[state.vx, state.vy, state.yaw_rate]], dtype=torch.float32)
-        surface = torch.tensor([state.surface], dtype=torch.float32)
-        ego = ego_features(spec, velocity, self.size, surface if spec.oracle_label else None, self.last_action)
-        pose = torch.tensor([[state.x, state.y, state.yaw]], dtype=torch.float32)
-        speed = torch.tensor([state.speed], dtype=torch.float32)
-        waypoints = waypoint_features(pose, speed, torch.as_tensor(ref, dtype=torch.float32)[None])
-        action = self.envelope.command(self.policy.net.act(ego, waypoints), speed)
+        now = np.array([state.x, state.y, state.yaw, state.vx, state.vy, state.yaw_rate])  # conventions.STATE
+        action = self.runtime(step_inputs(self.step, now, self.size, ref, self.last_action, state.surface))[0]
         if self.excitation is not None:
-            action = (action + torch.as_tensor(self.excitation(), dtype=torch.float32)).clamp(-1.0, 1.0)
+            action = np.clip(action + self.excitation(), -1.0, 1.0).astype(np.float32)
         self.last_action = action
-        return action[0].numpy()
+        return action
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,91 @@
+"""The inputs an exported model is checked on, and the check: its actions against the bundle's own.
+
+Recorded inputs come from a deployment of the policy on the PyBullet car: step t's inputs are the state the
+trace holds after step t − 1, the command applied then, and the reference waypoints from where the car then
+was on the lap (the deployment's track, with its reference speeds). Without a deployment, inputs are drawn
+around a car on a random arc (:func:`sampled`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from s2s.core import conventions as cv
+from s2s.core.artifacts import DEPLOYMENT
+from s2s.core.export.formats import ExportError
+from s2s.core.policy.step import CAR_SIZE, LABEL, LAST, REFERENCE, STATE, PolicyStep
+from s2s.core.registry import Version
+from s2s.core.track.io import load_track
+from s2s.core.transfer.reference import LapReference
+
+BATCH = 1024  # rows per runtime call in the check
+TRACE_COLUMNS = ("run", "step", "s_m", *cv.STATE.names, "tau", "delta", "surface")
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """``feeds {input name: float32 [N, …]}`` and where they came from."""
+
+    feeds: dict[str, np.ndarray]
+    source: str  # a deployment's ref, or "sampled"
+    commands: np.ndarray | None = None  # [n, 2] what the deployment applied on the first n (recorded) inputs
+
+    def __len__(self) -> int:
+        return len(self.feeds[STATE.name])
+
+
+def recorded(deployment: Version, step: PolicyStep, dt: float, limit: int) -> Inputs:
+    """Up to ``limit`` inputs rebuilt from ``deployment``'s trace (``dt``: the policy's control period, s)."""
+    try:
+        trace = pq.read_table(deployment.path(DEPLOYMENT.trace), columns=list(TRACE_COLUMNS)).to_pydict()
+        track = load_track(deployment.path(DEPLOYMENT.track))
+        vehicle = json.loads(deployment.path(DEPLOYMENT.summary).read_text())["vehicle"]
+        size = [float(vehicle["body_length_m"]), float(vehicle["body_width_m"])]
+    except (OSError, KeyError, TypeError, ValueError) as err:  # a damaged or foreign deployment
+        raise ExportError(f"deployment {deployment.ref}: cannot rebuild its observations ({err})") from None
+    if track.v_ref is None:
+        raise ExportError(f"deployment {deployment.ref}: its track.json has no reference speeds")
+    reference = LapReference(track, track.v_ref)
+    rows = [i for i in range(1, len(trace["run"])) if trace["run"][i] == trace["run"][i - 1]][:limit]
+    if not rows:
+        raise ExportError(f"deployment {deployment.ref}: its trace holds no second step of any run")
+    before = [i - 1 for i in rows]
+    column = lambda name: np.asarray(trace[name], dtype=np.float64)[before]  # noqa: E731
+    made = {STATE.name: np.stack([column(name) for name in cv.STATE.names], -1),
+            CAR_SIZE.name: np.tile(size, (len(rows), 1)),
+            LAST.name: np.stack([column("tau"), column("delta")], -1),
+            LABEL.name: column("surface"),
+            REFERENCE.name: np.stack([reference.waypoints(s, step.observation.waypoints, dt) for s in column("s_m")])}
+    commands = np.stack([np.asarray(trace["tau"])[rows], np.asarray(trace["delta"])[rows]], -1)
+    return Inputs({name: made[name].astype(np.float32) for name in step.inputs}, deployment.ref, commands)
+
+
+def sampled(step: PolicyStep, dt: float, count: int, seed: int) -> Inputs:
+    """``count`` inputs of a car at 0–35 m/s, anywhere, heading anywhere, with a reference on an arc ahead
+    of it (curvature up to 1/50 m, speeds near the car's), its previous command and surface at random."""
+    rng = np.random.default_rng(seed)
+    n, k = count, step.observation.waypoints
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    speed = rng.uniform(0.0, 35.0, n)
+    state = np.column_stack([rng.uniform(-500, 500, (n, 2)), yaw, speed, rng.normal(0, 0.5, n), rng.normal(0, 0.2, n)])
+    curvature = rng.uniform(0.001, 0.02, (n, 1)) * rng.choice([-1.0, 1.0], (n, 1))  # 1/m, never 0
+    ref_speed = np.clip(speed + rng.normal(0, 3.0, n), 0.0, None)
+    arc = ref_speed[:, None] * dt * np.arange(1, k + 1)  # [n, K] m along the arc
+    heading = yaw[:, None] + curvature * arc
+    along, side = np.sin(curvature * arc) / curvature, (1 - np.cos(curvature * arc)) / curvature  # ego frame (m)
+    x = state[:, [cv.X]] + along * np.cos(yaw)[:, None] - side * np.sin(yaw)[:, None]
+    y = state[:, [cv.Y]] + along * np.sin(yaw)[:, None] + side * np.cos(yaw)[:, None]
+    made = {STATE.name: state, CAR_SIZE.name: np.column_stack([rng.uniform(4.0, 5.2, n), rng.uniform(1.6, 2.0, n)]),
+            LAST.name: rng.uniform(-1, 1, (n, 2)), LABEL.name: rng.integers(0, 2, n).astype(np.float64),
+            REFERENCE.name: np.stack([x, y, cv.wrap_angle(heading), np.repeat(ref_speed[:, None], k, 1)], -1)}
+    return Inputs({name: made[name].astype(np.float32) for name in step.inputs}, "sampled")
+
+
+def actions(run, inputs: Inputs) -> np.ndarray:  # noqa: ANN001 — any runtime (transfer.lap.Runtime)
+    """``[N, 2]`` commands of ``run`` on every input, in batches of :data:`BATCH`."""
+    return np.concatenate([run({name: value[i:i + BATCH] for name, value in inputs.feeds.items()})
+                           for i in range(0, len(inputs), BATCH)])

@@ -1,0 +1,120 @@
+"""``s2s export``: a policy's whole control step as an ONNX or TorchScript model that runs without s2s.
+
+    s2s export --policy policy-trans-asphalt-full --format onnx
+    s2s export --format torchscript --gaussian        # the newest policy; also output loc and scale
+
+Published artifact (kind ``export``, default name ``export-<policy>-<format>``, parent: the policy)::
+
+    model.onnx | model.torchscript.pt   state + reference in, command out (s2s.core.policy.step)
+    spec.json                           inputs and outputs (shapes, fields, units, frames), control period,
+                                        the car the commands are for, the check below (s2s.export/1)
+    README.md                           how to drive with it from a car's state and a reference path
+
+The export is loaded back by its own runtime (onnxruntime, ``torch.jit.load``) and run on observations —
+rebuilt from a deployment of the policy on the PyBullet car where there is one, topped up with sampled
+ones — against the bundle's own actions; above the tolerance nothing is published.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from s2s.core import strict_json
+from s2s.core.artifacts import EXPORT, ExportMeta, policy_traits
+from s2s.core.config import Config, option
+from s2s.core.errors import ConfigError
+from s2s.core.export.check import Inputs, actions, recorded, sampled
+from s2s.core.export.formats import FORMATS, ExportError, Loaded
+from s2s.core.export.spec import readme, spec_json
+from s2s.core.policy.bundle import load_policy
+from s2s.core.policy.step import Eager, PolicyStep
+from s2s.core.registry import Registry, Version
+from s2s.core.registry.refs import check_name
+from s2s.core.runtime import seed_everything
+from s2s.core.transfer.car import car_of
+
+
+@dataclass(frozen=True)
+class ExportConfig(Config):
+    """Which policy, to which format, checked on what."""
+
+    policy: str = option("", "Policy ref; empty = the newest policy.")
+    format: str = option("onnx", "onnx (onnxruntime) or torchscript (torch.jit.load, libtorch).",
+                         choices=tuple(FORMATS))
+    gaussian: bool = option(False, "Also output the pre-tanh Gaussian's loc and scale (after the action).")
+    check_on: str = option("", "A deployment of the policy whose recorded observations check the export; empty "
+                               "= its newest deployment, if any.")
+    observations: int = option(10_000, "Observations the check runs (recorded first, then sampled).", ge=1,
+                               le=1_000_000)
+    tolerance: float = option(1e-5, "Largest difference from the bundle's actions that passes.", gt=0, le=1)
+    name: str = option("", "Artifact name; empty = export-<policy>-<format>.")
+    seed: int = option(0, "Seed of the sampled observations.", ge=0)
+    threads: int = option(1, "Threads of the runtime in the check.", ge=1)
+
+    def validate(self) -> None:
+        self.check_with(name=lambda v: v and check_name(v))
+
+
+def run(cfg: ExportConfig, registry: Registry, show_progress: bool = True) -> Version:
+    seed_everything(cfg.seed)
+    version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
+    policy = load_policy(version.root, "cpu", version.ref)
+    vehicle, _ = car_of(registry, registry.resolve(policy.info["dynamics"], kind="dynamics"))
+    step = PolicyStep(policy, cfg.gaussian).eval()
+    inputs = _check_inputs(cfg, registry, version, step, policy.dt)
+    fmt = FORMATS[cfg.format]
+    name = registry.check_publishable(cfg.name or f"export-{version.name}-{cfg.format}", "export")
+    with registry.publish(name, "export", config=cfg.to_dict(), parents=[version]) as out:
+        model = out.path / EXPORT.model(cfg.format)
+        fmt.write(step, model)
+        bundle = actions(Eager(step), inputs)
+        error = float(np.abs(actions(Loaded(cfg.format, model, step.inputs, cfg.threads), inputs) - bundle).max())
+        if not error <= cfg.tolerance:
+            raise ExportError(f"export of {version.ref} to {cfg.format}: its actions differ from the bundle's by "
+                              f"{error:.2e} (> tolerance {cfg.tolerance:g}) on {inputs.source}; nothing published")
+        check = {"observations": len(inputs), "source": inputs.source, "max_abs_error": error,
+                 "tolerance": cfg.tolerance, **_replayed(inputs, bundle)}
+        spec = spec_json(step, cfg.format, model.name, version.ref, policy.dt, vehicle, check)
+        (out.path / EXPORT.spec).write_text(strict_json.dumps(spec))
+        (out.path / EXPORT.readme).write_text(readme(spec))
+        out.metrics.update(max_abs_error=error, observations=len(inputs))
+        out.metadata.update(asdict(ExportMeta(cfg.format, version.ref, inputs.source, error)),
+                            **policy_traits(version))
+    assert out.version is not None
+    return out.version
+
+
+def _check_inputs(cfg: ExportConfig, registry: Registry, policy: Version, step: PolicyStep, dt: float) -> Inputs:
+    """The deployment's recorded observations (the named one, else the policy's newest), topped up with
+    sampled ones to ``cfg.observations``."""
+    deployment = _deployment(cfg, registry, policy)
+    if deployment is None:
+        return sampled(step, dt, cfg.observations, cfg.seed)
+    rebuilt = recorded(deployment, step, dt, cfg.observations)
+    missing = cfg.observations - len(rebuilt)
+    if missing <= 0:
+        return Inputs(rebuilt.feeds, f"{len(rebuilt)} recorded in {deployment.ref}", rebuilt.commands)
+    extra = sampled(step, dt, missing, cfg.seed)
+    feeds = {name: np.concatenate([rebuilt.feeds[name], extra.feeds[name]]) for name in rebuilt.feeds}
+    return Inputs(feeds, f"{len(rebuilt)} recorded in {deployment.ref}, {missing} sampled", rebuilt.commands)
+
+
+def _replayed(inputs: Inputs, bundle: np.ndarray) -> dict[str, float]:
+    """How closely the bundle, on the rebuilt observations, gives the commands the deployment applied (the
+    trace and track round positions to the millimetre, so not exactly)."""
+    if inputs.commands is None:
+        return {}
+    return {"recorded_commands_max_abs_error": float(np.abs(bundle[:len(inputs.commands)] - inputs.commands).max())}
+
+
+def _deployment(cfg: ExportConfig, registry: Registry, policy: Version) -> Version | None:
+    of_policy = lambda v: v.metadata.get("policy") == policy.ref and v.metadata.get("backend") == "pybullet"  # noqa: E731
+    if not cfg.check_on:
+        found = registry.newest("evaluation", of_policy)
+        return registry.get(found.ref, kind="evaluation") if found else None
+    deployment = registry.get(cfg.check_on, kind="evaluation")
+    if not of_policy(deployment):
+        raise ConfigError(f"check_on = {cfg.check_on!r} is not a deployment of {policy.ref} on the PyBullet car")
+    return deployment
