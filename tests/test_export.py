@@ -89,7 +89,7 @@ def test_deploy_drives_the_same_laps_with_the_onnx_runtime(study) -> None:
     policy = policies[("ddm", "full", False)]
     _cli(reg, "export", "--policy", policy.ref, "--set", "observations=500")
     runs = {runtime: _cli(reg, "deploy", "--policy", policy.ref, "--track", str(root / "oval.json"), "--runs", "2",
-                          "--set", f"runtime={runtime}", "--set", "log=false", "--name", f"rt-{runtime}")
+                          "--runtime", runtime, "--set", "log=false", "--name", f"rt-{runtime}")
             for runtime in ("torch", "onnx")}
     torch_run, onnx_run = (reg.get(runs[r]["ref"]) for r in ("torch", "onnx"))
     assert onnx_run.metadata["runtime"] == "onnx" and torch_run.metadata["runtime"] == "torch"

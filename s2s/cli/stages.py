@@ -161,13 +161,15 @@ def deploy(
         "--speed-scale", help="Multiplies the reference speed profile.")] = None,
     reference: Annotated[Optional[str], typer.Option(
         "--reference", help="Computed reference lap: race-envelope, grip-limit, custom.")] = None,
+    runtime: Annotated[Optional[str], typer.Option(
+        "--runtime", help="torch (the bundle), or its export: onnx, torchscript (s2s export).")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Run a policy zero-shot in the high-fidelity simulator on a track (or an expert, as the ceiling)."""
     run_stage(ctx, "deploy",
               {"policy": policy, "controller": controller, "track": track, "ice_patches": ice_patches, "runs": runs,
-               "speed_scale": speed_scale, "reference": reference, "name": name},
+               "speed_scale": speed_scale, "reference": reference, "runtime": runtime, "name": name},
               describe_deployment, options=options)
 
 
