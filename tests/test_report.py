@@ -15,7 +15,7 @@ from s2s.core.report.tables import TABLES
 from tests.helpers.models import publish_model, publish_policy
 
 DEPLOY_META = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
-               "family": "bicycle", "obs": "full", "surface_schedule": "asphalt", "oracle_label": False}
+               "runtime": "torch", "family": "bicycle", "obs": "full", "surface_schedule": "asphalt", "oracle_label": False}
 
 
 def _report(reg: Registry, *args: str):
@@ -48,6 +48,8 @@ def test_cells_come_from_the_newest_matching_artifact_with_their_spread(registry
                          {"cte_m": 0.091, "cte_m_std": 0.012, "steer_d1": 0.0179, "steer_d1_std": 0.0021,
                           "laps_completed": 10})
     _evaluation(registry, "deploy-ice", {**DEPLOY_META, "ice_patches": 7}, {"cte_m": 9.0})  # another table
+    _evaluation(registry, "deploy-onnx", {**DEPLOY_META, "ice_patches": 0, "runtime": "onnx"},
+                {"cte_m": 9.0})  # an export drove: not the bundle's latency
     result = _report(registry, "--table", "tracking", "--set", "figures=false")
     assert result.exit_code == 0, result.output
     row = next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Full |"))
@@ -149,7 +151,7 @@ def test_only_seeds_measured_the_same_way_are_averaged(registry: Registry) -> No
 
 
 def test_ice_rows_read_deployments_on_the_protocols_ice_and_expert_rows_expert_ones_only(registry: Registry) -> None:
-    putnam = {**{key: DEPLOY_META[key] for key in ("backend", "track", "speed_scale", "reference")},
+    putnam = {**{key: DEPLOY_META[key] for key in ("backend", "track", "speed_scale", "reference", "runtime")},
               "ice_patches": 7, "ice_mu": cv.ICE_MU}
     _evaluation(registry, "deploy-expert", {**putnam, "controller": "expert"}, {"distance_pct": 28.0, "he_rad": 0.01})
     _evaluation(registry, "deploy-policy", {**DEPLOY_META, **putnam, "family": "ddm", "controller": "policy"},

@@ -14,9 +14,10 @@ from contextlib import contextmanager
 class Progress:
     """Counts work done towards ``total`` (in ``unit``) and shows the rate."""
 
-    def __init__(self, description: str, total: float, unit: str, enabled: bool = True):
+    def __init__(self, description: str, total: float, unit: str, enabled: bool = True, done: float = 0.0):
+        """``done``: work finished before this run (a resumed one), counted towards the total, not the rate."""
         self.description, self.total, self.unit, self.enabled = description, total, unit, enabled
-        self.done = 0.0
+        self.done = self._before = done
         self._start = time.monotonic()
         self._last_line = 0.0
         self._finished = False
@@ -38,7 +39,7 @@ class Progress:
                   file=sys.stderr, flush=True)
 
     def rate(self) -> float:
-        return self.done / max(time.monotonic() - self._start, 1e-9)
+        return (self.done - self._before) / max(time.monotonic() - self._start, 1e-9)
 
     @contextmanager
     def running(self) -> Iterator[Progress]:

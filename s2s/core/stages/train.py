@@ -137,8 +137,7 @@ def run(cfg: TrainConfig, registry: Registry, show_progress: bool = True, resume
         print(f"train: resuming from the checkpoint at iteration {state.iteration} ({state.frames:,} steps)",
               file=sys.stderr, flush=True)
     # 3. PPO.
-    progress = Progress(f"train {model.spec.family}", cfg.steps, "steps", enabled=show_progress)
-    progress.done = state.frames
+    progress = Progress(f"train {model.spec.family}", cfg.steps, "steps", enabled=show_progress, done=state.frames)
     try:
         with deferred_stop() as stop, progress.running():  # SIGINT / SIGTERM: finish the iteration, checkpoint
             state = train_ppo(env, net, cfg.ppo, cfg.steps, state, optimizer,
