@@ -271,12 +271,14 @@ def test_a_deployment_is_the_same_driven_on_two_workers(deployed) -> None:
 
     from s2s.cli.app import app
 
-    reg, summary, root, policy = deployed
-    wide = CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", "--policy", policy, "--track",
-                                    str(root / "oval.json"), "--ice-patches", "1", "--runs", "2", "--set",
-                                    "workers=2", "--name", "two-workers"], catch_exceptions=False)
-    assert wide.exit_code == 0, wide.output
-    one, two = reg.get(summary["ref"]), reg.get("two-workers")
+    reg, _, root, _ = deployed
+    policy = publish_policy(reg, publish_model(reg, "ddm", name="dyn-lively"), "p-lively", lively=True)
+    for workers in (1, 2):
+        result = CliRunner().invoke(app, ["--registry", str(reg.root), "deploy", "--policy", policy.ref, "--track",
+                                          str(root / "oval.json"), "--ice-patches", "1", "--runs", "3", "--set",
+                                          f"workers={workers}", "--name", f"workers-{workers}"], catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+    one, two = reg.get("workers-1"), reg.get("workers-2")
     for table in ("trace.parquet", "runs.parquet"):
         timed = [c for c in pq.read_schema(one.path(table)).names if c.startswith("latency")]
         assert pq.read_table(one.path(table)).drop(timed).equals(pq.read_table(two.path(table)).drop(timed))

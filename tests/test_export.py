@@ -57,7 +57,8 @@ def test_an_export_reproduces_the_bundle_on_recorded_observations(study, case, f
     version = reg.get(summary["ref"], kind="export")
     spec = json.loads(version.path("spec.json").read_text())
     assert version.metadata["max_abs_error"] <= 1e-5 and spec["check"]["observations"] == 2000
-    assert "recorded in deploy-" in spec["check"]["source"]
+    assert spec["check"]["checked_on"].startswith("deploy-p-") and spec["check"]["recorded"] > 10
+    assert spec["check"]["recorded"] + spec["check"]["sampled"] == 2000
     assert spec["check"]["recorded_commands_max_abs_error"] < 1e-3  # the rebuilt inputs are the deployment's
     names = [t["name"] for t in spec["inputs"]]
     assert ("surface" in names) == case[2] and names[0] == "state" and names[-1] == "reference"
@@ -89,7 +90,8 @@ def test_deploy_drives_the_same_laps_with_the_onnx_runtime(study) -> None:
     policy = policies[("ddm", "full", False)]
     _cli(reg, "export", "--policy", policy.ref, "--set", "observations=500")
     runs = {runtime: _cli(reg, "deploy", "--policy", policy.ref, "--track", str(root / "oval.json"), "--runs", "2",
-                          "--runtime", runtime, "--set", "log=false", "--name", f"rt-{runtime}")
+                          "--runtime", runtime, "--set", "log=false", "--name", f"rt-{runtime}",
+                          *(["--set", "workers=2"] if runtime == "onnx" else []))  # the export loads in each worker
             for runtime in ("torch", "onnx")}
     torch_run, onnx_run = (reg.get(runs[r]["ref"]) for r in ("torch", "onnx"))
     assert onnx_run.metadata["runtime"] == "onnx" and torch_run.metadata["runtime"] == "torch"
@@ -114,17 +116,29 @@ def test_an_export_above_its_tolerance_is_refused_and_nothing_is_published(study
     assert len(reg.list(kind="export")) == before
 
 
+def _broken_deployment(reg, policy, name: str) -> None:  # noqa: ANN001
+    """A deployment of ``policy`` (as its metadata claims) whose trace lacks the columns a check needs."""
+    import pyarrow as pa
+
+    with reg.publish(name, "evaluation", config={"test": True},
+                     metadata={"policy": policy.ref, "backend": "pybullet"}) as out:
+        pq.write_table(pa.table({"run": [0, 0], "x": [0.0, float("nan")]}), out.path / "trace.parquet")
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["deploy", "--policy", "p-unexported", "--set", "runtime=torchscript"], "s2s export --policy"),
     (["export", "--policy", "nope"], "nope"),
     (["export", "--policy", "p-trans-speed", "--check-on", "deploy-p-ddm-full"], "not a deployment of"),
     (["export", "--format", "tflite"], "tflite"),
+    (["export", "--policy", "p-trans-speed", "--check-on", "deploy-broken"], "cannot rebuild its observations"),
 ])
 def test_bad_export_input_is_one_line(study, args: list[str], message: str) -> None:
     from s2s.cli.app import app
     from typer.testing import CliRunner
 
-    reg, root, _ = study
+    reg, root, policies = study
+    if "deploy-broken" in args and not reg.list(kind="evaluation", name="deploy-broken"):
+        _broken_deployment(reg, policies[("trans", "speed", False)], "deploy-broken")
     if args[0] == "deploy":
         if not reg.list(kind="policy", name="p-unexported"):
             publish_policy(reg, publish_model(reg, "bicycle", name="dyn-unexported"), "p-unexported")

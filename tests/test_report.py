@@ -15,7 +15,8 @@ from s2s.core.report.tables import TABLES
 from tests.helpers.models import publish_model, publish_policy
 
 DEPLOY_META = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
-               "runtime": "torch", "family": "bicycle", "obs": "full", "surface_schedule": "asphalt", "oracle_label": False}
+               "runtime": "torch", "family": "bicycle", "obs": "full", "surface_schedule": "asphalt",
+               "oracle_label": False}
 
 
 def _report(reg: Registry, *args: str):
@@ -50,13 +51,16 @@ def test_cells_come_from_the_newest_matching_artifact_with_their_spread(registry
     _evaluation(registry, "deploy-ice", {**DEPLOY_META, "ice_patches": 7}, {"cte_m": 9.0})  # another table
     _evaluation(registry, "deploy-onnx", {**DEPLOY_META, "ice_patches": 0, "runtime": "onnx"},
                 {"cte_m": 9.0})  # an export drove: not the bundle's latency
+    before_runtime = {k: v for k, v in DEPLOY_META.items() if k != "runtime"} | {"ice_patches": 0, "obs": "speed"}
+    _evaluation(registry, "deploy-old", before_runtime, {"cte_m": 0.7})  # recorded before runtime: torch
     result = _report(registry, "--table", "tracking", "--set", "figures=false")
     assert result.exit_code == 0, result.output
     row = next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Full |"))
     assert "0.09 ± 0.01" in row and "1.79 ± 0.21" in row and "| 10 |" in row and "9.00" not in row
+    assert "| 0.70 |" in next(line for line in result.stdout.splitlines() if line.startswith("| Bicycle | Speed |"))
     assert f"`{newest.ref}`" in result.stdout
     report = registry.get("report")
-    assert [p.split("@")[0] for p in report.parents] == ["deploy-b"]
+    assert [p.split("@")[0] for p in report.parents] == ["deploy-b", "deploy-old"]
 
 
 @pytest.mark.parametrize(("fmt", "marker"), [("latex", r"\begin{tabular}"), ("csv", "Model,SSDE (m)")])

@@ -198,7 +198,8 @@ def export(
     run_stage(ctx, "export", {"policy": policy, "format": fmt, "gaussian": gaussian, "check_on": check_on,
                               "name": name},
               lambda v: (f"published {v.ref}: {v.metadata['format']}, largest difference from the bundle "
-                         f"{v.metrics['max_abs_error']:.1e} on {v.metadata['checked_on']} observations ({v.root})"),
+                         f"{v.metrics['max_abs_error']:.1e} on {v.metadata['recorded']} observations recorded in "
+                         f"{v.metadata['checked_on']} and {v.metadata['sampled']} sampled ({v.root})"),
               options=options)
 
 

@@ -81,7 +81,7 @@ class ExportFiles:
 
     def model(self, fmt: str) -> str:
         """The model file of export format ``fmt`` (``onnx`` or ``torchscript``)."""
-        return {"onnx": self.onnx, "torchscript": self.torchscript}[fmt]
+        return getattr(self, fmt)
 
 
 DATASET, DYNAMICS, POLICY = DatasetFiles(), DynamicsFiles(), PolicyFiles()
@@ -199,7 +199,7 @@ class DeploymentMeta(Metadata):
     speed_scale: float
     reference: str
     ice_mu: float  # friction on the patches (recorded since 2026-12-17; earlier deployments drove μ 0.15)
-    runtime: str = "torch"  # what ran the policy: torch, or an exported model (onnx, torchscript)
+    runtime: str = "torch"  # what ran the policy: torch, or an exported model (recorded since 2026-12-17)
 
 
 @dataclass(frozen=True)
@@ -209,7 +209,9 @@ class ExportMeta(Metadata):
 
     format: str  # onnx or torchscript
     source: str  # the policy's ref
-    checked_on: str  # a deployment's ref (its recorded observations), or "sampled"
+    checked_on: str  # the deployment whose recorded observations it was checked on, or "sampled" (none)
+    recorded: int  # observations rebuilt from that deployment …
+    sampled: int  # … and drawn
     max_abs_error: float
 
 
@@ -237,10 +239,22 @@ class RoundMeta(Metadata):
         return asdict(cls.of(version)) if version.metadata.get("dagger_round") is not None else {}
 
 
+# What a field missing from an older artifact stands for, where its contract says (read by the report).
+ABSENT_MEANS = {"runtime": DeploymentMeta.runtime}
+
+
 def policy_traits(version: Stored) -> dict[str, Any]:
     """What an evaluation, a deployment or a measurement of a policy copies from it: its traits, and its
     round when it was made by ``s2s dagger`` (so the study's tables never read it)."""
     return PolicyMeta.of(version).traits() | RoundMeta.carried(version)
+
+
+def recorded(version: Stored, key: str) -> Any:
+    """``version``'s metadata ``key``; where it is absent, the default its contract declares for artifacts
+    from before the field existed (a deployment without ``runtime`` ran the bundle in torch), else None."""
+    if key in version.metadata:
+        return version.metadata[key]
+    return ABSENT_MEANS.get(key)
 
 
 def metadata_fields(*classes: type) -> frozenset[str]:

@@ -74,7 +74,7 @@ def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
                 while following in finished:
                     yield finished.pop(following)
                     following += 1
-        except (KeyboardInterrupt, GeneratorExit):  # GeneratorExit: the caller stopped reading (it failed)
+        except BaseException:  # an interrupt, a task that failed, or a caller that stopped reading (it failed)
             _interrupt_workers(pool, list(pending))
             raise
         _drain(progress, on_progress)

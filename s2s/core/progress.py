@@ -51,7 +51,7 @@ class Progress:
                               TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
                               console=Console(stderr=True)) as bar:
                 self._bar = bar
-                self._task = bar.add_task(self.description, total=self.total, rate="")
+                self._task = bar.add_task(self.description, total=self.total, completed=self.done, rate="")
                 yield self
             self._bar = None
         else:

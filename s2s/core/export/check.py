@@ -12,10 +12,12 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from s2s.core import conventions as cv
 from s2s.core.artifacts import DEPLOYMENT
+from s2s.core.errors import S2SError
 from s2s.core.export.formats import ExportError
 from s2s.core.policy.step import CAR_SIZE, LABEL, LAST, REFERENCE, STATE, PolicyStep
 from s2s.core.registry import Version
@@ -23,45 +25,66 @@ from s2s.core.track.io import load_track
 from s2s.core.transfer.reference import LapReference
 
 BATCH = 1024  # rows per runtime call in the check
-TRACE_COLUMNS = ("run", "step", "s_m", *cv.STATE.names, "tau", "delta", "surface")
+COMMAND = list(cv.ACTION.names)  # the trace's command columns (tau, delta)
+TRACE_COLUMNS = ["run", "step", "s_m", *cv.STATE.names, *COMMAND, "surface"]  # of transfer.lap.TRACE_UNITS
 
 
 @dataclass(frozen=True)
 class Inputs:
-    """``feeds {input name: float32 [N, …]}`` and where they came from."""
+    """``feeds {input name: float32 [N, …]}``; the first ``recorded`` rebuilt from ``deployment`` (its ref),
+    with ``commands [recorded, 2]`` the deployment applied on them, the rest sampled."""
 
     feeds: dict[str, np.ndarray]
-    source: str  # a deployment's ref, or "sampled"
-    commands: np.ndarray | None = None  # [n, 2] what the deployment applied on the first n (recorded) inputs
+    deployment: str | None = None
+    recorded: int = 0
+    commands: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.feeds[STATE.name])
 
+    @property
+    def sampled(self) -> int:
+        return len(self) - self.recorded
+
+    def topped_up(self, extra: Inputs) -> Inputs:
+        feeds = {name: np.concatenate([self.feeds[name], extra.feeds[name]]) for name in self.feeds}
+        return Inputs(feeds, self.deployment, self.recorded, self.commands)
+
 
 def recorded(deployment: Version, step: PolicyStep, dt: float, limit: int) -> Inputs:
-    """Up to ``limit`` inputs rebuilt from ``deployment``'s trace (``dt``: the policy's control period, s)."""
-    try:
-        trace = pq.read_table(deployment.path(DEPLOYMENT.trace), columns=list(TRACE_COLUMNS)).to_pydict()
-        track = load_track(deployment.path(DEPLOYMENT.track))
-        vehicle = json.loads(deployment.path(DEPLOYMENT.summary).read_text())["vehicle"]
-        size = [float(vehicle["body_length_m"]), float(vehicle["body_width_m"])]
-    except (OSError, KeyError, TypeError, ValueError) as err:  # a damaged or foreign deployment
-        raise ExportError(f"deployment {deployment.ref}: cannot rebuild its observations ({err})") from None
-    if track.v_ref is None:
-        raise ExportError(f"deployment {deployment.ref}: its track.json has no reference speeds")
-    reference = LapReference(track, track.v_ref)
-    rows = [i for i in range(1, len(trace["run"])) if trace["run"][i] == trace["run"][i - 1]][:limit]
-    if not rows:
+    """Up to ``limit`` inputs rebuilt from ``deployment``'s trace (``dt``: the policy's control period, s).
+    Someone else's deployment is read as data: missing columns, broken step order or non-finite values are
+    refused with one line."""
+    trace, track, size = _deployment_files(deployment)
+    run, number = trace["run"], trace["step"]
+    follows = np.flatnonzero((run[1:] == run[:-1]) & (number[1:] == number[:-1] + 1))[:limit] + 1  # rows t ≥ 1
+    if not len(follows):
         raise ExportError(f"deployment {deployment.ref}: its trace holds no second step of any run")
-    before = [i - 1 for i in rows]
-    column = lambda name: np.asarray(trace[name], dtype=np.float64)[before]  # noqa: E731
-    made = {STATE.name: np.stack([column(name) for name in cv.STATE.names], -1),
-            CAR_SIZE.name: np.tile(size, (len(rows), 1)),
-            LAST.name: np.stack([column("tau"), column("delta")], -1),
-            LABEL.name: column("surface"),
-            REFERENCE.name: np.stack([reference.waypoints(s, step.observation.waypoints, dt) for s in column("s_m")])}
-    commands = np.stack([np.asarray(trace["tau"])[rows], np.asarray(trace["delta"])[rows]], -1)
-    return Inputs({name: made[name].astype(np.float32) for name in step.inputs}, deployment.ref, commands)
+    before = follows - 1
+    k = step.observation.waypoints
+    made = {STATE.name: np.stack([trace[name][before] for name in cv.STATE.names], -1),
+            CAR_SIZE.name: np.tile(size, (len(before), 1)),
+            LAST.name: np.stack([trace[c][before] for c in COMMAND], -1), LABEL.name: trace["surface"][before],
+            REFERENCE.name: np.stack([track.waypoints(s, k, dt) for s in trace["s_m"][before]])}
+    if not all(np.isfinite(made[name]).all() for name in step.inputs):
+        raise ExportError(f"deployment {deployment.ref}: its trace or track holds non-finite values")
+    commands = np.stack([trace[c][follows] for c in COMMAND], -1)
+    return Inputs({name: made[name].astype(np.float32) for name in step.inputs}, deployment.ref, len(follows), commands)
+
+
+def _deployment_files(deployment: Version) -> tuple[dict[str, np.ndarray], LapReference, list[float]]:
+    """The trace's columns (float64 arrays), the lap reference of its track and the car's body size (m)."""
+    try:
+        table = pq.read_table(deployment.path(DEPLOYMENT.trace), columns=TRACE_COLUMNS)
+        trace = {name: table.column(name).to_numpy(zero_copy_only=False).astype(np.float64) for name in TRACE_COLUMNS}
+        track = load_track(deployment.path(DEPLOYMENT.track))
+        vehicle = json.loads(deployment.path(DEPLOYMENT.summary).read_text())["vehicle"]  # size checked finite
+        size = [float(vehicle["body_length_m"]), float(vehicle["body_width_m"])]
+    except (OSError, KeyError, TypeError, ValueError, pa.ArrowException, S2SError) as err:  # damaged or foreign
+        raise ExportError(f"deployment {deployment.ref}: cannot rebuild its observations ({str(err)[:160]})") from None
+    if track.v_ref is None or not np.all(np.isfinite(track.v_ref)) or np.any(track.v_ref <= 0):
+        raise ExportError(f"deployment {deployment.ref}: its track.json has no positive reference speeds")
+    return trace, LapReference(track, track.v_ref), size
 
 
 def sampled(step: PolicyStep, dt: float, count: int, seed: int) -> Inputs:
@@ -82,7 +105,7 @@ def sampled(step: PolicyStep, dt: float, count: int, seed: int) -> Inputs:
     made = {STATE.name: state, CAR_SIZE.name: np.column_stack([rng.uniform(4.0, 5.2, n), rng.uniform(1.6, 2.0, n)]),
             LAST.name: rng.uniform(-1, 1, (n, 2)), LABEL.name: rng.integers(0, 2, n).astype(np.float64),
             REFERENCE.name: np.stack([x, y, cv.wrap_angle(heading), np.repeat(ref_speed[:, None], k, 1)], -1)}
-    return Inputs({name: made[name].astype(np.float32) for name in step.inputs}, "sampled")
+    return Inputs({name: made[name].astype(np.float32) for name in step.inputs})
 
 
 def actions(run, inputs: Inputs) -> np.ndarray:  # noqa: ANN001 — any runtime (transfer.lap.Runtime)

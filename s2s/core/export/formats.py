@@ -22,13 +22,11 @@ import numpy as np
 import torch
 
 from s2s.core.errors import S2SError
-from s2s.core.policy.step import PolicyStep
+from s2s.core.policy.step import ACTION, PolicyStep, Runtime
 
+ACTION_OUTPUT = ACTION.name
 OPSET = 18  # every onnxruntime since 1.14 runs it; 1.20 is what the docs promise
 ONNXRUNTIME = "onnxruntime>=1.20"
-
-
-Run = Callable[[dict[str, np.ndarray]], np.ndarray]  # feeds {input name: float32 [B, …]} → action [B, 2]
 
 
 class ExportError(S2SError):
@@ -65,7 +63,7 @@ def write_onnx(step: PolicyStep, path: Path) -> None:
                           external_data=False, dynamic_shapes=(tuple({0: batch} for _ in step.inputs),))
 
 
-def _open_onnx(path: Path, inputs: tuple[str, ...], threads: int) -> Run:
+def _open_onnx(path: Path, inputs: tuple[str, ...], threads: int) -> Runtime:
     try:
         import onnxruntime
     except ImportError:
@@ -76,8 +74,11 @@ def _open_onnx(path: Path, inputs: tuple[str, ...], threads: int) -> Run:
         session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as err:  # noqa: BLE001 — onnxruntime raises its own exception types for a bad file
         raise ExportError(f"{path.name}: onnxruntime cannot load it ({str(err)[:160]})") from None
-    first = session.get_outputs()[0].name
-    return lambda feeds: session.run([first], {name: feeds[name] for name in inputs})[0]
+    names, outputs = [i.name for i in session.get_inputs()], [o.name for o in session.get_outputs()]
+    if names != list(inputs) or outputs[0] != ACTION_OUTPUT:
+        raise ExportError(f"{path.name}: takes {names} and gives {outputs}; this policy needs {list(inputs)} → "
+                          f"{ACTION_OUTPUT} first (an export of another model?)")
+    return lambda feeds: session.run([ACTION_OUTPUT], {name: feeds[name] for name in inputs})[0]
 
 
 def write_torchscript(step: PolicyStep, path: Path) -> None:
@@ -85,7 +86,7 @@ def write_torchscript(step: PolicyStep, path: Path) -> None:
         torch.jit.trace(step.eval(), step.example(2)).save(str(path))
 
 
-def _open_torchscript(path: Path, inputs: tuple[str, ...], threads: int) -> Run:
+def _open_torchscript(path: Path, inputs: tuple[str, ...], threads: int) -> Runtime:
     torch.set_num_threads(threads)  # torch's threads are per process: the deploy loop's setting too
     try:
         with _quietly():

@@ -40,7 +40,6 @@ def readme(spec: dict[str, Any]) -> str:
     outs = "\n".join(f"| `{t['name']}` | {_shape(t)} | {', '.join(_fields(t))} | {t['doc']} |"
                      for t in spec["outputs"])
     names = [t["name"] for t in spec["inputs"]]
-    feeds = ", ".join(f'"{n}": {n}' for n in names)
     check = spec["check"]
     return f"""# Exported policy: {spec['source']}
 
@@ -77,22 +76,13 @@ Building them from your car and your path:
 - `delta` in [-1, 1]: road-wheel angle `delta × {car['max_steer_rad']}` rad (left positive), reached at most at
   {car['max_steer_rate_rad_s']} rad/s; the envelope already limits it at speed.
 
-## Minimal use (Python, onnxruntime)
-
-```python
-import numpy as np, onnxruntime as ort
-session = ort.InferenceSession("{spec['model']['file'] if model['format'] == 'onnx' else 'model.onnx'}")
-# one car: each input with a batch of 1, float32 — shapes as in the table above
-action = session.run(["action"], {{{feeds}}})[0][0]   # [tau, delta]
-```
-
-With TorchScript: `torch.jit.load("{model['file'] if model['format'] == 'torchscript' else 'model.torchscript.pt'}")(
-{', '.join(names)})` — the inputs in this order; the first output is `action`.
+{_snippet(model["format"], model["file"], names)}
 
 ## Checked
 
-On {check['observations']:,} observations ({check['source']}), the largest difference from the policy bundle's own
-actions was {check['max_abs_error']:.2e} (tolerance {check['tolerance']:g}).
+On {check['observations']:,} observations ({check['recorded']:,} recorded in {check['checked_on']}, {check['sampled']:,}
+sampled), the largest difference from the policy bundle's own actions was {check['max_abs_error']:.2e}
+(tolerance {check['tolerance']:g}).
 """
 
 
@@ -103,3 +93,25 @@ def _fields(tensor: dict[str, Any]) -> list[str]:
 
 def _shape(tensor: dict[str, Any]) -> str:
     return "[" + ", ".join(str(d) for d in tensor["shape"]) + "]"
+
+
+def _snippet(fmt: str, file: str, names: list[str]) -> str:
+    """How to call the model from Python, for its format."""
+    if fmt == "onnx":
+        feeds = ", ".join(f'"{n}": {n}' for n in names)
+        return f"""## Minimal use (Python, onnxruntime)
+
+```python
+import numpy as np, onnxruntime as ort
+session = ort.InferenceSession("{file}")
+# one car: each input with a batch of 1, float32 — shapes as in the table above
+action = session.run(["action"], {{{feeds}}})[0][0]   # [tau, delta]
+```"""
+    return f"""## Minimal use (Python, TorchScript; libtorch's `torch::jit::load` in C++ likewise)
+
+```python
+import torch
+model = torch.jit.load("{file}")
+# one car: each input a float32 tensor with a batch of 1, in this order — shapes as in the table above
+out = model({", ".join(names)})   # action [1, 2]: tau, delta (with --gaussian: (action, loc, scale))
+```"""

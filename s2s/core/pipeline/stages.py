@@ -39,10 +39,10 @@ STAGES: dict[str, Stage] = {
     "scenes-import": Stage(scenes.ImportConfig, scenes.run_import, "scenes"),
     "collect": Stage(collect.CollectConfig, collect.run, "dataset"),
     "dataset-import": Stage(import_dataset.ImportConfig, import_dataset.run, "dataset"),
-    "distill": Stage(distill.DistillConfig, distill.run, "dynamics", revision=distill.REVISION),  # the only one
+    "distill": Stage(distill.DistillConfig, distill.run, "dynamics", revision=distill.REVISION),
     "train": Stage(train.TrainConfig, train.run, "policy", run_kwargs={"resume": True}),
     "evaluate": Stage(evaluate.EvaluateConfig, evaluate.run, "evaluation"),
-    "deploy": Stage(deploy.DeployConfig, deploy.run, "evaluation"),
+    "deploy": Stage(deploy.DeployConfig, deploy.run, "evaluation", revision=deploy.REVISION),
     "efficiency": Stage(efficiency.EfficiencyConfig, efficiency.run, "evaluation"),
     "export": Stage(export.ExportConfig, export.run, "export"),
     "report": Stage(report.ReportConfig, report.run, "report"),

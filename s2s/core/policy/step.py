@@ -22,6 +22,7 @@ Outputs: ``action [B, 2]`` (conventions.ACTION, in [-1, 1], envelope applied); w
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,7 @@ from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.observation import LAST_ACTION, ObservationSpec, ego_features, waypoint_features
 
 SIZE = cv.Layout(("length", "width"), ("m", "m"))
+Runtime = Callable[[dict[str, np.ndarray]], np.ndarray]  # feeds {input name: float32 [B, …]} → action [B, 2]
 SURFACE = cv.Layout(("surface",), ("1",))
 
 
@@ -122,8 +124,6 @@ def step_inputs(step: PolicyStep, state: np.ndarray, size: np.ndarray, reference
 
 class Eager:
     """The step run by torch: ``feeds {name: [B, …] float32}`` → ``action [B, 2]`` (numpy)."""
-
-    name = "torch"
 
     def __init__(self, step: PolicyStep, device: str | torch.device = "cpu"):
         self.step, self.device = step, torch.device(device)

@@ -14,6 +14,7 @@ import math
 import statistics
 from dataclasses import dataclass
 
+from s2s.core.artifacts import recorded
 from s2s.core.registry import Registry, Version
 from s2s.core.report.tables import Column, Row, Table
 
@@ -88,8 +89,8 @@ def _same_measurement(a: Version, b: Version) -> bool:
 
 def _matches(version: Version, select: dict[str, object]) -> bool:
     """Every selected field recorded with the wanted value; a wanted None means the field is not recorded."""
-    meta = version.metadata
-    return all(meta.get(key) is None if value is None else key in meta and _same(meta[key], value)
+    return all(recorded(version, key) is None if value is None else
+               recorded(version, key) is not None and _same(recorded(version, key), value)
                for key, value in select.items())
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from s2s.core import conventions as cv
-from s2s.core.artifacts import DEPLOYMENT, DYNAMICS, POLICY
+from s2s.core.artifacts import DEPLOYMENT, DYNAMICS, POLICY, recorded
 from s2s.core.registry import Registry, Version
 from s2s.core.report.tables import EXPERT_LABELS, LABELS, PUTNAM, SCHEDULES
 from s2s.core.track.io import load_track
@@ -100,7 +100,7 @@ def _deployments(registry: Registry, patches: int, *files: str) -> list[Version]
     each expert (holding ``files``)."""
     wanted = {**PUTNAM, "ice_patches": patches, **({"ice_mu": cv.ICE_MU} if patches else {})}  # as the tables
     return _newest_each(registry, "evaluation",
-                        lambda v: all(v.metadata.get(k) == value for k, value in wanted.items()) and _has(v, *files),
+                        lambda v: all(recorded(v, k) == value for k, value in wanted.items()) and _has(v, *files),
                         lambda v: (v.metadata.get("controller") or "policy",
                                    (v.metadata.get("policy") or "").split(":")[0]))
 

@@ -65,6 +65,9 @@ from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_t
 from s2s.core.transfer.reference import LapReference
 from s2s.core.transfer.runs import RunJob, drive
 
+# 2 (2026-12-17): every run drives a fresh simulator (runs ≥ 1 no longer inherit the world of the run before),
+# and the policy's step runs in one module (float32 throughout): earlier deployments are done again.
+REVISION = 2
 SPEED_SOURCES = ("auto", "computed", "track")
 CONTROLLERS = ("policy", *EXPERTS)
 RUNTIMES = ("torch", *FORMATS)

@@ -73,14 +73,18 @@ def run(cfg: ExportConfig, registry: Registry, show_progress: bool = True) -> Ve
         error = float(np.abs(actions(Loaded(cfg.format, model, step.inputs, cfg.threads), inputs) - bundle).max())
         if not error <= cfg.tolerance:
             raise ExportError(f"export of {version.ref} to {cfg.format}: its actions differ from the bundle's by "
-                              f"{error:.2e} (> tolerance {cfg.tolerance:g}) on {inputs.source}; nothing published")
-        check = {"observations": len(inputs), "source": inputs.source, "max_abs_error": error,
-                 "tolerance": cfg.tolerance, **_replayed(inputs, bundle)}
+                              f"{error:.2e} (> tolerance {cfg.tolerance:g}) on {len(inputs)} observations; nothing "
+                              "published")
+        checked_on = inputs.deployment or "sampled"
+        check = {"observations": len(inputs), "checked_on": checked_on, "recorded": inputs.recorded,
+                 "sampled": inputs.sampled, "max_abs_error": error, "tolerance": cfg.tolerance,
+                 **_replayed(inputs, bundle)}
         spec = spec_json(step, cfg.format, model.name, version.ref, policy.dt, vehicle, check)
         (out.path / EXPORT.spec).write_text(strict_json.dumps(spec))
         (out.path / EXPORT.readme).write_text(readme(spec))
         out.metrics.update(max_abs_error=error, observations=len(inputs))
-        out.metadata.update(asdict(ExportMeta(cfg.format, version.ref, inputs.source, error)),
+        out.metadata.update(asdict(ExportMeta(cfg.format, version.ref, checked_on, inputs.recorded, inputs.sampled,
+                                              error)),
                             **policy_traits(version))
     assert out.version is not None
     return out.version
@@ -94,11 +98,7 @@ def _check_inputs(cfg: ExportConfig, registry: Registry, policy: Version, step: 
         return sampled(step, dt, cfg.observations, cfg.seed)
     rebuilt = recorded(deployment, step, dt, cfg.observations)
     missing = cfg.observations - len(rebuilt)
-    if missing <= 0:
-        return Inputs(rebuilt.feeds, f"{len(rebuilt)} recorded in {deployment.ref}", rebuilt.commands)
-    extra = sampled(step, dt, missing, cfg.seed)
-    feeds = {name: np.concatenate([rebuilt.feeds[name], extra.feeds[name]]) for name in rebuilt.feeds}
-    return Inputs(feeds, f"{len(rebuilt)} recorded in {deployment.ref}, {missing} sampled", rebuilt.commands)
+    return rebuilt.topped_up(sampled(step, dt, missing, cfg.seed)) if missing > 0 else rebuilt
 
 
 def _replayed(inputs: Inputs, bundle: np.ndarray) -> dict[str, float]:
@@ -106,7 +106,7 @@ def _replayed(inputs: Inputs, bundle: np.ndarray) -> dict[str, float]:
     trace and track round positions to the millimetre, so not exactly)."""
     if inputs.commands is None:
         return {}
-    return {"recorded_commands_max_abs_error": float(np.abs(bundle[:len(inputs.commands)] - inputs.commands).max())}
+    return {"recorded_commands_max_abs_error": float(np.abs(bundle[:inputs.recorded] - inputs.commands).max())}
 
 
 def _deployment(cfg: ExportConfig, registry: Registry, policy: Version) -> Version | None:

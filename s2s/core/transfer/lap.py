@@ -29,7 +29,7 @@ import torch
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
 from s2s.core.policy.bundle import Policy
-from s2s.core.policy.step import Eager, PolicyStep, step_inputs
+from s2s.core.policy.step import Eager, PolicyStep, Runtime, step_inputs
 from s2s.core.sim.interface import Simulator, VehicleState
 from s2s.core.track.track import Track
 from s2s.core.transfer.reference import LapReference
@@ -112,9 +112,6 @@ class Controller(Protocol):
         (conventions.REFERENCE, world frame) and the car's unwrapped arc length ``s`` (m)."""
 
 
-Runtime = Callable[[dict[str, np.ndarray]], np.ndarray]  # step inputs {name: [1, …]} → command [1, 2]
-
-
 class PolicyController:
     """A policy bundle's deterministic command: its whole control step (:class:`PolicyStep`: observation,
     network, envelope) run by ``runtime`` — torch on ``device`` by default, or an exported model (``s2s
@@ -136,10 +133,10 @@ class PolicyController:
         self.last_action = np.zeros(2, dtype=np.float32)  # [2] conventions.ACTION: the previous command
 
     def act(self, state: VehicleState, ref: np.ndarray, s: float) -> np.ndarray:
-        now = np.array([state.x, state.y, state.yaw, state.vx, state.vy, state.yaw_rate])  # conventions.STATE
-        action = self.runtime(step_inputs(self.step, now, self.size, ref, self.last_action, state.surface))[0]
-        if self.excitation is not None:
-            action = np.clip(action + self.excitation(), -1.0, 1.0).astype(np.float32)
+        action = self.runtime(step_inputs(self.step, state.state(), self.size, ref, self.last_action,
+                                          state.surface))[0]
+        if self.excitation is not None:  # added in float32, as the command is
+            action = np.clip(action + np.asarray(self.excitation(), dtype=np.float32), -1.0, 1.0)
         self.last_action = action
         return action
 
