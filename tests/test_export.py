@@ -146,3 +146,27 @@ def test_bad_export_input_is_one_line(study, args: list[str], message: str) -> N
     result = CliRunner().invoke(app, ["--registry", str(reg.root), *args])
     assert result.exit_code != 0 and message in result.output
     assert len(result.output.strip().splitlines()) == 1, result.output
+
+
+@pytest.fixture(scope="module")
+def distilled(study):
+    """A short mixed-surface dataset and an untrained model of every family said to be distilled from it."""
+    reg, _, _ = study
+    dataset = reg.get(_cli(reg, "collect", "--surface", "mixed", "--duration", "40s", "--set", "raw_log=false",
+                           "--name", "d-mixed")["ref"])
+    return reg, {family: publish_model(reg, family, f"dyn-{family}-of-d", parents=(dataset,))
+                 for family in (*PLAIN, *CONDITIONAL)}
+
+
+@pytest.mark.parametrize("family", [*PLAIN, *CONDITIONAL])
+def test_a_dynamics_model_exports_and_reproduces_its_deltas_on_its_datasets_windows(distilled, family: str) -> None:
+    reg, models = distilled
+    for fmt in ("onnx", "torchscript"):
+        summary = _cli(reg, "export", "--dynamics", models[family].ref, "--format", fmt, "--set", "observations=300")
+        version = reg.get(summary["ref"], kind="export")
+        spec = json.loads(version.path("spec.json").read_text())
+        assert version.metadata["exported"] == "dynamics" and version.metadata["max_abs_error"] <= 1e-5
+        assert spec["check"]["checked_on"].startswith("d-mixed") and spec["check"]["recorded"] == 300
+        assert [t["name"] for t in spec["inputs"]] == ["history", "action", *(["surface"] if family in CONDITIONAL
+                                                                               else [])]
+        assert spec["inputs"][0]["shape"] == ["B", 12, 11] and spec["outputs"][0]["name"] == "delta"

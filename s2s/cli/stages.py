@@ -186,6 +186,8 @@ def describe_deployment(v: Version) -> str:
 def export(
     ctx: typer.Context,
     policy: Annotated[Optional[str], typer.Option("--policy", help="Policy ref (default: the newest).")] = None,
+    dynamics: Annotated[Optional[str], typer.Option(
+        "--dynamics", help="Export this dynamics model instead (one step of the learned env).")] = None,
     fmt: Annotated[Optional[str], typer.Option("--format", help="onnx or torchscript.")] = None,
     gaussian: Annotated[Optional[bool], typer.Option(
         "--gaussian", help="Also output the pre-tanh Gaussian's loc and scale.")] = None,
@@ -194,10 +196,10 @@ def export(
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name.")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
-    """Export a policy's control step to ONNX or TorchScript, checked against the bundle."""
-    run_stage(ctx, "export", {"policy": policy, "format": fmt, "gaussian": gaussian, "check_on": check_on,
-                              "name": name},
-              lambda v: (f"published {v.ref}: {v.metadata['format']}, largest difference from the bundle "
+    """Export a policy's control step (or a dynamics model) to ONNX or TorchScript, checked against it."""
+    run_stage(ctx, "export", {"policy": policy, "dynamics": dynamics, "format": fmt, "gaussian": gaussian,
+                              "check_on": check_on, "name": name},
+              lambda v: (f"published {v.ref}: {v.metadata['format']}, largest difference from the original "
                          f"{v.metrics['max_abs_error']:.1e} on {v.metadata['recorded']} observations recorded in "
                          f"{v.metadata['checked_on']} and {v.metadata['sampled']} sampled ({v.root})"),
               options=options)

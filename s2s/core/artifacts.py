@@ -205,10 +205,11 @@ class DeploymentMeta(Metadata):
 @dataclass(frozen=True)
 class ExportMeta(Metadata):
     """What ``s2s export`` records of an exported model: its format, what it was exported from, and the
-    largest difference from the bundle's own actions on the observations it was checked on."""
+    largest difference from the original's own outputs on the inputs it was checked on."""
 
     format: str  # onnx or torchscript
-    source: str  # the policy's ref
+    exported: str  # what: "policy" (its control step) or "dynamics" (one step of the learned env)
+    source: str  # its ref
     checked_on: str  # the deployment whose recorded observations it was checked on, or "sampled" (none)
     recorded: int  # observations rebuilt from that deployment …
     sampled: int  # … and drawn

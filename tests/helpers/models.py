@@ -42,12 +42,15 @@ class Kinematic(DynamicsModel):
         return delta
 
 
-def publish_model(registry: Registry, family: str = "bicycle", name: str | None = None) -> Version:
-    """An untrained model of ``family`` with unit statistics, published as kind ``dynamics``."""
+def publish_model(registry: Registry, family: str = "bicycle", name: str | None = None,
+                  parents: tuple[Version, ...] = ()) -> Version:
+    """An untrained model of ``family`` with unit statistics, published as kind ``dynamics`` (``parents``: the
+    dataset it stands for having been distilled from)."""
     torch.manual_seed(0)
     model = make_model(ModelSpec(family, hidden=16, d_model=16, heads=2, layers=1))
     conditional = model.conditional
-    with registry.publish(name or f"dyn-{family}", "dynamics", config={"model": family, "test": True}) as out:
+    with registry.publish(name or f"dyn-{family}", "dynamics", config={"model": family, "test": True},
+                          parents=list(parents)) as out:
         save_model(model, out.path)
         out.metadata.update(asdict(DynamicsMeta(family=family, conditional=conditional, horizon=12, dt=0.1)))
     return out.version

@@ -104,7 +104,7 @@ class KinematicBicycle(DynamicsModel):
     def forward(self, history, action, surface=None):
         veh = self.spec.vehicle
         vx, vy, yaw_rate = current_velocity(history)
-        speed = torch.hypot(vx, vy)
+        speed = _speed(vx, vy)
         tau, delta = action[:, cv.TAU], action[:, cv.STEER]
         accel = 10.0 * self.accel(torch.stack([tau, speed / 20.0], -1)).squeeze(-1)
         lever = veh.wheelbase_m * (veh.cg_to_rear_m / veh.wheelbase_m
@@ -193,7 +193,7 @@ class DeepDynamics(DynamicsModel):
         dynamic = delta_from_motion(*state.unbind(-1), history=history)
         accel = self._longitudinal_force(vx, tau, p) / self.spec.vehicle.mass_kg
         v = self.spec.vehicle
-        kinematic = delta_from_motion(*kinematic_step(torch.hypot(vx, vy), steer, accel, v.cg_to_rear_m,
+        kinematic = delta_from_motion(*kinematic_step(_speed(vx, vy), steer, accel, v.cg_to_rear_m,
                                                       v.wheelbase_m, self.spec.dt), history=history)
         blend = ((vx - BLEND[0]) / (BLEND[1] - BLEND[0])).clamp(0.0, 1.0).unsqueeze(-1)
         return blend * dynamic + (1 - blend) * kinematic
@@ -254,3 +254,8 @@ def _toward(start: torch.Tensor, target: torch.Tensor, reach: torch.Tensor) -> t
 def _pacejka(alpha: torch.Tensor, b: torch.Tensor, c: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
     ba = b * alpha
     return torch.sin(c * torch.atan(ba - e * (ba - torch.atan(ba))))
+
+
+def _speed(vx: torch.Tensor, vy: torch.Tensor) -> torch.Tensor:
+    """``[B]`` |(vx, vy)| (m/s), as an operator every exporter knows (``torch.hypot`` has no ONNX form)."""
+    return torch.linalg.vector_norm(torch.stack([vx, vy], -1), dim=-1)

@@ -19,7 +19,7 @@ from s2s.core import conventions as cv
 from s2s.core.artifacts import DEPLOYMENT
 from s2s.core.errors import S2SError
 from s2s.core.export.formats import ExportError
-from s2s.core.policy.step import CAR_SIZE, LABEL, LAST, REFERENCE, STATE, PolicyStep
+from s2s.core.policy.step import CAR_SIZE, LABEL, LAST, REFERENCE, STATE, PolicyStep, Runtime
 from s2s.core.registry import Version
 from s2s.core.track.io import load_track
 from s2s.core.transfer.reference import LapReference
@@ -31,16 +31,16 @@ TRACE_COLUMNS = ["run", "step", "s_m", *cv.STATE.names, *COMMAND, "surface"]  # 
 
 @dataclass(frozen=True)
 class Inputs:
-    """``feeds {input name: float32 [N, …]}``; the first ``recorded`` rebuilt from ``deployment`` (its ref),
-    with ``commands [recorded, 2]`` the deployment applied on them, the rest sampled."""
+    """``feeds {input name: [N, …]}``; the first ``recorded`` taken from ``recorded_in`` (a deployment's or a
+    dataset's ref), with ``commands [recorded, 2]`` a deployment applied on them; the rest sampled."""
 
     feeds: dict[str, np.ndarray]
-    deployment: str | None = None
+    recorded_in: str | None = None
     recorded: int = 0
     commands: np.ndarray | None = None
 
     def __len__(self) -> int:
-        return len(self.feeds[STATE.name])
+        return len(next(iter(self.feeds.values())))
 
     @property
     def sampled(self) -> int:
@@ -48,7 +48,7 @@ class Inputs:
 
     def topped_up(self, extra: Inputs) -> Inputs:
         feeds = {name: np.concatenate([self.feeds[name], extra.feeds[name]]) for name in self.feeds}
-        return Inputs(feeds, self.deployment, self.recorded, self.commands)
+        return Inputs(feeds, self.recorded_in, self.recorded, self.commands)
 
 
 def recorded(deployment: Version, step: PolicyStep, dt: float, limit: int) -> Inputs:
@@ -108,7 +108,7 @@ def sampled(step: PolicyStep, dt: float, count: int, seed: int) -> Inputs:
     return Inputs({name: made[name].astype(np.float32) for name in step.inputs})
 
 
-def actions(run, inputs: Inputs) -> np.ndarray:  # noqa: ANN001 — any runtime (transfer.lap.Runtime)
-    """``[N, 2]`` commands of ``run`` on every input, in batches of :data:`BATCH`."""
+def outputs(run: Runtime, inputs: Inputs) -> np.ndarray:
+    """``[N, …]``: ``run``'s output on every input, in batches of :data:`BATCH`."""
     return np.concatenate([run({name: value[i:i + BATCH] for name, value in inputs.feeds.items()})
                            for i in range(0, len(inputs), BATCH)])

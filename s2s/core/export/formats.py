@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from s2s.core.errors import S2SError
-from s2s.core.policy.step import ACTION, PolicyStep, Runtime
+from s2s.core.policy.step import Runtime
 
-ACTION_OUTPUT = ACTION.name
 OPSET = 18  # every onnxruntime since 1.14 runs it; 1.20 is what the docs promise
 ONNXRUNTIME = "onnxruntime>=1.20"
 
@@ -37,7 +37,7 @@ class ExportError(S2SError):
 class Format:
     """One export format: ``write(step, path)``; :class:`Loaded` runs the file."""
 
-    write: Callable[[PolicyStep, Path], None]
+    write: Callable[[nn.Module, Path], None]
     runtime: str  # what runs it, as a user installs it
 
 
@@ -55,7 +55,7 @@ def _quietly() -> contextlib.ExitStack:
     return stack
 
 
-def write_onnx(step: PolicyStep, path: Path) -> None:
+def write_onnx(step: nn.Module, path: Path) -> None:
     batch = torch.export.Dim("batch")
     with _quietly(), torch.no_grad():
         torch.onnx.export(step.eval(), step.example(2), str(path), input_names=list(step.inputs),
@@ -63,7 +63,7 @@ def write_onnx(step: PolicyStep, path: Path) -> None:
                           external_data=False, dynamic_shapes=(tuple({0: batch} for _ in step.inputs),))
 
 
-def _open_onnx(path: Path, inputs: tuple[str, ...], threads: int) -> Runtime:
+def _open_onnx(path: Path, inputs: tuple[str, ...], first: str, threads: int) -> Runtime:
     try:
         import onnxruntime
     except ImportError:
@@ -75,18 +75,18 @@ def _open_onnx(path: Path, inputs: tuple[str, ...], threads: int) -> Runtime:
     except Exception as err:  # noqa: BLE001 — onnxruntime raises its own exception types for a bad file
         raise ExportError(f"{path.name}: onnxruntime cannot load it ({str(err)[:160]})") from None
     names, outputs = [i.name for i in session.get_inputs()], [o.name for o in session.get_outputs()]
-    if names != list(inputs) or outputs[0] != ACTION_OUTPUT:
-        raise ExportError(f"{path.name}: takes {names} and gives {outputs}; this policy needs {list(inputs)} → "
-                          f"{ACTION_OUTPUT} first (an export of another model?)")
-    return lambda feeds: session.run([ACTION_OUTPUT], {name: feeds[name] for name in inputs})[0]
+    if names != list(inputs) or outputs[0] != first:
+        raise ExportError(f"{path.name}: takes {names} and gives {outputs}; this model needs {list(inputs)} → "
+                          f"{first} first (an export of another model?)")
+    return lambda feeds: session.run([first], {name: feeds[name] for name in inputs})[0]
 
 
-def write_torchscript(step: PolicyStep, path: Path) -> None:
+def write_torchscript(step: nn.Module, path: Path) -> None:
     with _quietly(), torch.no_grad():
         torch.jit.trace(step.eval(), step.example(2)).save(str(path))
 
 
-def _open_torchscript(path: Path, inputs: tuple[str, ...], threads: int) -> Runtime:
+def _open_torchscript(path: Path, inputs: tuple[str, ...], first: str, threads: int) -> Runtime:
     torch.set_num_threads(threads)  # torch's threads are per process: the deploy loop's setting too
     try:
         with _quietly():
@@ -107,15 +107,15 @@ FORMATS = {"onnx": Format(write_onnx, ONNXRUNTIME),
 
 
 class Loaded:
-    """An exported model loaded by its runtime: ``feeds`` → ``action [B, 2]``. It pickles as its file, so
-    a deployment's worker processes load their own copy."""
+    """An exported model loaded by its runtime: ``feeds`` → its output ``first`` (a policy's ``action``). It
+    pickles as its file, so a deployment's worker processes load their own copy."""
 
-    def __init__(self, fmt: str, path: Path, inputs: tuple[str, ...], threads: int = 1):
-        self.name, self.path, self.inputs, self.threads = fmt, Path(path), tuple(inputs), threads
-        self._run = _OPENERS[fmt](self.path, self.inputs, self.threads)
+    def __init__(self, fmt: str, path: Path, inputs: tuple[str, ...], first: str, threads: int = 1):
+        self.name, self.path, self.inputs, self.first, self.threads = fmt, Path(path), tuple(inputs), first, threads
+        self._run = _OPENERS[fmt](self.path, self.inputs, self.first, self.threads)
 
     def __call__(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
         return self._run(feeds)
 
     def __reduce__(self) -> tuple:
-        return Loaded, (self.name, self.path, self.inputs, self.threads)
+        return Loaded, (self.name, self.path, self.inputs, self.first, self.threads)

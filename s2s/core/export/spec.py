@@ -5,10 +5,15 @@ from __future__ import annotations
 from typing import Any
 
 from s2s.core.export.formats import FORMATS, OPSET
+from s2s.core.export.dynamics import DELTA, DynamicsStep, inputs_of as dynamics_inputs
 from s2s.core.policy.step import PolicyStep, inputs_of, outputs_of
 from s2s.core.sim import VehicleParams
 
 FORMAT = "s2s.export/1"
+# The onnxruntime call in each README's snippet ({feeds}: the input dict)
+POLICY_CALL = 'action = session.run(["action"], {feeds})[0][0]   # [tau, delta]'
+DYNAMICS_CALL = 'delta = session.run(["delta"], {feeds})[0]   # [B, 6]'
+
 
 
 def spec_json(step: PolicyStep, fmt: str, model_file: str, source: str, dt: float, vehicle: VehicleParams,
@@ -20,8 +25,8 @@ def spec_json(step: PolicyStep, fmt: str, model_file: str, source: str, dt: floa
         "format": FORMAT, "kind": "policy", "source": source,
         "model": {"file": model_file, "format": fmt, "runtime": FORMATS[fmt].runtime,
                   **({"opset": OPSET} if fmt == "onnx" else {})},
-        "inputs": [t.to_dict(k) for t in inputs_of(step.observation)],
-        "outputs": [t.to_dict(k) for t in outputs_of(step.gaussian)],
+        "inputs": [t.to_dict({"K": k}) for t in inputs_of(step.observation)],
+        "outputs": [t.to_dict({"K": k}) for t in outputs_of(step.gaussian)],
         "control_period_s": dt, "waypoints": k,
         "observation": step.observation.to_dict(), "steering_envelope": step.envelope.to_dict(),
         "car": {"max_steer_rad": vehicle.max_steer_rad, "max_steer_rate_rad_s": vehicle.max_steer_rate_rad_s,
@@ -32,7 +37,55 @@ def spec_json(step: PolicyStep, fmt: str, model_file: str, source: str, dt: floa
     }
 
 
+def dynamics_spec_json(step: DynamicsStep, fmt: str, model_file: str, source: str,
+                       check: dict[str, Any]) -> dict[str, Any]:
+    """An exported dynamics model's contract: file and runtime, inputs and outputs, history length and step."""
+    model = step.model
+    sizes = {"H": model.spec.horizon}
+    return {
+        "format": FORMAT, "kind": "dynamics", "source": source,
+        "model": {"file": model_file, "format": fmt, "runtime": FORMATS[fmt].runtime,
+                  **({"opset": OPSET} if fmt == "onnx" else {})},
+        "inputs": [t.to_dict(sizes) for t in dynamics_inputs(model)], "outputs": [DELTA.to_dict(sizes)],
+        "family": model.spec.family, "conditional": model.conditional, "horizon": model.spec.horizon,
+        "step_s": model.spec.dt, "check": check,
+    }
+
+
 def readme(spec: dict[str, Any]) -> str:
+    """``README.md`` of an export: how to use the model with nothing of s2s."""
+    return _policy_readme(spec) if spec["kind"] == "policy" else _dynamics_readme(spec)
+
+
+def _dynamics_readme(spec: dict[str, Any]) -> str:
+    model, check, names = spec["model"], spec["check"], [t["name"] for t in spec["inputs"]]
+    rows = "\n".join(f"| `{t['name']}` | {_shape(t)} {t['dtype']} | {', '.join(_fields(t))} | {t['doc']} |"
+                     for t in [*spec["inputs"], *spec["outputs"]])
+    return f"""# Exported dynamics model: {spec['source']}
+
+`{model['file']}` ({model['format']}, runs with `{model['runtime']}`) is one step of the learned env
+({spec['family']}, {spec['step_s']} s): the last {spec['horizon']} steps of history and the command about to be
+held in, the change of the car's state over the next step out, in the body frame at the current step.
+Its normalisation is inside. Batch dimension B is dynamic.
+
+| tensor | shape | fields (units) | what |
+|---|---|---|---|
+{rows}
+
+To roll out: rotate `delta`'s (dx_b, dy_b) by the car's yaw into the world and add it (with dyaw) to the
+pose; add (dvx, dvy, dyaw_rate) to the body velocities; append the row (delta, the new velocities, the
+command just held) to the history and drop its oldest row.
+
+{_snippet(model["format"], model["file"], names, DYNAMICS_CALL)}
+
+## Checked
+
+On {check['observations']:,} windows of {check['checked_on']}, the largest difference from the model's own
+deltas was {check['max_abs_error']:.2e} (tolerance {check['tolerance']:g}).
+"""
+
+
+def _policy_readme(spec: dict[str, Any]) -> str:
     """``README.md``: driving with the model from a car's state and a reference path, nothing else needed."""
     model, car, k, dt = spec["model"], spec["car"], spec["waypoints"], spec["control_period_s"]
     rows = "\n".join(f"| `{t['name']}` | {_shape(t)} | {', '.join(_fields(t))} | {t['frame']} | {t['doc']} |"
@@ -76,7 +129,7 @@ Building them from your car and your path:
 - `delta` in [-1, 1]: road-wheel angle `delta × {car['max_steer_rad']}` rad (left positive), reached at most at
   {car['max_steer_rate_rad_s']} rad/s; the envelope already limits it at speed.
 
-{_snippet(model["format"], model["file"], names)}
+{_snippet(model["format"], model["file"], names, POLICY_CALL)}
 
 ## Checked
 
@@ -95,23 +148,24 @@ def _shape(tensor: dict[str, Any]) -> str:
     return "[" + ", ".join(str(d) for d in tensor["shape"]) + "]"
 
 
-def _snippet(fmt: str, file: str, names: list[str]) -> str:
-    """How to call the model from Python, for its format."""
+def _snippet(fmt: str, file: str, names: list[str], call: str) -> str:
+    """How to call the model from Python, for its format; ``call`` is the onnxruntime line (``{feeds}`` in it
+    stands for the input dict)."""
     if fmt == "onnx":
-        feeds = ", ".join(f'"{n}": {n}' for n in names)
+        feeds = "{" + ", ".join(f'"{n}": {n}' for n in names) + "}"
         return f"""## Minimal use (Python, onnxruntime)
 
 ```python
 import numpy as np, onnxruntime as ort
 session = ort.InferenceSession("{file}")
-# one car: each input with a batch of 1, float32 — shapes as in the table above
-action = session.run(["action"], {{{feeds}}})[0][0]   # [tau, delta]
+# each input with a batch dimension, dtypes and shapes as in the table above
+{call.format(feeds=feeds)}
 ```"""
     return f"""## Minimal use (Python, TorchScript; libtorch's `torch::jit::load` in C++ likewise)
 
 ```python
 import torch
 model = torch.jit.load("{file}")
-# one car: each input a float32 tensor with a batch of 1, in this order — shapes as in the table above
-out = model({", ".join(names)})   # action [1, 2]: tau, delta (with --gaussian: (action, loc, scale))
+# each input a tensor with a batch dimension, in this order — dtypes and shapes as in the table above
+out = model({", ".join(names)})   # the first output (a policy with --gaussian: (action, loc, scale))
 ```"""

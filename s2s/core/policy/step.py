@@ -49,9 +49,11 @@ class Tensor:
     layout: cv.Layout
     frame: str
     doc: str
+    dtype: str = "float32"
 
-    def to_dict(self, waypoints: int) -> dict:
-        return {"name": self.name, "dtype": "float32", "shape": [waypoints if d == "K" else d for d in self.shape],
+    def to_dict(self, sizes: dict[str, int]) -> dict:
+        """JSON-ready, with the named dimensions in ``sizes`` (``{"K": 10}``) filled in."""
+        return {"name": self.name, "dtype": self.dtype, "shape": [sizes.get(d, d) for d in self.shape],
                 "fields": self.layout.as_dict(), "frame": self.frame, "doc": self.doc}
 
 
@@ -123,12 +125,13 @@ def step_inputs(step: PolicyStep, state: np.ndarray, size: np.ndarray, reference
 
 
 class Eager:
-    """The step run by torch: ``feeds {name: [B, …] float32}`` → ``action [B, 2]`` (numpy)."""
+    """A step run by torch: ``feeds {name: [B, …]}`` → its first output (numpy); ``step`` is a module with
+    ``inputs`` (its argument names, in order): a :class:`PolicyStep`, or an exported dynamics model's."""
 
-    def __init__(self, step: PolicyStep, device: str | torch.device = "cpu"):
+    def __init__(self, step: nn.Module, device: str | torch.device = "cpu"):
         self.step, self.device = step, torch.device(device)
 
     @torch.no_grad()
     def __call__(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
         out = self.step(*(torch.from_numpy(feeds[name]).to(self.device) for name in self.step.inputs))
-        return (out[0] if self.step.gaussian else out).cpu().numpy()
+        return (out[0] if isinstance(out, tuple) else out).cpu().numpy()

@@ -265,7 +265,7 @@ def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
     exported = _export(cfg, registry, version) if cfg.runtime != "torch" else None
     if exported is not None:
         controller.runtime = Loaded(cfg.runtime, exported.path(EXPORT.model(cfg.runtime)), controller.step.inputs,
-                                    cfg.threads)
+                                    controller.step.outputs[0], cfg.threads)
     return _Driver(controller, vehicle, rates, version.name, version.ref,
                    [version, dynamics, *([exported] if exported else [])],
                    {"policy": version.ref, **traits, **({"export": exported.ref} if exported else {})},
@@ -274,7 +274,7 @@ def _policy_driver(cfg: DeployConfig, registry: Registry) -> _Driver:
 
 def _export(cfg: DeployConfig, registry: Registry, policy: Version) -> Version:
     """The export of ``policy`` in the runtime's format: the named one (checked to be that), else the newest."""
-    fits = lambda v: v.metadata.get("source") == policy.ref and v.metadata.get("format") == cfg.runtime  # noqa: E731
+    fits = lambda v: (v.metadata.get("source"), v.metadata.get("format")) == (policy.ref, cfg.runtime)  # noqa: E731
     version = registry.input(cfg.export, "export", f"{cfg.runtime} export of {policy.ref}; run `s2s export --policy "
                              f"{policy.ref} --format {cfg.runtime}` first", where=fits)
     meta = ExportMeta.of(version)

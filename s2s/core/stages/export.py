@@ -17,23 +17,28 @@ ones — against the bundle's own actions; above the tolerance nothing is publis
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from torch import nn
 
 from s2s.core import strict_json
-from s2s.core.artifacts import EXPORT, ExportMeta, policy_traits
+from s2s.core.artifacts import DATASET, EXPORT, DynamicsMeta, ExportMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.export.check import Inputs, actions, recorded, sampled
+from s2s.core.export.check import Inputs, outputs, recorded, sampled
+from s2s.core.export.dynamics import DynamicsStep, windows_inputs
 from s2s.core.export.formats import FORMATS, ExportError, Loaded
-from s2s.core.export.spec import readme, spec_json
+from s2s.core.export.spec import dynamics_spec_json, readme, spec_json
+from s2s.core.data.dataset import read_parquet
+from s2s.core.dynamics.models import load_model
 from s2s.core.policy.bundle import load_policy
 from s2s.core.policy.step import Eager, PolicyStep
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import check_name
 from s2s.core.runtime import seed_everything
-from s2s.core.transfer.car import car_of
+from s2s.core.transfer.car import car_of, dataset_of
 
 
 @dataclass(frozen=True)
@@ -41,11 +46,12 @@ class ExportConfig(Config):
     """Which policy, to which format, checked on what."""
 
     policy: str = option("", "Policy ref; empty = the newest policy.")
+    dynamics: str = option("", "A dynamics model ref to export instead of a policy (one step of the learned env).")
     format: str = option("onnx", "onnx (onnxruntime) or torchscript (torch.jit.load, libtorch).",
                          choices=tuple(FORMATS))
     gaussian: bool = option(False, "Also output the pre-tanh Gaussian's loc and scale (after the action).")
-    check_on: str = option("", "A deployment of the policy whose recorded observations check the export; empty "
-                               "= its newest deployment, if any.")
+    check_on: str = option("", "What the check reads: a deployment of the policy (its recorded observations; empty "
+                               "= its newest, if any), or for dynamics a dataset (empty = the model's own).")
     observations: int = option(10_000, "Observations the check runs (recorded first, then sampled).", ge=1,
                                le=1_000_000)
     tolerance: float = option(1e-5, "Largest difference from the bundle's actions that passes.", gt=0, le=1)
@@ -55,39 +61,76 @@ class ExportConfig(Config):
 
     def validate(self) -> None:
         self.check_with(name=lambda v: v and check_name(v))
+        if self.dynamics and (self.policy or self.gaussian):
+            raise ConfigError(f"dynamics = {self.dynamics!r} exports a dynamics model: leave out policy and gaussian")
+
+
+@dataclass(frozen=True)
+class _Subject:
+    """What is exported: its version, the step module, the check's inputs, its spec (given the model file
+    and the check) and the metadata the artifact copies from it."""
+
+    version: Version
+    step: nn.Module
+    inputs: Inputs
+    spec: Callable[[str, dict], dict]
+    metadata: dict
 
 
 def run(cfg: ExportConfig, registry: Registry, show_progress: bool = True) -> Version:
     seed_everything(cfg.seed)
+    subject = _dynamics(cfg, registry) if cfg.dynamics else _policy(cfg, registry)
+    source, step, inputs = subject.version, subject.step, subject.inputs
+    name = registry.check_publishable(cfg.name or f"export-{source.name}-{cfg.format}", "export")
+    with registry.publish(name, "export", config=cfg.to_dict(), parents=[source]) as out:
+        model = out.path / EXPORT.model(cfg.format)
+        FORMATS[cfg.format].write(step, model)
+        own = outputs(Eager(step), inputs)
+        loaded = Loaded(cfg.format, model, step.inputs, step.outputs[0], cfg.threads)
+        error = float(np.abs(outputs(loaded, inputs) - own).max())
+        if not error <= cfg.tolerance:
+            raise ExportError(f"export of {source.ref} to {cfg.format}: its outputs differ from the original's by "
+                              f"{error:.2e} (> tolerance {cfg.tolerance:g}) on {len(inputs)} inputs; nothing published")
+        checked_on = inputs.recorded_in or "sampled"
+        check = {"observations": len(inputs), "checked_on": checked_on, "recorded": inputs.recorded,
+                 "sampled": inputs.sampled, "max_abs_error": error, "tolerance": cfg.tolerance,
+                 **_replayed(inputs, own)}
+        spec = subject.spec(model.name, check)
+        (out.path / EXPORT.spec).write_text(strict_json.dumps(spec))
+        (out.path / EXPORT.readme).write_text(readme(spec))
+        out.metrics.update(max_abs_error=error, observations=len(inputs))
+        out.metadata.update(asdict(ExportMeta(cfg.format, source.kind, source.ref, checked_on, inputs.recorded,
+                                              inputs.sampled, error)), **subject.metadata)
+    assert out.version is not None
+    return out.version
+
+
+def _policy(cfg: ExportConfig, registry: Registry) -> _Subject:
     version = registry.input(cfg.policy, "policy", "policy; run `s2s train` first or pass --policy")
     policy = load_policy(version.root, "cpu", version.ref)
     vehicle, _ = car_of(registry, registry.resolve(policy.info["dynamics"], kind="dynamics"))
     step = PolicyStep(policy, cfg.gaussian).eval()
     inputs = _check_inputs(cfg, registry, version, step, policy.dt)
-    fmt = FORMATS[cfg.format]
-    name = registry.check_publishable(cfg.name or f"export-{version.name}-{cfg.format}", "export")
-    with registry.publish(name, "export", config=cfg.to_dict(), parents=[version]) as out:
-        model = out.path / EXPORT.model(cfg.format)
-        fmt.write(step, model)
-        bundle = actions(Eager(step), inputs)
-        error = float(np.abs(actions(Loaded(cfg.format, model, step.inputs, cfg.threads), inputs) - bundle).max())
-        if not error <= cfg.tolerance:
-            raise ExportError(f"export of {version.ref} to {cfg.format}: its actions differ from the bundle's by "
-                              f"{error:.2e} (> tolerance {cfg.tolerance:g}) on {len(inputs)} observations; nothing "
-                              "published")
-        checked_on = inputs.deployment or "sampled"
-        check = {"observations": len(inputs), "checked_on": checked_on, "recorded": inputs.recorded,
-                 "sampled": inputs.sampled, "max_abs_error": error, "tolerance": cfg.tolerance,
-                 **_replayed(inputs, bundle)}
-        spec = spec_json(step, cfg.format, model.name, version.ref, policy.dt, vehicle, check)
-        (out.path / EXPORT.spec).write_text(strict_json.dumps(spec))
-        (out.path / EXPORT.readme).write_text(readme(spec))
-        out.metrics.update(max_abs_error=error, observations=len(inputs))
-        out.metadata.update(asdict(ExportMeta(cfg.format, version.ref, checked_on, inputs.recorded, inputs.sampled,
-                                              error)),
-                            **policy_traits(version))
-    assert out.version is not None
-    return out.version
+    return _Subject(version, step, inputs,
+                    lambda file, check: spec_json(step, cfg.format, file, version.ref, policy.dt, vehicle, check),
+                    policy_traits(version))
+
+
+def _dynamics(cfg: ExportConfig, registry: Registry) -> _Subject:
+    version = registry.get(cfg.dynamics, kind="dynamics")
+    model = load_model(version.root, "cpu")
+    step = DynamicsStep(model).eval()
+    found = dataset_of(registry, version)
+    dataset = registry.get(cfg.check_on or found.ref, kind="dataset") if cfg.check_on or found else None
+    feeds, count = windows_inputs(read_parquet(dataset.path(DATASET.data), dataset.ref), model, cfg.observations,
+                                  cfg.seed) if dataset else ({}, 0)
+    if not count:
+        raise ConfigError(f"dynamics {version.ref}: no dataset windows to check the export on (its dataset is gone "
+                          "or too short); pass check_on = a dataset")
+    meta = DynamicsMeta.of(version)
+    return _Subject(version, step, Inputs(feeds, dataset.ref, count),
+                    lambda file, check: dynamics_spec_json(step, cfg.format, file, version.ref, check),
+                    {"family": meta.family, "conditional": meta.conditional})
 
 
 def _check_inputs(cfg: ExportConfig, registry: Registry, policy: Version, step: PolicyStep, dt: float) -> Inputs:
@@ -101,12 +144,12 @@ def _check_inputs(cfg: ExportConfig, registry: Registry, policy: Version, step: 
     return rebuilt.topped_up(sampled(step, dt, missing, cfg.seed)) if missing > 0 else rebuilt
 
 
-def _replayed(inputs: Inputs, bundle: np.ndarray) -> dict[str, float]:
+def _replayed(inputs: Inputs, own: np.ndarray) -> dict[str, float]:
     """How closely the bundle, on the rebuilt observations, gives the commands the deployment applied (the
     trace and track round positions to the millimetre, so not exactly)."""
     if inputs.commands is None:
         return {}
-    return {"recorded_commands_max_abs_error": float(np.abs(bundle[:inputs.recorded] - inputs.commands).max())}
+    return {"recorded_commands_max_abs_error": float(np.abs(own[:inputs.recorded] - inputs.commands).max())}
 
 
 def _deployment(cfg: ExportConfig, registry: Registry, policy: Version) -> Version | None:
