@@ -1,4 +1,8 @@
-"""The export formats: how each writes a :class:`PolicyStep` and how its own runtime loads it back.
+"""The export formats: how each writes a step module and how its own runtime loads it back.
+
+A step module is a :class:`~s2s.core.policy.step.PolicyStep` or an
+:class:`~s2s.core.export.dynamics.DynamicsStep`: ``forward(*inputs)``, with ``inputs`` and ``outputs`` (the
+tensors' names, in order) and ``example(batch)`` (inputs to trace with; the batch dimension stays dynamic).
 
 A loaded model (:class:`Loaded`) is a runtime (``transfer.lap.Runtime``): ``feeds {input name: float32
 [B, …]}`` → ``action [B, 2]``, the same call as the eager step, so the deploy loop drives with any of them.
