@@ -4,8 +4,9 @@ A step module is a :class:`~s2s.core.policy.step.PolicyStep` or an
 :class:`~s2s.core.export.dynamics.DynamicsStep`: ``forward(*inputs)``, with ``inputs`` and ``outputs`` (the
 tensors' names, in order) and ``example(batch)`` (inputs to trace with; the batch dimension stays dynamic).
 
-A loaded model (:class:`Loaded`) is a runtime (``transfer.lap.Runtime``): ``feeds {input name: float32
-[B, …]}`` → ``action [B, 2]``, the same call as the eager step, so the deploy loop drives with any of them.
+A loaded model (:class:`Loaded`) is a runtime (``policy.step.Runtime``): ``feeds {input name: [B, …]}`` → its
+first output (a policy's ``action [B, 2]``), the same call as the eager step, so the deploy loop drives with
+any of them.
 
     onnx         torch.onnx (the torch.export-based exporter), opset :data:`OPSET`; run by onnxruntime's
                  CPU execution provider (>= 1.20)
