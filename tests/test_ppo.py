@@ -80,12 +80,23 @@ def test_keep_best_remembers_the_weights_after_the_best_stretch_of_training_succ
     settings = PPOSettings(rollout_steps=16, minibatch=64, epochs=1, keep_window=2)
     state = train_ppo(env, net, settings, 6 * env.rows * 16, TrainingState(),
                       torch.optim.Adam(net.parameters(), lr=settings.lr))
-    success = [row.get("success_rate", 0.0) if row.get("episodes") else None for row in state.curve]
-    windows = {i + 1: np.mean([s for s in success[max(0, i - 1): i + 1] if s is not None] or [np.nan])
-               for i in range(1, len(success))}
+    def pooled(rows: list[dict]) -> float:  # successes over the episodes that ended in the window
+        ended = sum(r.get("episodes", 0) for r in rows)
+        return sum(r["success_rate"] * r["episodes"] for r in rows if r.get("episodes")) / ended if ended else np.nan
+
+    windows = {i + 1: pooled(state.curve[max(0, i - 1): i + 1]) for i in range(1, len(state.curve))}
     best = max((w, -i) for i, w in windows.items() if np.isfinite(w))
-    assert state.best_iteration == -best[1] and state.best_success == best[0]
+    assert state.best_iteration == -best[1] and state.best_success == pytest.approx(best[0])
     assert state.best_weights is not None and set(state.best_weights) == set(net.state_dict())
+
+
+def test_training_success_is_pooled_over_episodes_when_they_end_in_bursts() -> None:
+    """After a resume every world starts at once: 5 early failures must not outweigh 900 episodes."""
+    from s2s.core.rl.ppo import over_episodes
+
+    burst = [{"episodes": 5, "success_rate": 0.0}, {"episodes": 900, "success_rate": 0.8}, {"episodes": 0}]
+    assert over_episodes(burst, "success_rate") == pytest.approx(0.8 * 900 / 905)
+    assert over_episodes([{"episodes": 0}], "success_rate") is None
 
 
 def test_gae_matches_a_hand_worked_five_step_rollout() -> None:

@@ -54,8 +54,8 @@ class PPOSettings(Config):
                                "keep_window-iteration stretch of training success (late PPO iterations can lose "
                                "success as the policy's std collapses); last — the final ones.",
                        choices=("best", "last"))
-    keep_window: int = option(10, "Iterations averaged when judging the training success rate for keep = best.",
-                              ge=1)
+    keep_window: int = option(10, "Iterations whose ended episodes are pooled when judging the training success "
+                                  "rate for keep = best.", ge=1)
     share_trunk: bool = option(True, "Run the shared trunk once per minibatch for both losses (same gradients "
                                      "as running it for each; false only to measure the difference).")
 
@@ -266,13 +266,21 @@ def _adapt_learning_rate(optimizer: torch.optim.Optimizer, kl: float, desired: f
             group["lr"] = min(group["lr"] * 1.5, 1e-2)
 
 
+def over_episodes(rows: list[dict], key: str) -> float | None:
+    """The mean of ``key`` over the episodes that ended in ``rows`` (each row's value weighted by its
+    ``episodes``), None when none ended. Weighted, because episodes end in bursts when the worlds run in step
+    (after a resume, every world starts at once): an iteration where 5 early failures ended must not count
+    as much as one where 900 episodes did."""
+    episodes = sum(row.get("episodes", 0) for row in rows)
+    return sum(row[key] * row["episodes"] for row in rows if row.get("episodes")) / episodes if episodes else None
+
+
 def _track_best(state: TrainingState, net: ActorCritic, window: int) -> None:
     """Remember the weights after the best ``window``-iteration stretch of training success (once the run
     has that many iterations: earlier means are too noisy to judge)."""
-    recent = [row["success_rate"] for row in state.curve[-window:] if row.get("episodes")]
-    if len(state.curve) < window or not recent:
+    score = over_episodes(state.curve[-window:], "success_rate")
+    if len(state.curve) < window or score is None:
         return
-    score = sum(recent) / len(recent)
     if score > state.best_success:
         state.best_success, state.best_iteration = score, state.iteration
         state.best_weights = {k: v.detach().clone() for k, v in net.state_dict().items()}

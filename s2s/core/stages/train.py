@@ -37,7 +37,7 @@ from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import check_name
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.env import EnvSettings, LearnedDynamicsEnv
-from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, save_training, train_ppo
+from s2s.core.rl.ppo import PPOSettings, TrainingState, load_training, over_episodes, save_training, train_ppo
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.runtime import check_device, resolve_device, seed_everything
 from s2s.core.scenes.artifact import load_scene_artifact, scene_set
@@ -217,12 +217,12 @@ def _policy_name(cfg: TrainConfig, dynamics: Version) -> str:
 def _publish(registry: Registry, name: str, cfg: TrainConfig, net: ActorCritic, state: TrainingState,
              dynamics: Version, parents: list[Version], dt: float, kept: dict, envelope: SteeringEnvelope) -> Version:
     family = DynamicsMeta.of(dynamics).family
-    tail = [r for r in state.curve[-CURVE_TAIL:] if r.get("episodes")]
+    tail = state.curve[-CURVE_TAIL:]
     metrics = {"steps": state.frames, "agent_steps": state.agent_steps, "iterations": state.iteration,
                "train_minutes": round(state.wall_s / 60, 2), "sps": state.frames / max(state.wall_s, 1e-9),
                "agent_sps": state.agent_steps / max(state.wall_s, 1e-9),
-               "final_success_rate": sum(r["success_rate"] for r in tail) / len(tail) if tail else 0.0,
-               "final_return": sum(r["return"] for r in tail) / len(tail) if tail else 0.0, **kept}
+               "final_success_rate": over_episodes(tail, "success_rate") or 0.0,
+               "final_return": over_episodes(tail, "return") or 0.0, **kept}
     with registry.publish(name, "policy", config=cfg.to_dict(), parents=parents, metrics=metrics) as out:
         save_policy(out.path, net, cfg.observation, dt, {
             "dynamics": dynamics.ref, "family": family, "surface_schedule": cfg.surface_schedule,
