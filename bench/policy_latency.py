@@ -73,7 +73,7 @@ def main() -> None:
         for fmt, spec in FORMATS.items():
             path = Path(folder) / f"model.{fmt}"
             spec.write(step, path)
-            runtimes[fmt] = Loaded(fmt, path, step.inputs, threads=1)
+            runtimes[fmt] = Loaded(fmt, path, step.inputs, step.outputs[0], threads=1)
         lines = []
         for name, run in runtimes.items():
             error = float(np.abs(run(inputs) - eager(inputs)).max())

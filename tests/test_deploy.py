@@ -266,12 +266,14 @@ def test_deploy_is_repeatable_for_a_seed(deployed) -> None:
     assert first.equals(second)
 
 
-def test_a_deployment_is_the_same_driven_on_two_workers(deployed) -> None:
+def test_a_deployment_is_the_same_driven_on_two_workers(tmp_path) -> None:
     from typer.testing import CliRunner
 
     from s2s.cli.app import app
+    from s2s.core.registry import Registry
 
-    reg, _, root, _ = deployed
+    reg, root = Registry(tmp_path / "registry"), tmp_path  # its own: the module's newest policy stays the same
+    save_track(oval(), root / "oval.json")
     policy = publish_policy(reg, publish_model(reg, "ddm", name="dyn-lively"), "p-lively", lively=True)
     for workers in (1, 2):
         result = CliRunner().invoke(app, ["--registry", str(reg.root), "deploy", "--policy", policy.ref, "--track",

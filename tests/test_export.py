@@ -56,7 +56,7 @@ def test_an_export_reproduces_the_bundle_on_recorded_observations(study, case, f
     summary = _cli(reg, "export", "--policy", policy.ref, "--format", fmt, "--set", "observations=2000")
     version = reg.get(summary["ref"], kind="export")
     spec = json.loads(version.path("spec.json").read_text())
-    assert version.metadata["max_abs_error"] <= 1e-5 and spec["check"]["observations"] == 2000
+    assert version.metadata["max_error"] <= 1e-5 and spec["check"]["observations"] == 2000
     assert spec["check"]["checked_on"].startswith("deploy-p-") and spec["check"]["recorded"] > 10
     assert spec["check"]["recorded"] + spec["check"]["sampled"] == 2000
     assert spec["check"]["recorded_commands_max_abs_error"] < 1e-3  # the rebuilt inputs are the deployment's
@@ -131,6 +131,8 @@ def _broken_deployment(reg, policy, name: str) -> None:  # noqa: ANN001
     (["export", "--policy", "p-trans-speed", "--check-on", "deploy-p-ddm-full"], "not a deployment of"),
     (["export", "--format", "tflite"], "tflite"),
     (["export", "--policy", "p-trans-speed", "--check-on", "deploy-broken"], "cannot rebuild its observations"),
+    (["export", "--dynamics", "dyn-p-ddm-full"], "the dataset it was distilled from is gone"),
+    (["export", "--dynamics", "dyn-p-ddm-full", "--gaussian"], "leave out policy and gaussian"),
 ])
 def test_bad_export_input_is_one_line(study, args: list[str], message: str) -> None:
     from s2s.cli.app import app
@@ -154,7 +156,7 @@ def distilled(study):
     reg, _, _ = study
     dataset = reg.get(_cli(reg, "collect", "--surface", "mixed", "--duration", "40s", "--set", "raw_log=false",
                            "--name", "d-mixed")["ref"])
-    return reg, {family: publish_model(reg, family, f"dyn-{family}-of-d", parents=(dataset,))
+    return reg, {family: publish_model(reg, family, f"dyn-{family}-of-d", parents=(dataset,), lively=True)
                  for family in (*PLAIN, *CONDITIONAL)}
 
 
@@ -165,8 +167,20 @@ def test_a_dynamics_model_exports_and_reproduces_its_deltas_on_its_datasets_wind
         summary = _cli(reg, "export", "--dynamics", models[family].ref, "--format", fmt, "--set", "observations=300")
         version = reg.get(summary["ref"], kind="export")
         spec = json.loads(version.path("spec.json").read_text())
-        assert version.metadata["exported"] == "dynamics" and version.metadata["max_abs_error"] <= 1e-5
+        assert version.metadata["exported"] == "dynamics" and version.metadata["max_error"] <= 1e-5
         assert spec["check"]["checked_on"].startswith("d-mixed") and spec["check"]["recorded"] == 300
         assert [t["name"] for t in spec["inputs"]] == ["history", "action", *(["surface"] if family in CONDITIONAL
                                                                                else [])]
         assert spec["inputs"][0]["shape"] == ["B", 12, 11] and spec["outputs"][0]["name"] == "delta"
+    if family in CONDITIONAL:  # the label reaches the exported graph: ice changes the prediction
+        import onnxruntime
+
+        from s2s.core import conventions as cv
+
+        onnx_export = reg.get(f"export-{models[family].name}-onnx", kind="export")
+        session = onnxruntime.InferenceSession(str(onnx_export.path("model.onnx")), providers=["CPUExecutionProvider"])
+        history = np.zeros((2, 12, len(cv.HISTORY)), np.float32)
+        history[..., cv.HISTORY.index("vx")] = 20.0
+        delta = session.run(None, {"history": history, "action": np.full((2, 2), 0.3, np.float32),
+                                   "surface": np.array([cv.ASPHALT, cv.ICE], np.int64)})[0]
+        assert not np.allclose(delta[0], delta[1], atol=1e-4)

@@ -200,8 +200,9 @@ def export(
     run_stage(ctx, "export", {"policy": policy, "dynamics": dynamics, "format": fmt, "gaussian": gaussian,
                               "check_on": check_on, "name": name},
               lambda v: (f"published {v.ref}: {v.metadata['format']}, largest difference from the original "
-                         f"{v.metrics['max_abs_error']:.1e} on {v.metadata['recorded']} observations recorded in "
-                         f"{v.metadata['checked_on']} and {v.metadata['sampled']} sampled ({v.root})"),
+                         f"{v.metrics['max_error']:.1e} on {v.metadata['recorded']} inputs from "
+                         f"{v.metadata['checked_on']}" + (f" and {v.metadata['sampled']} sampled" if
+                                                          v.metadata['sampled'] else "") + f" ({v.root})"),
               options=options)
 
 

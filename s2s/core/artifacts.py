@@ -208,12 +208,12 @@ class ExportMeta(Metadata):
     largest difference from the original's own outputs on the inputs it was checked on."""
 
     format: str  # onnx or torchscript
-    exported: str  # what: "policy" (its control step) or "dynamics" (one step of the learned env)
-    source: str  # its ref
-    checked_on: str  # the deployment whose recorded observations it was checked on, or "sampled" (none)
-    recorded: int  # observations rebuilt from that deployment …
-    sampled: int  # … and drawn
-    max_abs_error: float
+    source: str  # the ref of what was exported
+    checked_on: str  # what the check's inputs were taken from: a deployment (policy) or a dataset (dynamics) …
+    recorded: int  # … how many were taken from it …
+    sampled: int  # … and how many drawn (no such artifact: checked_on is "sampled")
+    max_error: float  # the largest |exported − original| / max(1, |original|) (export.check.scaled_error)
+    exported: str = "policy"  # what: a policy's control step, or "dynamics" (recorded since it could be)
 
 
 @dataclass(frozen=True)

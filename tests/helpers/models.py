@@ -43,11 +43,16 @@ class Kinematic(DynamicsModel):
 
 
 def publish_model(registry: Registry, family: str = "bicycle", name: str | None = None,
-                  parents: tuple[Version, ...] = ()) -> Version:
+                  parents: tuple[Version, ...] = (), lively: bool = False) -> Version:
     """An untrained model of ``family`` with unit statistics, published as kind ``dynamics`` (``parents``: the
-    dataset it stands for having been distilled from)."""
+    dataset it stands for having been distilled from). ``lively``: every weight perturbed, so that no part
+    (a zero-initialised head, a residual, the surface embedding) is silent, for export checks."""
     torch.manual_seed(0)
     model = make_model(ModelSpec(family, hidden=16, d_model=16, heads=2, layers=1))
+    if lively:
+        with torch.no_grad():
+            for parameter in model.parameters():
+                parameter.add_(0.2 * torch.randn_like(parameter))
     conditional = model.conditional
     with registry.publish(name or f"dyn-{family}", "dynamics", config={"model": family, "test": True},
                           parents=list(parents)) as out:

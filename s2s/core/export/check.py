@@ -108,6 +108,12 @@ def sampled(step: PolicyStep, dt: float, count: int, seed: int) -> Inputs:
     return Inputs({name: made[name].astype(np.float32) for name in step.inputs})
 
 
+def scaled_error(exported: np.ndarray, original: np.ndarray) -> float:
+    """The largest |exported − original| / max(1, |original|): the absolute difference for a policy's actions
+    (in [-1, 1]), relative for a dynamics model's deltas (metres at speed), so one tolerance fits both."""
+    return float((np.abs(exported - original) / np.maximum(1.0, np.abs(original))).max())
+
+
 def outputs(run: Runtime, inputs: Inputs) -> np.ndarray:
     """``[N, …]``: ``run``'s output on every input, in batches of :data:`BATCH`."""
     return np.concatenate([run({name: value[i:i + BATCH] for name, value in inputs.feeds.items()})

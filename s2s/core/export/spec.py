@@ -6,14 +6,13 @@ from typing import Any
 
 from s2s.core.export.formats import FORMATS, OPSET
 from s2s.core.export.dynamics import DELTA, DynamicsStep, inputs_of as dynamics_inputs
-from s2s.core.policy.step import PolicyStep, inputs_of, outputs_of
+from s2s.core.policy.step import ACTION, PolicyStep, inputs_of, outputs_of
 from s2s.core.sim import VehicleParams
 
 FORMAT = "s2s.export/1"
 # The onnxruntime call in each README's snippet ({feeds}: the input dict)
-POLICY_CALL = 'action = session.run(["action"], {feeds})[0][0]   # [tau, delta]'
-DYNAMICS_CALL = 'delta = session.run(["delta"], {feeds})[0]   # [B, 6]'
-
+POLICY_CALL = f'action = session.run(["{ACTION.name}"], {{feeds}})[0][0]   # [tau, delta]'
+DYNAMICS_CALL = f'delta = session.run(["{DELTA.name}"], {{feeds}})[0]   # [B, 6]'
 
 
 def spec_json(step: PolicyStep, fmt: str, model_file: str, source: str, dt: float, vehicle: VehicleParams,
@@ -72,16 +71,17 @@ Its normalisation is inside. Batch dimension B is dynamic.
 |---|---|---|---|
 {rows}
 
-To roll out: rotate `delta`'s (dx_b, dy_b) by the car's yaw into the world and add it (with dyaw) to the
-pose; add (dvx, dvy, dyaw_rate) to the body velocities; append the row (delta, the new velocities, the
-command just held) to the history and drop its oldest row.
+To roll out (as `conventions.apply_body_delta` and the learned env do): rotate `delta`'s (dx_b, dy_b) by the
+car's yaw at t (before adding dyaw) into the world and add them to (x, y); add dyaw to the yaw and wrap it to
+[-π, π); add (dvx, dvy, dyaw_rate) to the body velocities; append the row (delta, the new velocities, the
+command just held) to the history and drop its oldest row. Start from {spec['horizon']} logged steps of history.
 
 {_snippet(model["format"], model["file"], names, DYNAMICS_CALL)}
 
 ## Checked
 
 On {check['observations']:,} windows of {check['checked_on']}, the largest difference from the model's own
-deltas was {check['max_abs_error']:.2e} (tolerance {check['tolerance']:g}).
+deltas was {check['max_error']:.2e} (tolerance {check['tolerance']:g}).
 """
 
 
@@ -134,7 +134,7 @@ Building them from your car and your path:
 ## Checked
 
 On {check['observations']:,} observations ({check['recorded']:,} recorded in {check['checked_on']}, {check['sampled']:,}
-sampled), the largest difference from the policy bundle's own actions was {check['max_abs_error']:.2e}
+sampled), the largest difference from the policy bundle's own actions was {check['max_error']:.2e}
 (tolerance {check['tolerance']:g}).
 """
 

@@ -27,7 +27,7 @@ from s2s.core import strict_json
 from s2s.core.artifacts import DATASET, EXPORT, DynamicsMeta, ExportMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.export.check import Inputs, outputs, recorded, sampled
+from s2s.core.export.check import Inputs, outputs, recorded, sampled, scaled_error
 from s2s.core.export.dynamics import DynamicsStep, windows_inputs
 from s2s.core.export.formats import FORMATS, ExportError, Loaded
 from s2s.core.export.spec import dynamics_spec_json, readme, spec_json
@@ -43,7 +43,7 @@ from s2s.core.transfer.car import car_of, dataset_of
 
 @dataclass(frozen=True)
 class ExportConfig(Config):
-    """Which policy, to which format, checked on what."""
+    """Which policy (or dynamics model), to which format, checked on what."""
 
     policy: str = option("", "Policy ref; empty = the newest policy.")
     dynamics: str = option("", "A dynamics model ref to export instead of a policy (one step of the learned env).")
@@ -52,11 +52,12 @@ class ExportConfig(Config):
     gaussian: bool = option(False, "Also output the pre-tanh Gaussian's loc and scale (after the action).")
     check_on: str = option("", "What the check reads: a deployment of the policy (its recorded observations; empty "
                                "= its newest, if any), or for dynamics a dataset (empty = the model's own).")
-    observations: int = option(10_000, "Observations the check runs (recorded first, then sampled).", ge=1,
-                               le=1_000_000)
-    tolerance: float = option(1e-5, "Largest difference from the bundle's actions that passes.", gt=0, le=1)
-    name: str = option("", "Artifact name; empty = export-<policy>-<format>.")
-    seed: int = option(0, "Seed of the sampled observations.", ge=0)
+    observations: int = option(10_000, "Inputs the check runs (a policy: recorded first, then sampled; dynamics: "
+                                       "dataset windows, at most this many).", ge=1, le=1_000_000)
+    tolerance: float = option(1e-5, "Largest difference from the original's outputs that passes (relative where "
+                                    "an output exceeds 1 in size: a delta in metres).", gt=0, le=1)
+    name: str = option("", "Artifact name; empty = export-<policy or model>-<format>.")
+    seed: int = option(0, "Seed of the sampled observations and of the drawn dataset windows.", ge=0)
     threads: int = option(1, "Threads of the runtime in the check.", ge=1)
 
     def validate(self) -> None:
@@ -87,20 +88,21 @@ def run(cfg: ExportConfig, registry: Registry, show_progress: bool = True) -> Ve
         FORMATS[cfg.format].write(step, model)
         own = outputs(Eager(step), inputs)
         loaded = Loaded(cfg.format, model, step.inputs, step.outputs[0], cfg.threads)
-        error = float(np.abs(outputs(loaded, inputs) - own).max())
+        error = scaled_error(outputs(loaded, inputs), own)
         if not error <= cfg.tolerance:
             raise ExportError(f"export of {source.ref} to {cfg.format}: its outputs differ from the original's by "
                               f"{error:.2e} (> tolerance {cfg.tolerance:g}) on {len(inputs)} inputs; nothing published")
         checked_on = inputs.recorded_in or "sampled"
         check = {"observations": len(inputs), "checked_on": checked_on, "recorded": inputs.recorded,
-                 "sampled": inputs.sampled, "max_abs_error": error, "tolerance": cfg.tolerance,
+                 "sampled": inputs.sampled, "max_error": error, "tolerance": cfg.tolerance,
                  **_replayed(inputs, own)}
         spec = subject.spec(model.name, check)
         (out.path / EXPORT.spec).write_text(strict_json.dumps(spec))
         (out.path / EXPORT.readme).write_text(readme(spec))
-        out.metrics.update(max_abs_error=error, observations=len(inputs))
-        out.metadata.update(asdict(ExportMeta(cfg.format, source.kind, source.ref, checked_on, inputs.recorded,
-                                              inputs.sampled, error)), **subject.metadata)
+        out.metrics.update(max_error=error, observations=len(inputs))
+        out.metadata.update(asdict(ExportMeta(format=cfg.format, source=source.ref, checked_on=checked_on,
+                                              recorded=inputs.recorded, sampled=inputs.sampled, max_error=error,
+                                              exported=source.kind)), **subject.metadata)
     assert out.version is not None
     return out.version
 
@@ -125,12 +127,13 @@ def _dynamics(cfg: ExportConfig, registry: Registry) -> _Subject:
     feeds, count = windows_inputs(read_parquet(dataset.path(DATASET.data), dataset.ref), model, cfg.observations,
                                   cfg.seed) if dataset else ({}, 0)
     if not count:
-        raise ConfigError(f"dynamics {version.ref}: no dataset windows to check the export on (its dataset is gone "
-                          "or too short); pass check_on = a dataset")
+        where = f"dataset {dataset.ref} is too short" if dataset else "the dataset it was distilled from is gone"
+        raise ConfigError(f"dynamics {version.ref}: no windows to check the export on ({where}); pass check_on = "
+                          "a dataset")
     meta = DynamicsMeta.of(version)
     return _Subject(version, step, Inputs(feeds, dataset.ref, count),
                     lambda file, check: dynamics_spec_json(step, cfg.format, file, version.ref, check),
-                    {"family": meta.family, "conditional": meta.conditional})
+                    {"family": meta.family, "conditional": meta.conditional})  # what a reader selects models on
 
 
 def _check_inputs(cfg: ExportConfig, registry: Registry, policy: Version, step: PolicyStep, dt: float) -> Inputs:
