@@ -97,7 +97,8 @@ def read_parquet(path: Path, source: str | None = None) -> pa.Table:
 
 
 def validate_table(table: pa.Table, source: str) -> pa.Table:
-    """Columns present with the right types, no nulls, finite floats, actions in [-1, 1]."""
+    """Columns present with the right types, no nulls, finite floats, actions in [-1, 1], surface ids known
+    (conventions.SURFACES: a model's surface embedding has one row per id)."""
     missing = [c.name for c in COLUMNS if c.name not in table.column_names]
     if missing:
         raise DataError(f"dataset {source}: missing columns {', '.join(missing)}")
@@ -119,6 +120,10 @@ def validate_table(table: pa.Table, source: str) -> pa.Table:
         values = table.column(name).to_numpy()
         if values.size and (values.min() < -1 or values.max() > 1):
             raise DataError(f"dataset {source}: column {name} leaves [-1, 1]")
+    surface = table.column("surface").to_numpy()
+    if surface.size and (surface.min() < 0 or surface.max() >= len(cv.SURFACES)):
+        raise DataError(f"dataset {source}: column surface holds ids outside 0–{len(cv.SURFACES) - 1} "
+                        f"({', '.join(cv.SURFACES)})")
     table = table.select([c.name for c in COLUMNS])  # column order and extra columns do not matter
     return table.cast(SCHEMA) if table.schema != SCHEMA else table
 
