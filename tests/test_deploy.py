@@ -337,3 +337,21 @@ def test_deploy_on_putnam_as_typed_uses_the_newest_policy(deployed) -> None:
     assert version.name == "deploy-policy-test-putnam-ice7" and version.metadata["ice_patches"] == 7
     sites = json.loads(version.path("deployment.json").read_text())["ice_sites"]
     assert len(sites) == 7
+
+
+def test_the_cross_track_error_is_split_by_curvature_with_its_inside_offset() -> None:
+    """A car that runs 1 m inside every turn and 0.2 m left on straights, 2 m/s slow: the bands say so."""
+    from s2s.core.transfer.lap import LapResult
+    from s2s.core.transfer.offsets import tracking_by_curvature
+
+    track = oval()
+    s = np.linspace(0.0, track.length, 2000, endpoint=False)
+    kappa = track.sample(track.curvature(), s)
+    d = np.where(np.abs(kappa) >= 0.002, np.sign(kappa) * 1.0, 0.2)
+    trace = {"s_m": list(s), "d_m": list(d), "speed": [18.0] * len(s), "ref_speed": [20.0] * len(s)}
+    bands = tracking_by_curvature([LapResult("lap", track.length, 100.0, trace)], track)
+    straight, curved = bands[0], [b for b in bands[1:] if b.steps]
+    assert straight.curvature_lo == 0.0 and straight.cte_m == pytest.approx(0.2)
+    assert curved and all(b.cte_m == pytest.approx(1.0) and b.inside_m == pytest.approx(1.0) for b in curved)
+    assert all(b.speed_error_mps == pytest.approx(-2.0) for b in bands)
+    assert sum(b.steps for b in bands) == len(s)

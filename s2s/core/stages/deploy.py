@@ -13,7 +13,8 @@ Published artifact (kind ``evaluation``, default name ``deploy-<policy or contro
     track.json        the track as driven, with its reference speed profile (s2s.track/1)
     deploy.mcap       physics-rate log of every run, the track and the ice patches (opens in Foxglove)
     paths.png         the track, the ice patches and the driven paths
-    diagnostics.json  for each run that lost control: where the trouble began and ended, speed, grip, steering
+    diagnostics.json  for each run that lost control: where the trouble began and ended, speed, grip, steering;
+                      and the cross-track error by the track's curvature (inside offset, speed deficit)
     loss.png          speed, steering, grip and sideslip before each loss of control
 
 The car is the one the policy's dynamics were distilled from (the dataset's vehicle config), at the
@@ -61,6 +62,7 @@ from s2s.core.transfer.lap import (
     lap_length,
 )
 from s2s.core.transfer.metrics import run_metrics, summarize
+from s2s.core.transfer.offsets import tracking_by_curvature
 from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_table
 from s2s.core.transfer.reference import LapReference
 from s2s.core.transfer.runs import RunJob, drive
@@ -218,8 +220,9 @@ def _diagnose(results: list[LapResult], runs: list[dict], lengths: list[float], 
     losses = diagnose(results, [run["start_s_m"] for run in runs], lengths, track, sites, cfg.ice.zone_m)
     plot_losses(results, losses, f"{driver.ref} on {track.name}: where control was lost", folder / FILES.loss_figure)
     lines = [loss.line() for loss in losses]
-    (folder / FILES.diagnostics).write_text(strict_json.dumps({"losses": [loss.to_dict() for loss in losses],
-                                                                  "lines": lines}))
+    (folder / FILES.diagnostics).write_text(strict_json.dumps({
+        "losses": [loss.to_dict() for loss in losses], "lines": lines,
+        "tracking_by_curvature": [asdict(band) for band in tracking_by_curvature(results, track)]}))
     more = len(lines) - SHOWN_LOSSES
     return lines[:SHOWN_LOSSES] + ([f"… {more} more in {FILES.diagnostics}"] if more > 0 else [])
 
