@@ -340,18 +340,24 @@ def test_deploy_on_putnam_as_typed_uses_the_newest_policy(deployed) -> None:
 
 
 def test_the_cross_track_error_is_split_by_curvature_with_its_inside_offset() -> None:
-    """A car that runs 1 m inside every turn and 0.2 m left on straights, 2 m/s slow: the bands say so."""
+    """Over two laps a car runs 1 m inside three turns in four (0.5 m outside the fourth), 0.2 m left on
+    straights, 2 m/s slow: the bands say so, in order, the empty one with null means."""
     from s2s.core.transfer.lap import LapResult
-    from s2s.core.transfer.offsets import tracking_by_curvature
+    from s2s.core.transfer.offsets import CURVATURE_BANDS, tracking_by_curvature
 
     track = oval()
-    s = np.linspace(0.0, track.length, 2000, endpoint=False)
-    kappa = track.sample(track.curvature(), s)
-    d = np.where(np.abs(kappa) >= 0.002, np.sign(kappa) * 1.0, 0.2)
+    s = np.linspace(0.0, 2 * track.length, 4000, endpoint=False)  # unwrapped: the second lap wraps
+    kappa = track.sample(track.smoothed_curvature(20.0), s)
+    curved, outside = np.abs(kappa) >= 0.002, np.arange(len(s)) % 4 == 0
+    d = np.where(curved, np.sign(kappa) * np.where(outside, -0.5, 1.0), 0.2)
     trace = {"s_m": list(s), "d_m": list(d), "speed": [18.0] * len(s), "ref_speed": [20.0] * len(s)}
     bands = tracking_by_curvature([LapResult("lap", track.length, 100.0, trace)], track)
-    straight, curved = bands[0], [b for b in bands[1:] if b.steps]
-    assert straight.curvature_lo == 0.0 and straight.cte_m == pytest.approx(0.2)
-    assert curved and all(b.cte_m == pytest.approx(1.0) and b.inside_m == pytest.approx(1.0) for b in curved)
-    assert all(b.speed_error_mps == pytest.approx(-2.0) for b in bands)
-    assert sum(b.steps for b in bands) == len(s)
+    assert [b.curvature_lo for b in bands] == list(CURVATURE_BANDS[:-1]) and bands[-1].curvature_hi is None
+    assert bands[0].cte_m == pytest.approx(0.2) and sum(b.steps for b in bands) == len(s)
+    for band in (b for b in bands[1:] if b.steps):
+        share = outside[curved & (np.abs(kappa) >= band.curvature_lo)
+                        & (np.abs(kappa) < (band.curvature_hi or np.inf))].mean()
+        assert band.cte_m == pytest.approx(0.5 * share + 1.0 * (1 - share))
+        assert band.inside_m == pytest.approx(-0.5 * share + 1.0 * (1 - share))  # inside > 0, outside < 0
+        assert band.speed_error_mps == pytest.approx(-2.0)
+    assert any(b.steps == 0 and b.cte_m is None for b in bands)  # the oval has no hairpin

@@ -124,6 +124,15 @@ class Track:
         index = np.clip(np.searchsorted(self.s, self.wrap(s), side="right") - 1, 0, len(yaw) - 1)
         return yaw[index]
 
+    def smoothed_curvature(self, smooth_m: float) -> np.ndarray:
+        """``[N]`` signed curvature (1/m) averaged over ``smooth_m`` of track (round the line of a closed one):
+        the raw central differences of millimetre coordinates are noisy on straights."""
+        kappa = self.curvature()
+        width = max(1, int(round(smooth_m / (self.length / len(kappa))))) | 1
+        padded = np.concatenate([kappa[-(width // 2):], kappa, kappa[:width // 2]]) if self.closed and width > 1 \
+            else np.pad(kappa, width // 2, mode="edge")
+        return np.convolve(padded, np.ones(width) / width, mode="valid")
+
     def curvature(self) -> np.ndarray:
         """``[N]`` signed curvature (1/m, > 0 turning left) at each point, by central differences."""
         yaw = np.unwrap(np.arctan2(*np.diff(self._loop(self.xy) if self.closed else self.xy, axis=0).T[::-1]))
@@ -176,12 +185,8 @@ class Track:
         ``max_radius_m`` turning one way is a corner, split in two where its curvature dips below
         ``split_ratio`` of the smaller peak on either side (two corners linked without a straight), and
         corners turning less than ``min_angle_deg`` are dropped."""
-        kappa = self.curvature()
+        kappa, smooth = self.curvature(), self.smoothed_curvature(smooth_m)
         n = len(kappa)
-        width = max(1, int(round(smooth_m / (self.length / n)))) | 1
-        padded = np.concatenate([kappa[-(width // 2):], kappa, kappa[:width // 2]]) if self.closed and width > 1 \
-            else np.pad(kappa, width // 2, mode="edge")
-        smooth = np.convolve(padded, np.ones(width) / width, mode="valid")
         # Scan a closed track from its straightest point, so that no corner wraps around the scan's end.
         offset = int(np.argmin(np.abs(smooth))) if self.closed else 0
         order = (np.arange(n) + offset) % n
