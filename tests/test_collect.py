@@ -149,9 +149,11 @@ def test_dataset_loader_refuses_broken_tables(tmp_path: Path, collected) -> None
     with pytest.raises(DataError, match="column step is string"):
         validate_table(good.set_column(1, "step", pa.array(["x"] * good.num_rows)), "t")
     index, surface = good.column_names.index("surface"), good.column("surface")
-    unknown = good.set_column(index, good.schema.field(index), pa.array(np.full(good.num_rows, 2), surface.type))
-    with pytest.raises(DataError, match="column surface holds ids outside 0–1"):  # a model embeds 2 surfaces
-        validate_table(unknown, "t")
+    for bad_id in (2, -1):  # a model embeds two surfaces
+        unknown = good.set_column(index, good.schema.field(index), pa.array(np.full(good.num_rows, bad_id),
+                                                                            surface.type))
+        with pytest.raises(DataError, match="column surface holds ids outside 0–1"):
+            validate_table(unknown, "t")
     (tmp_path / "junk.parquet").write_bytes(b"not parquet")
     with pytest.raises(DataError, match="is not a readable Parquet file"):
         read_parquet(tmp_path / "junk.parquet")
