@@ -17,7 +17,7 @@ from s2s.core.transfer.diagnose import corner_at, diagnose
 from s2s.core.transfer.expert import ExpertConfig, ExpertController, grip_capped_speed
 from s2s.core.transfer.ice import ice_surface_map
 from s2s.core.transfer.lap import LapLimits, LapResult, Start, run_lap
-from s2s.core.transfer.reference import LapReference
+from s2s.core.transfer.reference import PROJECTION, LapReference
 from tests.test_track import oval
 
 ICE = IcePatchConfig(length_m=30.0, zone_m=6.0)
@@ -34,7 +34,7 @@ def _drive(reference: LapReference, surface, privileged: bool) -> LapResult:
     sim = PyBulletCar(surface_map=surface)
     try:
         expert = ExpertController(reference, VehicleParams(), 0.1, ExpertConfig(), surface if privileged else None)
-        return run_lap(sim, expert, reference, Start(0.0, 0.0, 0.0, float(reference.v[0])), LapLimits())
+        return run_lap(sim, expert, reference, Start(0.0, 0.0, 0.0, float(reference.v[0])), LapLimits(), PROJECTION)
     finally:
         sim.close()
 

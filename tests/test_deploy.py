@@ -23,7 +23,8 @@ from s2s.core.transfer.ice import ice_surface_map
 from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.transfer.diagnose import diagnose
 from s2s.core.transfer.lap import LapLimits, PolicyController, Start, run_lap
-from s2s.core.transfer.reference import LapReference
+from s2s.core.rl.env import EnvSettings
+from s2s.core.transfer.reference import PROJECTION, LapReference, Pace, ReferenceClock
 from tests.helpers.models import publish_model, publish_policy
 from tests.test_track import oval
 
@@ -59,7 +60,7 @@ def _drive(net: nn.Module, reference: LapReference, speed: float):  # noqa: ANN2
     """One lap attempt of ``net`` (as a policy) from the start line at ``speed`` (m/s)."""
     sim = PyBulletCar()
     try:
-        return run_lap(sim, _policy(net), reference, Start(0.0, 0.0, 0.0, speed), LapLimits())
+        return run_lap(sim, _policy(net), reference, Start(0.0, 0.0, 0.0, speed), LapLimits(), PROJECTION)
     finally:
         sim.close()
 
@@ -117,6 +118,37 @@ def test_a_deployment_applies_the_steering_envelope_its_bundle_records() -> None
     assert commands[0] == 1.0  # a bundle from before the envelope: full lock
     limit = float(envelope.limit(torch.tensor([state.speed])))
     assert commands[1] == pytest.approx(limit, rel=1e-5) and limit < 0.2
+
+
+def test_scheduled_waypoints_run_ahead_of_a_slow_car_only_as_far_as_its_training_allowed() -> None:
+    track = oval()
+    reference = LapReference(track, np.full(len(track.xy), 20.0))  # 20 m/s all round
+    clock = ReferenceClock(reference, 0.0, 0.1, Pace(max_lag_s=2.0, min_lag_m=10.0))
+    for _ in range(10):  # the car stands at the line; the reference drives on, 1 s in all
+        clock.advance(0.0)
+    assert clock.lag(0.0) == pytest.approx(20.0, abs=1e-6)
+    for _ in range(100):
+        clock.advance(0.0)
+    assert clock.lag(0.0) == pytest.approx(40.0, abs=1e-6)  # it waits 2 s of reference driving ahead
+    clock.advance(25.0)  # the car gains 25 m in one step, the reference its own 2 m
+    assert clock.lag(25.0) == pytest.approx(40.0 + 2.0 - 25.0, abs=1e-6)
+
+
+def test_projected_waypoints_start_where_the_car_is_and_a_policy_keeps_its_trained_pace() -> None:
+    clock = ReferenceClock(_reference(), 0.0, 0.1, None)
+    clock.advance(12.5)
+    assert clock.s == 12.5 and clock.lag(12.5) == 0.0
+    controller = PolicyController(Policy(Pursuit(), ObservationSpec(), 0.1, {"env": {"max_lag_s": 3.0}}), (4.7, 1.82))
+    assert controller.pace == Pace(max_lag_s=3.0, min_lag_m=EnvSettings().min_lag_m)
+
+
+def test_a_car_driving_the_reference_on_schedule_never_lags_it() -> None:
+    reference = _reference()
+    clock, car_s = ReferenceClock(reference, 0.0, 0.1, Pace(2.0, 10.0)), 0.0
+    for _ in range(300):  # 30 s, more than a lap of the oval
+        car_s = float(reference.s_after(car_s, np.array([0.1]))[0])
+        clock.advance(car_s)
+        assert abs(clock.lag(car_s)) < 1e-6
 
 
 @pytest.mark.parametrize("stall_s, speed, expected", [

@@ -20,6 +20,7 @@ from s2s.core.track.speed import SpeedProfileConfig, lap_time, speed_profile
 from s2s.core.track.track import Track
 from s2s.core.transfer.expert import ExpertConfig, ExpertController
 from s2s.core.transfer.lap import LapLimits, LapReference, Start, lap_steps
+from s2s.core.transfer.reference import PROJECTION
 from tests.test_track import oval
 
 RATE_HZ = 25.0
@@ -40,7 +41,7 @@ def drive() -> dict[str, np.ndarray]:
     sim = PyBulletCar()
     try:
         expert = ExpertController(reference, VehicleParams(), 0.1, ExpertConfig(), None)
-        states = [s for step in lap_steps(sim, expert, reference, Start(0.0, 0.0, 0.0, 0.5), LapLimits())
+        states = [s for step in lap_steps(sim, expert, reference, Start(0.0, 0.0, 0.0, 0.5), LapLimits(), PROJECTION)
                   for s in step.substeps]
     finally:
         sim.close()

@@ -200,6 +200,9 @@ class DeploymentMeta(Metadata):
     reference: str
     ice_mu: float  # friction on the patches (recorded since 2026-12-17; earlier deployments drove μ 0.15)
     runtime: str = "torch"  # what ran the policy: torch, or an exported model (recorded since 2026-12-17)
+    # where the waypoints started (transfer.reference.WAYPOINT_CLOCKS; recorded since 2026-12-17: earlier
+    # deployments followed the car's projection)
+    waypoints: str = "projection"
 
 
 @dataclass(frozen=True)
@@ -241,7 +244,7 @@ class RoundMeta(Metadata):
 
 
 # What a field missing from an older artifact stands for, where its contract says (read by the report).
-ABSENT_MEANS = {"runtime": DeploymentMeta.runtime}
+ABSENT_MEANS = {"runtime": DeploymentMeta.runtime, "waypoints": DeploymentMeta.waypoints}
 
 
 def policy_traits(version: Stored) -> dict[str, Any]:

@@ -28,7 +28,7 @@ from s2s.core.sim import Simulator
 from s2s.core.track.speed import PROFILES, speed_profile
 from s2s.core.track.track import Track
 from s2s.core.transfer.lap import LapLimits, PolicyController, Start, lap_steps
-from s2s.core.transfer.reference import LapReference
+from s2s.core.transfer.reference import PROJECTION, LapReference
 
 MANEUVER = "policy"  # the dataset's maneuver column for policy-driven steps
 TRACK_STEP = 2  # keep every 2nd point of the generator's 0.5 m path: a 1 m centre-line, as shipped tracks
@@ -78,7 +78,7 @@ def drive_policy(sim: Simulator, steps: int, cfg: PolicyDriverConfig, controller
                       float(reference.speed(0.0)) * float(rng.uniform(0.8, 1.0)))
         if isinstance(controller.excitation, Excitation):
             controller.excitation.reset()
-        for k, step in enumerate(lap_steps(sim, controller, reference, start, LapLimits())):
+        for k, step in enumerate(lap_steps(sim, controller, reference, start, LapLimits(), PROJECTION)):
             left -= 1
             end = "end" if step.end == "lap" else step.end
             yield ControlStep(episode, k, step.before, float(step.action[0]), float(step.action[1]), MANEUVER,

@@ -14,6 +14,7 @@ from s2s.core.artifacts import (DeploymentMeta, DynamicsMeta, EfficiencyMeta, Ev
                                 metadata_fields)
 from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
 from s2s.core.policy.naming import policy_name
+from s2s.core.transfer.reference import PROJECTION
 
 LABELS = {name: family.label for name, family in FAMILIES.items()}
 SCHEDULES = {"asphalt": "Asphalt", "mixed": "Asphalt + Ice"}
@@ -76,10 +77,11 @@ def _expert_rows(patches: int, second: str) -> tuple[Row, ...]:
 # The paper's tables read the study's own artifacts, not those of a re-distillation round (s2s dagger), whose
 # policies share their traits: a selected None means "not recorded".
 STUDY = {"dagger_round": None}
-# Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed.
-# The policy run by torch (its bundle), as the paper's latencies were measured; exports have their own bench.
+# Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed, the
+# waypoints from the car's projection. The policy run by torch (its bundle), as the paper's latencies were
+# measured; exports have their own bench.
 PUTNAM_PROTOCOL = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
-                   "runtime": "torch"}
+                   "runtime": "torch", "waypoints": PROJECTION}
 PUTNAM = {**PUTNAM_PROTOCOL, **STUDY}
 # ... and the ice-patch tables those on the simulator's ice (deployments before 2026-12-17 drove μ 0.15).
 PUTNAM_ICE = {**PUTNAM, "ice_patches": 7, "ice_mu": cv.ICE_MU}

@@ -64,7 +64,7 @@ from s2s.core.transfer.lap import (
 from s2s.core.transfer.metrics import run_metrics, summarize
 from s2s.core.transfer.offsets import tracking_by_curvature
 from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_table
-from s2s.core.transfer.reference import LapReference
+from s2s.core.transfer.reference import WAYPOINT_CLOCKS, LapReference
 from s2s.core.transfer.runs import RunJob, drive
 
 # 2 (2026-12-17): every run drives a fresh simulator (runs ≥ 1 no longer inherit the world of the run before),
@@ -93,6 +93,11 @@ class DeployConfig(Config):
     ice_patches: int = option(0, "Ice patches on the lap (0 = nominal asphalt), placed by the rule in "
                                  "docs/deploy.md.", ge=0)
     runs: int = option(10, "Runs, each from a seeded start perturbation.", ge=1, le=1000)
+    waypoints: str = option("projection", "Where each step's waypoints start: projection — at the car's projection "
+                            "on the centre-line; schedule — where the reference itself is at that time, as the "
+                            "learned env's are its log's next steps (a car that falls behind sees them run ahead, "
+                            "up to the lag at which its training called a car diverged; docs/deploy.md).",
+                            choices=WAYPOINT_CLOCKS)
     speed_scale: float = option(1.0, "Multiplies the reference speed profile.", gt=0, le=2)
     reference: str = option("race-envelope", "The computed reference lap: race-envelope (the recorded race "
                                              "lap's envelope), grip-limit (half the grip, 35 m/s), or custom "
@@ -176,7 +181,8 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
         out.metrics.update(metrics)
         out.metadata.update(asdict(DeploymentMeta(
             backend="pybullet", controller=cfg.controller, track=track.name, ice_patches=cfg.ice_patches,
-            speed_scale=float(cfg.speed_scale), reference=reference_name, ice_mu=cfg.ice.mu, runtime=cfg.runtime)),
+            speed_scale=float(cfg.speed_scale), reference=reference_name, ice_mu=cfg.ice.mu, runtime=cfg.runtime,
+            waypoints=cfg.waypoints)),
             losses=lines,
             **driver.metadata)
     assert out.version is not None
@@ -189,8 +195,8 @@ def _drive_runs(cfg: DeployConfig, driver: _Driver, reference: LapReference, sur
     ``runs.parquet``, and the distance each had to drive (m)."""
     rng = np.random.default_rng(cfg.seed)
     starts = [draw_start(reference, cfg.start, rng) for _ in range(cfg.runs)]
-    jobs = [RunJob(driver.controller, driver.vehicle, surface, driver.rates, reference, cfg.limits, start,
-                   cfg.threads, log is not None) for start in starts]
+    jobs = [RunJob(driver.controller, driver.vehicle, surface, driver.rates, reference, cfg.waypoints, cfg.limits,
+                   start, cfg.threads, log is not None) for start in starts]
     results, runs, lengths = [], [], []
     progress = Progress(f"deploy {driver.label} on {reference.track.name}", cfg.runs, "runs", show_progress)
     try:

@@ -32,11 +32,13 @@ from s2s.core.policy.bundle import Policy
 from s2s.core.policy.step import Eager, PolicyStep, Runtime, step_inputs
 from s2s.core.sim.interface import Simulator, VehicleState
 from s2s.core.track.track import Track
-from s2s.core.transfer.reference import LapReference
+from s2s.core.rl.env import EnvSettings
+from s2s.core.transfer.reference import SCHEDULE, LapReference, Pace, ReferenceClock
 
 OUTCOMES = ("lap", "off_road", "spin", "stalled", "timeout")
 # The per-step trace: column → unit (docs/deploy.md). Pose and velocities are s_{t+1}, after the step;
-# ``t`` is when the step began; ``ref_*`` is the first waypoint given at t.
+# ``t`` is when the step began; ``ref_*`` is the first waypoint given at t, and ``lag_m`` how far the car was
+# behind the reference's schedule then (ReferenceClock; 0 when the waypoints follow the car's projection).
 TRACE_UNITS = {
     "t": "s", "s_m": "m", "d_m": "m", "x": "m", "y": "m", "yaw": "rad", "vx": "m/s", "vy": "m/s",
     "yaw_rate": "rad/s", "speed": "m/s", "tau": "1", "delta": "1", "surface": "id", "mu": "1",
@@ -103,6 +105,7 @@ class Controller(Protocol):
 
     dt: float  # control period (s)
     waypoints: int  # how many reference points ``act`` is given
+    pace: Pace  # how far its waypoints may run ahead of it on the reference's schedule (ReferenceClock)
 
     def reset(self) -> None:
         """Forget any state of the previous run."""
@@ -122,6 +125,7 @@ class PolicyController:
                  excitation: Callable[[], np.ndarray] | None = None, runtime: Runtime | None = None,
                  device: str | torch.device = "cpu"):
         self.dt, self.waypoints = policy.dt, policy.observation.waypoints
+        self.pace = Pace.of(EnvSettings.of_policy(policy.info, "the policy bundle"))  # what its training allowed
         self.step = PolicyStep(policy)
         self.runtime = runtime or Eager(self.step, device)
         self.size = np.asarray(car_size, dtype=np.float32)  # [2] body length, width (m)
@@ -155,17 +159,21 @@ class LapStep:
 
 
 def lap_steps(sim: Simulator, controller: Controller, reference: LapReference, start: Start,
-              limits: LapLimits) -> Iterator[LapStep]:
-    """Drive one lap from ``start``, one :class:`LapStep` per control step; the last one has ``end`` set."""
+              limits: LapLimits, waypoints: str) -> Iterator[LapStep]:
+    """Drive one lap from ``start``, one :class:`LapStep` per control step; the last one has ``end`` set.
+    ``waypoints`` (:data:`WAYPOINT_CLOCKS`): they follow the reference's schedule at the controller's pace,
+    or the car's projection (:class:`ReferenceClock`)."""
     track = reference.track
     x, y = track.position(start.s) + start.d * _left(track.heading(start.s))
     state = sim.reset(float(x), float(y), float(track.heading(start.s) + start.heading), start.speed)
     controller.reset()
     s_unwrapped, prev_delta, s_history = start.s, None, []
+    clock = ReferenceClock(reference, start.s, controller.dt, controller.pace if waypoints == SCHEDULE else None)
     max_time = limits.time_factor * reference.lap_time
     stall_steps = math.ceil(limits.stall_s / controller.dt)
     while True:
-        ref = reference.waypoints(s_unwrapped, controller.waypoints, controller.dt)
+        ref = reference.waypoints(clock.s, controller.waypoints, controller.dt)
+        lag = clock.lag(s_unwrapped)
         began = time.perf_counter()
         action = controller.act(state, ref, s_unwrapped)
         latency_ms = 1e3 * (time.perf_counter() - began)
@@ -173,9 +181,10 @@ def lap_steps(sim: Simulator, controller: Controller, reference: LapReference, s
         state = sim.step(float(action[0]), float(action[1]))
         s_new, d = track.project(np.array([state.x, state.y]), near_s=s_unwrapped)
         s_unwrapped = _advance(track, s_unwrapped, s_new)
+        clock.advance(s_unwrapped)
         s_history.append(s_unwrapped)
         row = _row(before, state, action, ref[0], s_unwrapped, d, latency_ms,
-                   math.nan if prev_delta is None else abs(float(action[1]) - prev_delta))
+                   math.nan if prev_delta is None else abs(float(action[1]) - prev_delta), lag)
         prev_delta = float(action[1])
         end = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
             or _stalled(s_history, stall_steps, limits.stall_m) \
@@ -187,10 +196,11 @@ def lap_steps(sim: Simulator, controller: Controller, reference: LapReference, s
 
 
 def run_lap(sim: Simulator, controller: Controller, reference: LapReference, start: Start, limits: LapLimits,
-            on_step: StepHook | None = None) -> LapResult:
-    """Drive one lap from ``start``; ``on_step(physics_states, row)`` sees every control step (for logs)."""
+            waypoints: str, on_step: StepHook | None = None) -> LapResult:
+    """Drive one lap from ``start`` (waypoints as in :func:`lap_steps`); ``on_step(physics_states, row)`` sees
+    every control step (for logs)."""
     trace: dict[str, list] = {}
-    for step in lap_steps(sim, controller, reference, start, limits):
+    for step in lap_steps(sim, controller, reference, start, limits, waypoints):
         for key, value in step.row.items():
             trace.setdefault(key, []).append(value)
         if on_step is not None:
@@ -214,7 +224,7 @@ def _advance(track: Track, s_unwrapped: float, s_new: float) -> float:
 
 
 def _row(before: VehicleState, after: VehicleState, action: np.ndarray, target: np.ndarray, s: float, d: float,
-         latency_ms: float, steer_change: float) -> dict:
+         latency_ms: float, steer_change: float, lag: float) -> dict:
     return {
         "t": before.t, "s_m": s, "d_m": d, "x": after.x, "y": after.y, "yaw": after.yaw, "vx": after.vx,
         "vy": after.vy, "yaw_rate": after.yaw_rate, "speed": after.speed, "tau": float(action[0]),
@@ -223,7 +233,7 @@ def _row(before: VehicleState, after: VehicleState, action: np.ndarray, target: 
         "ref_speed": float(target[3]), "cte_m": abs(d),
         "pte_m": float(math.hypot(after.x - target[0], after.y - target[1])),
         "he_rad": abs(float(cv.wrap_angle(after.yaw - target[2]))), "ste_mps": abs(after.speed - float(target[3])),
-        "steer_d1": steer_change, "latency_ms": latency_ms,
+        "steer_d1": steer_change, "latency_ms": latency_ms, "lag_m": lag,
     }
 
 

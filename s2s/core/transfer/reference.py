@@ -1,17 +1,25 @@
 """The reference a policy tracks on a track: the centre-line driven at the reference speed profile.
 
 The observation is a *lookahead* reference (paper §Policy Evaluation: "a lookahead-based reference
-trajectory extracted … at each timestep"): from the car's projection onto the centre-line, the next K
-points one control period apart along the profile, i.e. where a car on the reference, at this point of the
-lap, would be 0.1 s, 0.2 s, … later. The policy never sees a reference that ran away from it, exactly as
-in training, where its log's next steps are the waypoints.
+trajectory extracted … at each timestep"): the next K points one control period apart along the profile,
+i.e. where a car on the reference would be 0.1 s, 0.2 s, … later. Where they start is the
+:class:`ReferenceClock`'s choice: at the car's own projection onto the centre-line (the default: a reference
+that never runs away from the car), or on the reference's own schedule (as in training, where they are the
+log's next steps in time, so a car that falls behind its log sees them run ahead; docs/deploy.md#waypoints
+has what each does to a deployment).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from s2s.core.track.track import Track
+
+# Where a run's waypoints start (docs/deploy.md#waypoints): the car's projection, or the reference's own schedule.
+PROJECTION, SCHEDULE = "projection", "schedule"
+WAYPOINT_CLOCKS = (PROJECTION, SCHEDULE)
 
 
 class LapReference:
@@ -47,3 +55,44 @@ class LapReference:
 
     def speed(self, s: np.ndarray | float) -> np.ndarray:
         return self.track.sample(self.v, s)
+
+
+@dataclass(frozen=True)
+class Pace:
+    """How far behind the reference's schedule a car may fall before the schedule waits for it: the lag at
+    which the learned env calls a car diverged (``rl.env.EnvSettings``: ``max_lag_s`` seconds at the
+    reference speed, at least ``min_lag_m`` metres), so a policy never sees a lag its training did not."""
+
+    max_lag_s: float
+    min_lag_m: float
+
+    @classmethod
+    def of(cls, settings) -> Pace:  # noqa: ANN001 — an rl.env.EnvSettings, not imported: it pulls in torchrl
+        """The lag limit of the learned env's ``settings`` (a policy's: ``EnvSettings.of_policy``)."""
+        return cls(settings.max_lag_s, settings.min_lag_m)
+
+
+class ReferenceClock:
+    """Where the waypoints start, as an unwrapped arc length ``s`` (m) on ``reference``.
+
+    ``pace`` None: at the car's projection after every step (``projection``). Otherwise the reference's own
+    position in time (``schedule``): from the start it advances one control period ``dt`` along the speed
+    profile per step, whatever the car does, except that it waits for a car more than ``pace``'s lag behind.
+    """
+
+    def __init__(self, reference: LapReference, start_s: float, dt: float, pace: Pace | None):
+        self.reference, self.dt, self.pace = reference, dt, pace
+        self.s = start_s
+
+    def lag(self, car_s: float) -> float:
+        """How far the car at ``car_s`` (m) is behind the clock (m; negative: ahead of it)."""
+        return self.s - car_s
+
+    def advance(self, car_s: float) -> None:
+        """One control step on, with the car now at unwrapped arc length ``car_s`` (m)."""
+        if self.pace is None:
+            self.s = car_s
+            return
+        s = float(self.reference.s_after(self.s, np.array([self.dt]))[0])
+        limit = max(self.pace.max_lag_s * float(self.reference.speed(s)), self.pace.min_lag_m)
+        self.s = min(s, car_s + limit)

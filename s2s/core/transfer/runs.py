@@ -25,6 +25,7 @@ class RunJob:
     surface: SurfaceMap
     rates: Rates
     reference: LapReference
+    waypoints: str  # where they start: transfer.reference.WAYPOINT_CLOCKS
     limits: LapLimits
     start: Start
     threads: int  # torch threads for the controller
@@ -45,7 +46,7 @@ def drive(job: RunJob) -> DrivenRun:
     sim = PyBulletCar(job.vehicle, job.surface, job.rates)
     steps: list[tuple[list[VehicleState], dict]] = []
     try:
-        result = run_lap(sim, job.controller, job.reference, job.start, job.limits,
+        result = run_lap(sim, job.controller, job.reference, job.start, job.limits, job.waypoints,
                          (lambda states, row: steps.append((states, row))) if job.keep_steps else None)
     finally:
         sim.close()

@@ -8,7 +8,7 @@ import numpy as np
 
 from s2s.core.sim.interface import Simulator
 from s2s.core.transfer.lap import Controller, LapLimits, StartPerturbation, draw_start, run_lap
-from s2s.core.transfer.reference import LapReference
+from s2s.core.transfer.reference import PROJECTION, LapReference
 
 
 def lap_throughput(sim: Simulator, controller: Controller, reference: LapReference, start: StartPerturbation,
@@ -21,7 +21,7 @@ def lap_throughput(sim: Simulator, controller: Controller, reference: LapReferen
     """
     done, runs, began = 0, 0, time.perf_counter()
     while done < steps:
-        result = run_lap(sim, controller, reference, draw_start(reference, start, rng), limits)
+        result = run_lap(sim, controller, reference, draw_start(reference, start, rng), limits, PROJECTION)
         done += len(result.trace.get("t", ()))
         runs += 1
     seconds = time.perf_counter() - began
