@@ -342,6 +342,42 @@ def test_bad_deploy_input_is_one_line_and_publishes_nothing(deployed, args: list
 
 
 
+def _deploy_cli(reg, *args: str):  # noqa: ANN001, ANN202
+    from typer.testing import CliRunner
+
+    from s2s.cli.app import app
+
+    return CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", *args])
+
+
+def test_a_policy_deployed_in_its_own_model_records_the_model_that_stepped_the_car(deployed) -> None:
+    from s2s.core.artifacts import DeploymentMeta
+
+    reg, summary, root, policy = deployed
+    result = _deploy_cli(reg, "--policy", policy, "--track", str(root / "oval.json"), "--runs", "1", "--sim",
+                         "learned", "--set", "log=false")
+    assert result.exit_code == 0, result.output
+    version = reg.get(json.loads(result.stdout)["ref"], kind="evaluation")
+    model = reg.get("dyn-bicycle")
+    meta = DeploymentMeta.of(version)
+    assert (meta.backend, meta.learned_model) == ("learned", model.ref) and version.name.endswith("-learned")
+    assert model.ref in {reg.resolve(parent).ref for parent in version.parents}
+    on_pybullet = pq.read_table(reg.get(summary["ref"]).path("trace.parquet"))
+    assert pq.read_table(version.path("trace.parquet")).column_names == on_pybullet.column_names
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--controller", "expert", "--sim", "learned"], "--set dynamics=REF"),
+    (["--controller", "expert", "--set", "dynamics=dyn-bicycle"], "only with sim = learned"),
+])
+def test_a_learned_car_needs_a_model_and_a_model_needs_the_learned_car(deployed, args, message) -> None:
+    reg, _, root, _ = deployed
+    before = len(reg.list())
+    result = _deploy_cli(reg, "--track", str(root / "oval.json"), *args)
+    assert result.exit_code != 0 and message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert len(reg.list()) == before
+
+
 def test_the_deploy_doc_names_every_trace_column_topic_and_metric(deployed) -> None:
     from s2s.core.transfer.lap import TRACE_UNITS
     from s2s.core.transfer.metrics import RUN_METRICS

@@ -163,13 +163,15 @@ def deploy(
         "--reference", help="Computed reference lap: race-envelope, grip-limit, custom.")] = None,
     runtime: Annotated[Optional[str], typer.Option(
         "--runtime", help="torch (the bundle), or its export: onnx, torchscript (s2s export).")] = None,
+    sim: Annotated[Optional[str], typer.Option(
+        "--sim", help="pybullet (the high-fidelity car), or learned: a dynamics model steps it.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Evaluation name.")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Run a policy zero-shot in the high-fidelity simulator on a track (or an expert, as the ceiling)."""
     run_stage(ctx, "deploy",
               {"policy": policy, "controller": controller, "track": track, "ice_patches": ice_patches, "runs": runs,
-               "speed_scale": speed_scale, "reference": reference, "runtime": runtime, "name": name},
+               "speed_scale": speed_scale, "reference": reference, "runtime": runtime, "sim": sim, "name": name},
               describe_deployment, options=options)
 
 

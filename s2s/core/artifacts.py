@@ -192,7 +192,7 @@ class DeploymentMeta(Metadata):
     """What ``s2s deploy`` records of a deployment on the high-fidelity car (beside the policy's traits and
     ref, or the expert's dataset): who drove, where, under how many ice patches, on which reference lap."""
 
-    backend: str  # "pybullet"
+    backend: str  # what the car was (stages.deploy SIMULATORS): "pybullet", or "learned" — a dynamics model
     controller: str  # "policy" or an expert
     track: str
     ice_patches: int
@@ -203,6 +203,7 @@ class DeploymentMeta(Metadata):
     # where the waypoints started (transfer.reference.WAYPOINT_CLOCKS; recorded since 2026-12-17: earlier
     # deployments followed the car's projection)
     waypoints: str = "projection"
+    learned_model: str | None = None  # with backend = learned: the dynamics model that stepped the car
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@
     s2s deploy --policy policy-trans-c-mixed-full --track putnam --ice-patches 7
     s2s deploy --track my-track.csv --speed-scale 0.8
     s2s deploy --controller expert-privileged --track putnam --ice-patches 7   # the non-learned ceiling
+    s2s deploy --track dev-circuit --sim learned                  # the same loop in the policy's own model
 
 Published artifact (kind ``evaluation``, default name ``deploy-<policy or controller>-<track>-ice<N>``)::
 
@@ -19,7 +20,9 @@ Published artifact (kind ``evaluation``, default name ``deploy-<policy or contro
 
 The car is the one the policy's dynamics were distilled from (the dataset's vehicle config), at the
 dataset's physics rate; the control period must be the policy's. An expert drives the car of the dataset
-``--set dataset=REF`` (default: the newest dataset; the default car in a registry without one).
+``--set dataset=REF`` (default: the newest dataset; the default car in a registry without one). ``--sim
+learned`` steps the car with a dynamics model instead (the policy's own, or ``--set dynamics=REF``), as the
+learned env does.
 """
 
 from __future__ import annotations
@@ -65,7 +68,7 @@ from s2s.core.transfer.metrics import run_metrics, summarize
 from s2s.core.transfer.offsets import tracking_by_curvature
 from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_table
 from s2s.core.transfer.reference import WAYPOINT_CLOCKS, LapReference
-from s2s.core.transfer.runs import RunJob, drive
+from s2s.core.transfer.runs import SIMULATORS, CarSpec, RunJob, drive
 
 # 2 (2026-12-17): every run drives a fresh simulator (runs ≥ 1 no longer inherit the world of the run before),
 # and the policy's step runs in one module (float32 throughout): earlier deployments are done again.
@@ -93,6 +96,10 @@ class DeployConfig(Config):
     ice_patches: int = option(0, "Ice patches on the lap (0 = nominal asphalt), placed by the rule in "
                                  "docs/deploy.md.", ge=0)
     runs: int = option(10, "Runs, each from a seeded start perturbation.", ge=1, le=1000)
+    sim: str = option("pybullet", "What the car is: pybullet (the high-fidelity car), or learned — a dynamics "
+                      "model stepping it as in the learned env, to tell the policy's own error from the transfer "
+                      "gap.", choices=SIMULATORS)
+    dynamics: str = option("", "With sim = learned: the dynamics model; empty = the policy's own.")
     waypoints: str = option("projection", "Where each step's waypoints start: projection — at the car's projection "
                             "on the centre-line; schedule — where the reference itself is at that time, as the "
                             "learned env's are its log's next steps (a car that falls behind sees them run ahead, "
@@ -137,6 +144,8 @@ class DeployConfig(Config):
             raise ConfigError(f"export = {self.export!r} is run by runtime onnx or torchscript, not torch")
         if self.workers > 1 and self.device != "cpu":
             raise ConfigError(f"workers = {self.workers} drive on the CPU: set device = cpu or workers = 1")
+        if self.dynamics and self.sim != "learned":
+            raise ConfigError(f"dynamics = {self.dynamics!r} steps the car only with sim = learned")
         if self.controller == "policy" and self.dataset:
             raise ConfigError("dataset = … picks an expert's car; a policy drives the car its dynamics came from")
 
@@ -158,14 +167,17 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     surface = ice_surface_map(track, sites, cfg.ice, cfg.surface_types)
     # 2. Who drives, and the car it drives.
     driver = _driver(cfg, registry, reference, surface)
+    model = _learned_model(cfg, registry, driver)
+    car = CarSpec(driver.vehicle, surface, driver.rates, model.root if model else None)
     # 3. The runs, then what they showed.
-    name = registry.check_publishable(cfg.name or f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}",
-                                      "evaluation")
-    with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=driver.parents) as out:
+    default_name = f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}" + ("-learned" if model else "")
+    name = registry.check_publishable(cfg.name or default_name, "evaluation")
+    parents = driver.parents + ([model] if model and model not in driver.parents else [])
+    with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=parents) as out:
         log = DeployLog(out.path / FILES.log, {"controller": driver.ref, "track": track.name,
                                                   "ice_patches": str(cfg.ice_patches)}, track, surface) \
             if cfg.log else None
-        results, runs, lengths = _drive_runs(cfg, driver, reference, surface, log, show_progress)
+        results, runs, lengths = _drive_runs(cfg, driver, car, reference, log, show_progress)
         metrics = summarize(runs)
         pq.write_table(trace_table(results), out.path / FILES.trace, compression="zstd")
         pq.write_table(runs_table(runs), out.path / FILES.runs)
@@ -180,23 +192,23 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
             "rates": driver.rates.to_dict()}))
         out.metrics.update(metrics)
         out.metadata.update(asdict(DeploymentMeta(
-            backend="pybullet", controller=cfg.controller, track=track.name, ice_patches=cfg.ice_patches,
+            backend=cfg.sim, controller=cfg.controller, track=track.name, ice_patches=cfg.ice_patches,
             speed_scale=float(cfg.speed_scale), reference=reference_name, ice_mu=cfg.ice.mu, runtime=cfg.runtime,
-            waypoints=cfg.waypoints)),
+            waypoints=cfg.waypoints, learned_model=model.ref if model else None)),
             losses=lines,
             **driver.metadata)
     assert out.version is not None
     return out.version
 
 
-def _drive_runs(cfg: DeployConfig, driver: _Driver, reference: LapReference, surface: SurfaceMap,
-                log: DeployLog | None, show_progress: bool) -> tuple[list[LapResult], list[dict], list[float]]:
+def _drive_runs(cfg: DeployConfig, driver: _Driver, car: CarSpec, reference: LapReference, log: DeployLog | None,
+                show_progress: bool) -> tuple[list[LapResult], list[dict], list[float]]:
     """``cfg.runs`` runs from seeded starts (on ``cfg.workers`` processes): their results, their rows of
     ``runs.parquet``, and the distance each had to drive (m)."""
     rng = np.random.default_rng(cfg.seed)
     starts = [draw_start(reference, cfg.start, rng) for _ in range(cfg.runs)]
-    jobs = [RunJob(driver.controller, driver.vehicle, surface, driver.rates, reference, cfg.waypoints, cfg.limits,
-                   start, cfg.threads, log is not None) for start in starts]
+    jobs = [RunJob(driver.controller, car, reference, cfg.waypoints, cfg.limits, start, cfg.threads, log is not None)
+            for start in starts]
     results, runs, lengths = [], [], []
     progress = Progress(f"deploy {driver.label} on {reference.track.name}", cfg.runs, "runs", show_progress)
     try:
@@ -291,6 +303,16 @@ def _export(cfg: DeployConfig, registry: Registry, policy: Version) -> Version:
         raise ConfigError(f"export = {cfg.export!r} is a {meta.format} export of {meta.source}, not a {cfg.runtime} "
                           f"export of {policy.ref}")
     return version
+
+
+def _learned_model(cfg: DeployConfig, registry: Registry, driver: _Driver) -> Version | None:
+    """With sim = learned, the dynamics model that steps the car: ``cfg.dynamics``, else the policy's own."""
+    if cfg.sim != "learned":
+        return None
+    if not (cfg.dynamics or driver.dynamics):
+        raise ConfigError(f"sim = learned: the {cfg.controller} controller has no dynamics model of its own; name "
+                          "one with --set dynamics=REF")
+    return registry.input(cfg.dynamics or driver.dynamics, "dynamics", "dynamics model; run `s2s distill` first")
 
 
 def _reference_name(track: Track, cfg: DeployConfig) -> str:

@@ -43,7 +43,7 @@ TRACE_UNITS = {
     "t": "s", "s_m": "m", "d_m": "m", "x": "m", "y": "m", "yaw": "rad", "vx": "m/s", "vy": "m/s",
     "yaw_rate": "rad/s", "speed": "m/s", "tau": "1", "delta": "1", "surface": "id", "mu": "1",
     "ref_x": "m", "ref_y": "m", "ref_yaw": "rad", "ref_speed": "m/s", "cte_m": "m", "pte_m": "m",
-    "he_rad": "rad", "ste_mps": "m/s", "steer_d1": "1", "latency_ms": "ms",
+    "he_rad": "rad", "ste_mps": "m/s", "steer_d1": "1", "latency_ms": "ms", "lag_m": "m",
 }
 
 

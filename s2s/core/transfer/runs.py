@@ -7,23 +7,43 @@ a run's outcome depends on its start alone, and a deployment is the same on one 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
+from s2s.core.dynamics.models import load_model
 from s2s.core.parallel import report
-from s2s.core.sim import PyBulletCar, Rates, SurfaceMap, VehicleParams, VehicleState
+from s2s.core.sim import PyBulletCar, Rates, Simulator, SurfaceMap, VehicleParams, VehicleState
+from s2s.core.transfer.learned_car import LearnedCar
 from s2s.core.transfer.lap import Controller, LapLimits, LapResult, Start, run_lap
 from s2s.core.transfer.reference import LapReference
+
+# What a run's car is (``s2s deploy --sim``): the high-fidelity car, or a dynamics model stepping it.
+SIMULATORS = ("pybullet", "learned")
+
+
+@dataclass(frozen=True)
+class CarSpec:
+    """The car a run drives on ``surface``: the high-fidelity PyBullet car, or where ``model`` names a dynamics
+    artifact's folder, that model stepping the car (:class:`LearnedCar`, ``s2s deploy --sim learned``)."""
+
+    vehicle: VehicleParams
+    surface: SurfaceMap
+    rates: Rates
+    model: Path | None = None
+
+    def make(self) -> Simulator:
+        if self.model is None:
+            return PyBulletCar(self.vehicle, self.surface, self.rates)
+        return LearnedCar(load_model(self.model), self.vehicle, self.surface, self.rates)
 
 
 @dataclass(frozen=True)
 class RunJob:
-    """Everything one run needs: who drives, the car, the surface, the lap, where it starts."""
+    """Everything one run needs: who drives, the car and its surface, the lap, where it starts."""
 
     controller: Controller
-    vehicle: VehicleParams
-    surface: SurfaceMap
-    rates: Rates
+    car: CarSpec
     reference: LapReference
     waypoints: str  # where they start: transfer.reference.WAYPOINT_CLOCKS
     limits: LapLimits
@@ -43,7 +63,7 @@ class DrivenRun:
 def drive(job: RunJob) -> DrivenRun:
     """Drive ``job``'s run on a simulator of its own; counts one run towards the caller's progress."""
     torch.set_num_threads(job.threads)
-    sim = PyBulletCar(job.vehicle, job.surface, job.rates)
+    sim = job.car.make()
     steps: list[tuple[list[VehicleState], dict]] = []
     try:
         result = run_lap(sim, job.controller, job.reference, job.start, job.limits, job.waypoints,
