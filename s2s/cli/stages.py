@@ -252,6 +252,8 @@ def reproduce(
         "--plan", help="List the steps and which are done; run nothing.")] = None,
     seeds: Annotated[Optional[int], typer.Option(
         "--seeds", help="Training seeds per policy (the report: mean ± std across them).")] = None,
+    jobs: Annotated[Optional[int], typer.Option(
+        "--jobs", help="Steps side by side, each with a share of the machine (default 1).")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Run the whole study (every step the tables need, then the report); rerun to resume."""
@@ -259,7 +261,8 @@ def reproduce(
     from s2s.core.stages.report import printed
 
     s = stage_state(ctx, options=options)
-    cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only, "seeds": seeds})
+    cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only, "seeds": seeds,
+                                                        "jobs": jobs})
     if s.print_config:
         return print_config(s, cfg)
     out = console()

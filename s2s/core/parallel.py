@@ -75,7 +75,7 @@ def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
                     yield finished.pop(following)
                     following += 1
         except BaseException:  # an interrupt, a task that failed, or a caller that stopped reading (it failed)
-            _interrupt_workers(pool, list(pending))
+            interrupt_children(pool, list(pending))
             raise
         _drain(progress, on_progress)
 
@@ -88,7 +88,7 @@ def _drain(q: Any, on_progress: Callable[[float], None]) -> None:
             return
 
 
-def _interrupt_workers(pool: ProcessPoolExecutor, pending: list) -> None:
+def interrupt_children(pool: ProcessPoolExecutor, pending: list) -> None:
     """Pass an interrupt on to the workers (each finishes the file it is writing), give them ``GRACE_S`` to
     do so, then stop whatever still runs. A ``kill PID`` reaches only this process; Ctrl-C reaches all."""
     for child in mp.active_children():

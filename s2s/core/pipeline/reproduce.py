@@ -4,6 +4,7 @@
     s2s reproduce --profile default      # about an hour on 2 cores
     s2s reproduce --profile paper        # the paper's scale
     s2s reproduce --profile default --plan   # list the steps and which are already done
+    s2s reproduce --profile default --jobs 2  # independent steps side by side (pipeline.jobs)
 
 Each step (:mod:`s2s.core.pipeline.plan`) is keyed by its stage and resolved config, in which every input
 is pinned by digest; the key is stamped on the artifact the step publishes, in the same transaction. A
@@ -25,6 +26,8 @@ from typing import Any
 
 from s2s.core import heap
 from s2s.core.config import Config, option
+from s2s.core.errors import ConfigError
+from s2s.core.pipeline.jobs import ChildStep, Pool, inputs_of, share, threads_per_job
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -46,6 +49,9 @@ class ReproduceConfig(Config):
                            "run evaluated and deployed; the report shows mean ± std across seeds.", ge=1, le=20)
     device: str = option("auto", "Where the learned models run: auto, cpu, cuda, cuda:N (deployments: cpu).")
     plan_only: bool = option(False, "List the steps and which are done; run nothing.")
+    jobs: int = option(1, "Steps run side by side, each in a process of its own with a share of the machine, "
+                          "as soon as the steps they read are done (collect, deploy, efficiency and the report "
+                          "run alone); the same artifacts and step keys as one at a time.", ge=1, le=64)
 
     def validate(self) -> None:
         self.check_with(device=check_device)
@@ -67,7 +73,8 @@ Log = Callable[[str], None]
 def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, log: Log = print) -> list[Outcome]:
     """Run (or, with ``plan_only``, list) every step of the profile, then the report; one line per step."""
     steps = plan(cfg.profile, cfg.seed, cfg.seeds) + [Step("report", "report", {"table": "all"})]
-    return run_steps(steps, registry, Runner(cfg.profile, cfg.device, cfg.plan_only, show_progress), log)
+    return run_steps(steps, registry, Runner(cfg.profile, cfg.device, cfg.plan_only, show_progress, jobs=cfg.jobs),
+                     log)
 
 
 @dataclass(frozen=True)
@@ -79,21 +86,24 @@ class Runner:
     plan_only: bool = False
     show_progress: bool = True
     stamps: dict[str, dict[str, Any]] = field(default_factory=dict)  # step id → extra metadata to stamp
+    jobs: int = 1  # steps side by side (pipeline.jobs)
+
+    def stamps_of(self, step: Step, key: str) -> dict[str, Any]:
+        """What ``step``'s artifact is stamped with: its key, this runner's label, any extra stamps."""
+        return {STEP_KEY: key, "reproduce_profile": self.label, **self.stamps.get(step.id, {})}
 
 
 def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = print) -> list[Outcome]:
-    """Run the steps in order, skipping those whose key is already published (a rerun resumes)."""
+    """Run the steps, skipping those whose key is already published (a rerun resumes): in order, or with
+    ``runner.jobs`` > 1 side by side (:func:`_side_by_side`)."""
     for step in steps:  # every step's config checked before the first one runs, inputs as placeholders
         _config(step, STAGES[step.stage], {}, runner.device)
+    if runner.jobs > 1 and not runner.plan_only:
+        return _side_by_side(steps, registry, runner, log)
     made: dict[str, Version] = {}
     outcomes = []
     for i, step in enumerate(steps, 1):
-        stage = STAGES[step.stage]
-        config = _config(step, stage, made, runner.device)
-        key = step_key(step.stage, config, runner.stamps.get(step.id))
-        # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
-        done = None if step.stage == "report" else \
-            registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
+        config, key, done = _prepared(step, registry, runner, made)
         counter = f"[{i}/{len(steps)}] {step.id}"
         if done is not None or runner.plan_only:
             log(f"{counter}: " + (f"done ({done.ref})" if done else "to run"))
@@ -103,14 +113,84 @@ def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = 
             continue
         log(f"{counter}: running")
         began = time.perf_counter()
-        stamps = {STEP_KEY: key, "reproduce_profile": runner.label, **runner.stamps.get(step.id, {})}
-        with registry.stamped(stage.kind, **stamps):
+        stage = STAGES[step.stage]
+        with registry.stamped(stage.kind, **runner.stamps_of(step, key)):
             version = stage(config, registry, show_progress=runner.show_progress, **stage.run_kwargs)
         heap.release()  # the next stage need not find this one's peak still resident (core.heap)
         made[step.id] = version
         outcomes.append(Outcome(step, version, False, time.perf_counter() - began))
         log(f"{counter}: published {version.ref} in {outcomes[-1].seconds:.0f} s")
     return outcomes
+
+
+def _prepared(step: Step, registry: Registry, runner: Runner,
+              made: dict[str, Version]) -> tuple[Config, str, Version | None]:
+    """``step``'s resolved config, its key, and the version a run before published for it (or None)."""
+    stage = STAGES[step.stage]
+    config = _config(step, stage, made, runner.device)
+    key = step_key(step.stage, config, runner.stamps.get(step.id))
+    # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
+    done = None if step.stage == "report" else \
+        registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
+    return config, key, done
+
+
+def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Log) -> list[Outcome]:
+    """Each step in a process of its own, up to ``runner.jobs`` at once, as soon as its inputs are made (the
+    report after every other step); a failed step's dependents are not run, the first failure is raised."""
+    counter = {step.id: f"[{i}/{len(steps)}] {step.id}" for i, step in enumerate(steps, 1)}
+    needs = {step.id: inputs_of(step) if step.stage != "report" else {s.id for s in steps if s is not step}
+             for step in steps}
+    made: dict[str, Version] = {}
+    outcomes: dict[str, Outcome] = {}
+    failed: dict[str, BaseException | None] = {}  # None: not run because an input failed
+    pending = list(steps)
+    with Pool(runner.jobs) as pool:
+        while pending or pool.running:
+            before = len(pending)
+            for step in list(pending):
+                blocked = needs[step.id] & failed.keys()
+                if blocked:
+                    pending.remove(step)
+                    failed[step.id] = None
+                    log(f"{counter[step.id]}: not run ({sorted(blocked)[0]} failed)")
+                    continue
+                if not needs[step.id] <= made.keys():
+                    continue
+                config, key, done = _prepared(step, registry, runner, made)
+                if done is not None:
+                    pending.remove(step)
+                    made[step.id] = done
+                    outcomes[step.id] = Outcome(step, done, True, 0.0)
+                    log(f"{counter[step.id]}: done ({done.ref})")
+                    continue
+                stage = STAGES[step.stage]
+                if pool.busy(stage.alone):
+                    continue
+                pending.remove(step)
+                pool.submit(step, ChildStep(registry.root, step.stage,
+                                            share(config.to_dict(), type(config).RUN_ONLY, runner.jobs),
+                                            runner.stamps_of(step, key), threads_per_job(runner.jobs),
+                                            runner.show_progress, step.id))
+                log(f"{counter[step.id]}: running")
+            if not pool.running:
+                if len(pending) == before:  # nothing ran, nothing can: an input no step of the plan makes
+                    raise ConfigError(f"reproduce: steps {', '.join(s.id for s in pending)} read steps not in the plan")
+                continue  # steps were just found done or not runnable: look again
+            for step, seconds, future in pool.finished():
+                try:
+                    version = registry.resolve(future.result())
+                except Exception as err:  # noqa: BLE001 — any failure of the step: its dependents are not run
+                    failed[step.id] = err
+                    log(f"{counter[step.id]}: failed ({type(err).__name__}: {err})")
+                    continue
+                made[step.id] = version
+                outcomes[step.id] = Outcome(step, version, False, seconds)
+                log(f"{counter[step.id]}: published {version.ref} in {seconds:.0f} s")
+    first = next((err for err in failed.values() if err is not None), None)
+    if first is not None:
+        raise first
+    return [outcomes[step.id] for step in steps]
 
 
 def step_key(stage: str, config: Config, stamps: dict[str, Any] | None = None) -> str:

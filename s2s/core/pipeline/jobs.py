@@ -1,0 +1,113 @@
+"""Steps side by side: ``s2s reproduce --jobs N`` runs up to N steps at once, each in a fresh process.
+
+A step starts as soon as every step it reads (its ``@`` inputs) is done, in plan order among those ready.
+The machine is shared out: each step gets ``cores // N`` torch threads and its run-only worker count divided
+by N. Stages whose timings are results or that drive workers of their own (``Stage.alone``: collect, deploy,
+efficiency, report) run with nothing beside them. A step that fails fails its dependents, which are not
+run; every other step still runs, and the first failure is raised at the end. An interrupt stops every
+running step (each finishes the file it is writing, a PPO run keeps its checkpoint) and is raised.
+
+Each step publishes into the one registry from its own process (the registry takes concurrent publishers,
+docs/registry.md), stamped with its step key in the same transaction, so a rerun resumes exactly as the
+one-at-a-time runner does.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from s2s.core.parallel import interrupt_children
+from s2s.core.pipeline.plan import Step
+from s2s.core.pipeline.stages import STAGES
+from s2s.core.registry import Registry
+from s2s.core.registry.refs import digest_ref
+from s2s.core.signals import terminate_as_interrupt
+
+
+@dataclass(frozen=True)
+class ChildStep:
+    """What a process needs to run one step: the registry, the stage, its resolved config, its stamps, and
+    its share of the machine."""
+
+    root: Path
+    stage: str
+    config: dict[str, Any]
+    stamps: dict[str, Any]
+    threads: int
+    show_progress: bool
+    label: str  # the step id, in error messages
+
+
+def run_child(task: ChildStep) -> str:
+    """Run one step in this (fresh) process; returns the digest ref of the version it published."""
+    import torch  # here, not at import: the parent never needs it for scheduling
+
+    terminate_as_interrupt()
+    torch.set_num_threads(task.threads)
+    stage = STAGES[task.stage]
+    config = stage.config.from_dict(task.config, source=f"reproduce step {task.label}")
+    registry = Registry(task.root)
+    with registry.stamped(stage.kind, **task.stamps):
+        version = stage(config, registry, show_progress=task.show_progress, **stage.run_kwargs)
+    return digest_ref(version.name, version.digest)
+
+
+def share(config: dict[str, Any], run_only: tuple[str, ...], jobs: int) -> dict[str, Any]:
+    """``config`` with its run-only ``workers`` (if any) divided among ``jobs`` steps, at least 1."""
+    if "workers" in run_only and "workers" in config:
+        return {**config, "workers": max(1, int(config["workers"]) // jobs)}
+    return config
+
+
+def threads_per_job(jobs: int) -> int:
+    return max(1, (os.cpu_count() or 1) // jobs)
+
+
+def inputs_of(step: Step) -> set[str]:
+    """The step ids whose artifacts ``step`` reads (its ``@`` settings, alone or in lists)."""
+    values = [v for value in step.settings.values() for v in (value if isinstance(value, (list, tuple)) else [value])]
+    return {v[1:] for v in values if isinstance(v, str) and v.startswith("@")}
+
+
+class Pool:
+    """Up to ``jobs`` child processes, one step each (``max_tasks_per_child=1``: a step's memory is the
+    kernel's again when it ends)."""
+
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self.pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
+        self.running: dict[Future, tuple[Step, float]] = {}
+
+    def __enter__(self) -> Pool:
+        return self
+
+    def __exit__(self, kind: type | None, *_: object) -> None:
+        if kind is not None and self.running:  # an interrupt, or the parent failed: stop the steps in flight
+            interrupt_children(self.pool, list(self.running))
+        self.pool.shutdown(wait=kind is None, cancel_futures=True)
+
+    def busy(self, alone: bool) -> bool:
+        """Whether a step (``alone``: one that needs the machine to itself) must wait for a free slot."""
+        if not self.running:
+            return False
+        if alone or any(STAGES[step.stage].alone for step, _ in self.running.values()):
+            return True
+        return len(self.running) >= self.jobs
+
+    def submit(self, step: Step, task: ChildStep) -> None:
+        self.running[self.pool.submit(run_child, task)] = (step, time.perf_counter())
+
+    def finished(self) -> list[tuple[Step, float, Future]]:
+        """Wait for at least one running step; return those done with their seconds and futures."""
+        done, _ = wait(list(self.running), return_when=FIRST_COMPLETED)
+        out = []
+        for future in done:
+            step, began = self.running.pop(future)
+            out.append((step, time.perf_counter() - began, future))
+        return out
