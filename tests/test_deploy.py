@@ -350,8 +350,12 @@ def _deploy_cli(reg, *args: str):  # noqa: ANN001, ANN202
     return CliRunner().invoke(app, ["--registry", str(reg.root), "--json", "deploy", *args])
 
 
-def test_a_policy_deployed_in_its_own_model_records_the_model_that_stepped_the_car(deployed) -> None:
+def test_a_policy_deployed_in_its_own_model_is_that_model_stepping_its_commands(deployed) -> None:
     from s2s.core.artifacts import DeploymentMeta
+    from s2s.core.dynamics.models import load_model
+    from s2s.core.sim import Rates, SurfaceMap, VehicleParams
+    from s2s.core.track.io import load_track
+    from s2s.core.transfer.learned_car import LearnedCar
 
     reg, summary, root, policy = deployed
     result = _deploy_cli(reg, "--policy", policy, "--track", str(root / "oval.json"), "--runs", "1", "--sim",
@@ -362,13 +366,38 @@ def test_a_policy_deployed_in_its_own_model_records_the_model_that_stepped_the_c
     meta = DeploymentMeta.of(version)
     assert (meta.backend, meta.learned_model) == ("learned", model.ref) and version.name.endswith("-learned")
     assert model.ref in {reg.resolve(parent).ref for parent in version.parents}
+    # Replayed through the model from the run's start, its commands give back every state of its trace.
+    trace = pq.read_table(version.path("trace.parquet")).to_pydict()
+    start = pq.read_table(version.path("runs.parquet")).to_pylist()[0]
+    track = load_track(str(version.path("track.json")))
+    heading = float(track.heading(start["start_s_m"]))
+    x, y = track.position(start["start_s_m"]) + start["start_d_m"] * np.array([-math.sin(heading), math.cos(heading)])
+    car = LearnedCar(load_model(model.root), VehicleParams(), SurfaceMap(), Rates())
+    car.reset(float(x), float(y), heading + start["start_heading_rad"], start["start_speed_mps"])
+    for k, (tau, delta) in enumerate(zip(trace["tau"], trace["delta"])):
+        state = car.step(tau, delta)
+        assert (state.x, state.y, state.vx) == pytest.approx((trace["x"][k], trace["y"][k], trace["vx"][k]), abs=1e-6)
     on_pybullet = pq.read_table(reg.get(summary["ref"]).path("trace.parquet"))
-    assert pq.read_table(version.path("trace.parquet")).column_names == on_pybullet.column_names
+    assert list(trace) == on_pybullet.column_names and trace["x"][5] != on_pybullet.column("x")[5].as_py()
+
+
+def test_scheduled_waypoints_record_how_far_the_car_fell_behind(deployed) -> None:
+    from s2s.core.artifacts import DeploymentMeta
+
+    reg, _, root, policy = deployed
+    result = _deploy_cli(reg, "--policy", policy, "--track", str(root / "oval.json"), "--runs", "1", "--set",
+                         "waypoints=schedule", "--set", "log=false", "--name", "deploy-scheduled")
+    assert result.exit_code == 0, result.output
+    version = reg.get("deploy-scheduled")
+    lag = np.array(pq.read_table(version.path("trace.parquet")).column("lag_m").to_pylist())
+    assert DeploymentMeta.of(version).waypoints == "schedule" and lag[0] == 0.0 and np.abs(lag).max() > 1.0
 
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--controller", "expert", "--sim", "learned"], "--set dynamics=REF"),
     (["--controller", "expert", "--set", "dynamics=dyn-bicycle"], "only with sim = learned"),
+    (["--sim", "learned", "--ice-patches", "1", "--policy", "policy-test"], "not surface-conditioned"),
+    (["--sim", "learned", "--set", "ice.mu=0.5", "--policy", "policy-test"], "the model's ice is what it learned"),
 ])
 def test_a_learned_car_needs_a_model_and_a_model_needs_the_learned_car(deployed, args, message) -> None:
     reg, _, root, _ = deployed

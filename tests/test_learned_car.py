@@ -68,8 +68,31 @@ def test_a_model_of_another_control_period_is_refused() -> None:
         LearnedCar(Kinematic(), VehicleParams(), SurfaceMap(), Rates(physics_hz=200, control_hz=20))
 
 
-def test_a_non_finite_prediction_holds_the_car_where_it_was() -> None:
+def test_a_non_finite_prediction_holds_the_car_where_it_was_and_is_a_fault() -> None:
     car = LearnedCar(Kinematic(nan_rows=[0]), VehicleParams(), SurfaceMap(), Rates())
     car.reset(1.0, 2.0, 0.0, 10.0)
+    assert not car.faulted
     state = car.step(1.0, 0.0)
-    assert (state.x, state.y, state.speed) == (1.0, 2.0, 10.0)
+    assert (state.x, state.y, state.speed) == (1.0, 2.0, 10.0) and car.faulted
+    car.reset(1.0, 2.0, 0.0, 10.0)
+    assert not car.faulted
+
+
+def test_a_run_whose_model_races_off_beyond_the_envs_limits_ends_as_a_fault() -> None:
+    from s2s.core.dynamics.base import MAX_SPEED_MPS
+    from s2s.core.track.speed import SpeedProfileConfig, speed_profile
+    from s2s.core.transfer.expert import ExpertConfig, ExpertController
+    from s2s.core.transfer.lap import LapLimits, Start, run_lap
+    from s2s.core.transfer.reference import PROJECTION, LapReference
+    from tests.test_track import oval
+
+    class Rocket(Kinematic):  # full throttle gains 40 m/s a step
+        def forward(self, history, action, surface=None):
+            return super().forward(history, action * torch.tensor([100.0, 1.0]), surface)
+
+    track = oval()
+    reference = LapReference(track, speed_profile(track, SpeedProfileConfig()))
+    car = LearnedCar(Rocket(), VehicleParams(), SurfaceMap(), Rates())
+    expert = ExpertController(reference, VehicleParams(), 0.1, ExpertConfig())
+    result = run_lap(car, expert, reference, Start(0.0, 0.0, 0.0, 5.0), LapLimits(), PROJECTION)
+    assert result.outcome == "fault" and max(result.trace["speed"]) <= MAX_SPEED_MPS

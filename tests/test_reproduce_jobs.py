@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from s2s.core.errors import S2SError
-from s2s.core.pipeline.jobs import Pool, inputs_of, share
+from s2s.core import heap
+from s2s.core.pipeline.jobs import Pool, child_step, inputs_of, share, threads_per_job
 from s2s.core.pipeline.plan import Step, plan
 from s2s.core.pipeline.reproduce import STEP_KEY, Runner, run_steps
 from s2s.core.registry import Registry
+from s2s.core.stages.collect import CollectConfig
+from s2s.core.stages.deploy import DeployConfig
+from s2s.core.stages.train import TrainConfig
 
 SCENES = [Step("scenes/a", "scenes", {"set": "train", "count": 6, "seed": 0}),
           Step("scenes/b", "scenes", {"set": "train", "count": 6, "seed": 1, "name": "scenes-b"})]
@@ -49,8 +55,18 @@ def test_steps_wait_for_their_inputs_and_the_machine_is_shared() -> None:
     steps = {step.id: step for step in plan("smoke")}
     assert inputs_of(steps["distill/trans-c"]) == {"collect/mixed"}
     assert inputs_of(steps["train/trans-asphalt-full"]) == {"distill/trans", "scenes/train"}
-    assert share({"workers": 2, "runs": 10}, ("device", "threads", "workers"), 2) == {"workers": 1, "runs": 10}
-    assert share({"workers": 2}, ("device", "threads"), 2) == {"workers": 2}  # collect's workers shape its data
+    assert share({"workers": 2, "runs": 10}, DeployConfig.RUN_ONLY, 2) == {"workers": 1, "runs": 10}
+    assert share({"workers": 2}, CollectConfig.RUN_ONLY, 2) == {"workers": 2}  # collect's workers shape its data
+
+
+def test_a_step_that_runs_alone_gets_the_whole_machine_and_every_step_the_heap_mode() -> None:
+    deploy = Step("deploy/x", "deploy", {"track": "putnam", "workers": 2})
+    train = Step("train/x", "train", {"dynamics": "dyn-bicycle", "scenes": "scenes-train"})
+    deploy_config = DeployConfig(workers=2)
+    alone = child_step(deploy, deploy_config, {}, Path("reg"), jobs=2, show_progress=False)
+    beside = child_step(train, TrainConfig(dynamics="dyn-bicycle"), {}, Path("reg"), jobs=2, show_progress=False)
+    assert alone.config["workers"] == 2 and alone.threads == threads_per_job(1)
+    assert beside.threads == threads_per_job(2) and alone.heap == beside.heap == heap.mode()
 
 
 def test_a_step_that_needs_the_machine_runs_alone() -> None:

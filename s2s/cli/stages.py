@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Annotated, Any, Optional
 
@@ -266,14 +267,17 @@ def reproduce(
     if s.print_config:
         return print_config(s, cfg)
     out = console()
+    began = time.perf_counter()
     outcomes = pipeline.run(cfg, s.registry(), show_progress=not s.json, log=_step_log(s))
+    wall = time.perf_counter() - began
     ran = [o for o in outcomes if o.version is not None and not o.skipped]
-    summary = {"profile": cfg.profile, "steps": _steps(outcomes)}
+    summary = {"profile": cfg.profile, "steps": _steps(outcomes), "wall_s": wall}
     report = outcomes[-1].version if ran and outcomes[-1].step.stage == "report" else None
+    side_by_side = f", {wall / 60:.1f} min of wall time" if cfg.jobs > 1 else ""  # step times overlap then
     emit(s, summary, lambda: out.print(
         (printed(report) + "\n" if report else "") + f"reproduce --profile {cfg.profile}: {len(ran)} steps run, "
-        f"{sum(o.skipped for o in outcomes)} already done, {sum(o.seconds for o in ran) / 60:.1f} min",
-        soft_wrap=True, markup=False))
+        f"{sum(o.skipped for o in outcomes)} already done, {sum(o.seconds for o in ran) / 60:.1f} min of step time"
+        + side_by_side, soft_wrap=True, markup=False))
 
 
 @stage_command()

@@ -192,7 +192,7 @@ class DeploymentMeta(Metadata):
     """What ``s2s deploy`` records of a deployment on the high-fidelity car (beside the policy's traits and
     ref, or the expert's dataset): who drove, where, under how many ice patches, on which reference lap."""
 
-    backend: str  # what the car was (stages.deploy SIMULATORS): "pybullet", or "learned" — a dynamics model
+    backend: str  # what the car was (transfer.backends): "pybullet", or "learned" — a dynamics model stepped it
     controller: str  # "policy" or an expert
     track: str
     ice_patches: int
@@ -201,7 +201,7 @@ class DeploymentMeta(Metadata):
     ice_mu: float  # friction on the patches (recorded since 2026-12-17; earlier deployments drove μ 0.15)
     runtime: str = "torch"  # what ran the policy: torch, or an exported model (recorded since 2026-12-17)
     # where the waypoints started (transfer.reference.WAYPOINT_CLOCKS; recorded since 2026-12-17: earlier
-    # deployments followed the car's projection)
+    # deployments followed the car's projection, PROJECTION there — not imported: contracts import nothing)
     waypoints: str = "projection"
     learned_model: str | None = None  # with backend = learned: the dynamics model that stepped the car
 

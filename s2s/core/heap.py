@@ -29,13 +29,21 @@ ENV_VAR = "S2S_HEAP"
 RETAINED_BYTES = 1 << 30  # blocks up to 1 GiB come from (and go back to) the heap
 OLD_GLIBC_MMAP_MAX = 32 << 20  # the largest mmap threshold glibc < 2.35 accepts on 64-bit systems
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameter numbers, glibc's malloc.h
+_mode = SYSTEM  # what configure() last applied (a process nobody configured has glibc's defaults)
+
+
+def mode() -> str:
+    """The mode this process was configured with (:func:`configure`), for processes it starts."""
+    return _mode
 
 
 def configure(mode: str) -> bool:
     """Apply ``mode`` (one of :data:`MODES`) to this process's allocator from now on; True when glibc took
     both settings. ``system`` changes nothing (a process already set to ``retain`` stays so)."""
+    global _mode
     if mode not in MODES:
         raise ConfigError(f"heap mode {mode!r} (--heap, env {ENV_VAR}): expected {' or '.join(MODES)}")
+    _mode = mode
     libc = _glibc()
     if mode == SYSTEM or libc is None:
         return False

@@ -13,6 +13,10 @@ from s2s.core import conventions as cv
 G = 9.81
 
 
+# A model's state beyond these (or not finite) is a numerical fault: rl.env.EnvSettings' defaults, and what
+# transfer.learned_car holds a car at.
+MAX_SPEED_MPS, MAX_YAW_RATE = 80.0, 6.0
+
 @dataclass(frozen=True)
 class VehicleConstants:
     """Known facts about the car a model may use (physics-based families)."""

@@ -2,10 +2,13 @@
 
 A step starts as soon as every step it reads (its ``@`` inputs) is done, in plan order among those ready.
 The machine is shared out: each step gets ``cores // N`` torch threads and its run-only worker count divided
-by N. Stages whose timings are results or that drive workers of their own (``Stage.alone``: collect, deploy,
-efficiency, report) run with nothing beside them. A step that fails fails its dependents, which are not
-run; every other step still runs, and the first failure is raised at the end. An interrupt stops every
-running step (each finishes the file it is writing, a PPO run keeps its checkpoint) and is raised.
+by N, and the parent's heap mode (``--heap``). Stages whose timings are results or that drive workers of
+their own (``Stage.alone``: collect, deploy, efficiency, report) run with the whole machine and nothing
+beside them; once one is ready, no later step starts before it (plan order). A step that fails fails its
+dependents, which are not run; every other step still runs, and the first failure is raised at the end. A
+step whose process dies (killed, out of memory) stops the run: rerun to resume. An interrupt stops every
+running step and the workers it started (each step runs in a process group of its own; each finishes the
+file it is writing, a PPO run keeps its checkpoint) and is raised.
 
 Each step publishes into the one registry from its own process (the registry takes concurrent publishers,
 docs/registry.md), stamped with its step key in the same transaction, so a rerun resumes exactly as the
@@ -14,15 +17,23 @@ one-at-a-time runner does.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import signal
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from s2s.core.parallel import interrupt_children
+import torch
+
+from s2s.core import heap
+from s2s.core.config import Config
+from s2s.core.errors import S2SError
+from s2s.core.parallel import GRACE_S
 from s2s.core.pipeline.plan import Step
 from s2s.core.pipeline.stages import STAGES
 from s2s.core.registry import Registry
@@ -40,15 +51,16 @@ class ChildStep:
     config: dict[str, Any]
     stamps: dict[str, Any]
     threads: int
+    heap: str  # core.heap mode
     show_progress: bool
     label: str  # the step id, in error messages
 
 
 def run_child(task: ChildStep) -> str:
     """Run one step in this (fresh) process; returns the digest ref of the version it published."""
-    import torch  # here, not at import: the parent never needs it for scheduling
-
+    os.setpgrp()  # a group of its own with the workers it starts: an interrupt reaches them all (Pool)
     terminate_as_interrupt()
+    heap.configure(task.heap)
     torch.set_num_threads(task.threads)
     stage = STAGES[task.stage]
     config = stage.config.from_dict(task.config, source=f"reproduce step {task.label}")
@@ -67,6 +79,15 @@ def share(config: dict[str, Any], run_only: tuple[str, ...], jobs: int) -> dict[
 
 def threads_per_job(jobs: int) -> int:
     return max(1, (os.cpu_count() or 1) // jobs)
+
+
+def child_step(step: Step, config: Config, stamps: dict[str, Any], root: Path, jobs: int,
+               show_progress: bool) -> ChildStep:
+    """What runs ``step`` in a process of its own, with its share of the machine (all of it when it runs
+    alone)."""
+    shares = 1 if STAGES[step.stage].alone else jobs
+    return ChildStep(root, step.stage, share(config.to_dict(), type(config).RUN_ONLY, shares), stamps,
+                     threads_per_job(shares), heap.mode(), show_progress, step.id)
 
 
 def inputs_of(step: Step) -> set[str]:
@@ -89,8 +110,18 @@ class Pool:
 
     def __exit__(self, kind: type | None, *_: object) -> None:
         if kind is not None and self.running:  # an interrupt, or the parent failed: stop the steps in flight
-            interrupt_children(self.pool, list(self.running))
+            self._interrupt()
         self.pool.shutdown(wait=kind is None, cancel_futures=True)
+
+    def _interrupt(self) -> None:
+        """SIGTERM to each step's process group (the step and its workers), as long a grace as a step gives
+        its own workers and as much again, then SIGKILL to whatever is left of those groups."""
+        groups = [child.pid for child in mp.active_children()]
+        for group in groups:
+            _signal_group(group, signal.SIGTERM)
+        wait(list(self.running), timeout=2 * GRACE_S)
+        for group in groups:
+            _signal_group(group, signal.SIGKILL)
 
     def busy(self, alone: bool) -> bool:
         """Whether a step (``alone``: one that needs the machine to itself) must wait for a free slot."""
@@ -109,5 +140,13 @@ class Pool:
         out = []
         for future in done:
             step, began = self.running.pop(future)
+            if isinstance(future.exception(), BrokenProcessPool):
+                raise S2SError(f"reproduce: the process of step {step.id} died (killed, or out of memory), "
+                                    "and the steps beside it with it; rerun the same command to resume")
             out.append((step, time.perf_counter() - began, future))
         return out
+
+
+def _signal_group(group: int, signum: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(group, signum)

@@ -27,7 +27,7 @@ from typing import Any
 from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.pipeline.jobs import ChildStep, Pool, inputs_of, share, threads_per_job
+from s2s.core.pipeline.jobs import Pool, child_step, inputs_of
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -164,14 +164,14 @@ def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Lo
                     outcomes[step.id] = Outcome(step, done, True, 0.0)
                     log(f"{counter[step.id]}: done ({done.ref})")
                     continue
-                stage = STAGES[step.stage]
-                if pool.busy(stage.alone):
+                alone = STAGES[step.stage].alone
+                if pool.busy(alone):
+                    if alone:
+                        break  # it is next: nothing after it starts until the machine is its own
                     continue
                 pending.remove(step)
-                pool.submit(step, ChildStep(registry.root, step.stage,
-                                            share(config.to_dict(), type(config).RUN_ONLY, runner.jobs),
-                                            runner.stamps_of(step, key), threads_per_job(runner.jobs),
-                                            runner.show_progress, step.id))
+                pool.submit(step, child_step(step, config, runner.stamps_of(step, key), registry.root, runner.jobs,
+                                             runner.show_progress))
                 log(f"{counter[step.id]}: running")
             if not pool.running:
                 if len(pending) == before:  # nothing ran, nothing can: an input no step of the plan makes

@@ -14,6 +14,7 @@ from s2s.core.artifacts import (DeploymentMeta, DynamicsMeta, EfficiencyMeta, Ev
                                 metadata_fields)
 from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
 from s2s.core.policy.naming import policy_name
+from s2s.core.transfer.backends import PYBULLET
 from s2s.core.transfer.reference import PROJECTION
 
 LABELS = {name: family.label for name, family in FAMILIES.items()}
@@ -80,7 +81,7 @@ STUDY = {"dagger_round": None}
 # Every Putnam table reads deployments on the same protocol: the race-envelope reference lap at full speed, the
 # waypoints from the car's projection. The policy run by torch (its bundle), as the paper's latencies were
 # measured; exports have their own bench.
-PUTNAM_PROTOCOL = {"backend": "pybullet", "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
+PUTNAM_PROTOCOL = {"backend": PYBULLET, "track": "putnam", "speed_scale": 1.0, "reference": "race-envelope",
                    "runtime": "torch", "waypoints": PROJECTION}
 PUTNAM = {**PUTNAM_PROTOCOL, **STUDY}
 # ... and the ice-patch tables those on the simulator's ice (deployments before 2026-12-17 drove μ 0.15).

@@ -22,13 +22,14 @@ from torchrl.envs import EnvBase
 
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
-from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.dynamics.base import MAX_SPEED_MPS, MAX_YAW_RATE, DynamicsModel
 from s2s.core.dynamics.physics import no_slip_steer
 from s2s.core.geometry import boxes_overlap, segment_boxes
 from s2s.core.rl.bank import SceneBank
 from s2s.core.rl.surface import SurfaceSchedule
 from s2s.core.tracking.actuation import SteeringEnvelope
 from s2s.core.tracking.errors import RewardWeights, project_on_path, segment_reaches, step_errors, tracking_reward
+from s2s.core.tracking.limits import MAX_LAG_S, MIN_LAG_M
 from s2s.core.tracking.observation import ObservationSpec, ego_features, waypoint_features
 
 OUTCOMES = ("success", "collision", "off_road", "diverged", "fault", "timeout")
@@ -58,16 +59,16 @@ class EnvSettings(Config):
                                       ge=0)
     max_cross_track: float = option(4.0, "Diverged beyond this many metres from the reference path.", gt=0)
     max_heading_error: float = option(math.pi / 2, "Diverged beyond this heading error, rad.", gt=0)
-    max_lag_s: float = option(2.0, "Diverged when this many seconds (at the log's speed) behind the log ...",
+    max_lag_s: float = option(MAX_LAG_S, "Diverged when this many seconds (at the log's speed) behind the log ...",
                               gt=0)
-    min_lag_m: float = option(10.0, "... and more than this many metres behind it (slow logs).", gt=0)
+    min_lag_m: float = option(MIN_LAG_M, "... and more than this many metres behind it (slow logs).", gt=0)
     steering_g: float = option(2.0, "Steering envelope: full-scale steering at speed is the angle of this many "
                                     "g of kinematic lateral acceleration (0 = full lock at every speed, the "
                                     "paper's interface; tracking.actuation).", ge=0, le=100)
     progress_slack: float = option(1.0, "Metres ahead of the reference that still earn progress.", ge=0)
-    max_speed: float = option(80.0, "Faster (m/s), or a non-finite state, is a numerical fault of the model.",
-                              gt=0)
-    max_yaw_rate: float = option(6.0, "Faster yaw (rad/s) is a numerical fault too.", gt=0)
+    max_speed: float = option(MAX_SPEED_MPS, "Faster (m/s), or a non-finite state, is a numerical fault of the "
+                                             "model.", gt=0)
+    max_yaw_rate: float = option(MAX_YAW_RATE, "Faster yaw (rad/s) is a numerical fault too.", gt=0)
     sequential: bool = option(False, "Take scenes in order, each once (evaluation), not at random.")
     reward: RewardWeights = option(default_factory=RewardWeights, doc="Reward weights β and penalty.")
 

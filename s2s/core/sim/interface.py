@@ -120,5 +120,10 @@ class Simulator(abc.ABC):
     def state(self) -> VehicleState:
         """The current state (after the last reset or step)."""
 
+    @property
+    def faulted(self) -> bool:
+        """Whether the last step failed numerically (a learned model's prediction; never a physics engine's)."""
+        return False
+
     def close(self) -> None:
         """Release the simulator's resources."""

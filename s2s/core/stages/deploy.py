@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 import torch
 
 from s2s.core import strict_json
-from s2s.core.artifacts import DEPLOYMENT as FILES, EXPORT, DeploymentMeta, ExportMeta, policy_traits
+from s2s.core.artifacts import DEPLOYMENT as FILES, EXPORT, DeploymentMeta, DynamicsMeta, ExportMeta, policy_traits
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
 from s2s.core.export.formats import FORMATS, Loaded
@@ -67,8 +67,9 @@ from s2s.core.transfer.lap import (
 from s2s.core.transfer.metrics import run_metrics, summarize
 from s2s.core.transfer.offsets import tracking_by_curvature
 from s2s.core.transfer.outputs import DeployLog, plot_paths, runs_table, trace_table
-from s2s.core.transfer.reference import WAYPOINT_CLOCKS, LapReference
-from s2s.core.transfer.runs import SIMULATORS, CarSpec, RunJob, drive
+from s2s.core.transfer.reference import PROJECTION, WAYPOINT_CLOCKS, LapReference
+from s2s.core.transfer.runs import CarSpec, RunJob, drive
+from s2s.core.transfer.backends import LEARNED, PYBULLET, SIMULATORS
 
 # 2 (2026-12-17): every run drives a fresh simulator (runs ≥ 1 no longer inherit the world of the run before),
 # and the policy's step runs in one module (float32 throughout): earlier deployments are done again.
@@ -96,11 +97,11 @@ class DeployConfig(Config):
     ice_patches: int = option(0, "Ice patches on the lap (0 = nominal asphalt), placed by the rule in "
                                  "docs/deploy.md.", ge=0)
     runs: int = option(10, "Runs, each from a seeded start perturbation.", ge=1, le=1000)
-    sim: str = option("pybullet", "What the car is: pybullet (the high-fidelity car), or learned — a dynamics "
+    sim: str = option(PYBULLET, "What the car is: pybullet (the high-fidelity car), or learned — a dynamics "
                       "model stepping it as in the learned env, to tell the policy's own error from the transfer "
                       "gap.", choices=SIMULATORS)
     dynamics: str = option("", "With sim = learned: the dynamics model; empty = the policy's own.")
-    waypoints: str = option("projection", "Where each step's waypoints start: projection — at the car's projection "
+    waypoints: str = option(PROJECTION, "Where each step's waypoints start: projection — at the car's projection "
                             "on the centre-line; schedule — where the reference itself is at that time, as the "
                             "learned env's are its log's next steps (a car that falls behind sees them run ahead, "
                             "up to the lag at which its training called a car diverged; docs/deploy.md).",
@@ -144,8 +145,11 @@ class DeployConfig(Config):
             raise ConfigError(f"export = {self.export!r} is run by runtime onnx or torchscript, not torch")
         if self.workers > 1 and self.device != "cpu":
             raise ConfigError(f"workers = {self.workers} drive on the CPU: set device = cpu or workers = 1")
-        if self.dynamics and self.sim != "learned":
-            raise ConfigError(f"dynamics = {self.dynamics!r} steps the car only with sim = learned")
+        if self.dynamics and self.sim != LEARNED:
+            raise ConfigError(f"dynamics = {self.dynamics!r} steps the car only with sim = {LEARNED}")
+        if self.sim == LEARNED and (self.ice.mu != IcePatchConfig().mu or self.surface_types != SurfaceTypes()):
+            raise ConfigError(f"sim = {LEARNED}: the model's ice is what it learned; ice.mu and surface_types "
+                              "change only the PyBullet car")
         if self.controller == "policy" and self.dataset:
             raise ConfigError("dataset = … picks an expert's car; a policy drives the car its dynamics came from")
 
@@ -170,7 +174,7 @@ def run(cfg: DeployConfig, registry: Registry, show_progress: bool = True) -> Ve
     model = _learned_model(cfg, registry, driver)
     car = CarSpec(driver.vehicle, surface, driver.rates, model.root if model else None)
     # 3. The runs, then what they showed.
-    default_name = f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}" + ("-learned" if model else "")
+    default_name = f"deploy-{driver.label}-{track.name}-ice{cfg.ice_patches}" + (f"-{LEARNED}" if model else "")
     name = registry.check_publishable(cfg.name or default_name, "evaluation")
     parents = driver.parents + ([model] if model and model not in driver.parents else [])
     with registry.publish(name, "evaluation", config=cfg.to_dict(), parents=parents) as out:
@@ -307,12 +311,16 @@ def _export(cfg: DeployConfig, registry: Registry, policy: Version) -> Version:
 
 def _learned_model(cfg: DeployConfig, registry: Registry, driver: _Driver) -> Version | None:
     """With sim = learned, the dynamics model that steps the car: ``cfg.dynamics``, else the policy's own."""
-    if cfg.sim != "learned":
+    if cfg.sim != LEARNED:
         return None
     if not (cfg.dynamics or driver.dynamics):
-        raise ConfigError(f"sim = learned: the {cfg.controller} controller has no dynamics model of its own; name "
+        raise ConfigError(f"sim = {LEARNED}: the {cfg.controller} controller has no dynamics model of its own; name "
                           "one with --set dynamics=REF")
-    return registry.input(cfg.dynamics or driver.dynamics, "dynamics", "dynamics model; run `s2s distill` first")
+    model = registry.input(cfg.dynamics or driver.dynamics, "dynamics", "dynamics model; run `s2s distill` first")
+    if cfg.ice_patches and not DynamicsMeta.of(model).conditional:
+        raise ConfigError(f"sim = {LEARNED} with {cfg.ice_patches} ice patches: {model.ref} is not surface-"
+                          "conditioned, so it would drive the ice as asphalt")
+    return model
 
 
 def _reference_name(track: Track, cfg: DeployConfig) -> str:

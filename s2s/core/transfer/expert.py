@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from s2s.core.config import Config, option
-from s2s.core.rl.env import EnvSettings
 from s2s.core.sim.interface import VehicleState
 from s2s.core.sim.surface import SurfaceMap
 from s2s.core.sim.vehicle import VehicleParams
 from s2s.core.track.speed import SpeedProfileConfig, speed_profile
+from s2s.core.tracking.limits import MAX_LAG_S, MIN_LAG_M
 from s2s.core.transfer.reference import LapReference, Pace
 
 EXPERTS = ("expert", "expert-privileged")
@@ -56,7 +56,7 @@ class ExpertController:
     def __init__(self, reference: LapReference, car: VehicleParams, dt: float, cfg: ExpertConfig,
                  surface: SurfaceMap | None = None, speed: SpeedProfileConfig | None = None):
         self.cfg, self.car, self.dt = cfg, car, dt
-        self.pace = Pace.of(EnvSettings())  # its commands ignore the waypoints; their lag is only traced
+        self.pace = Pace(MAX_LAG_S, MIN_LAG_M)  # its commands ignore the waypoints; their lag is only traced
         self.track = reference.track
         self.target = reference if surface is None else \
             LapReference(self.track, grip_capped_speed(reference, surface, speed or SpeedProfileConfig()))

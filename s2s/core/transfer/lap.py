@@ -13,6 +13,7 @@ Loss of control (docs/deploy.md):
                slides sideways at more than ``spin_sideslip_deg`` (above 5 m/s)
     stalled    the car covered less than ``stall_m`` of the track in the last ``stall_s`` (it stopped)
     timeout    the lap is not done after ``time_factor`` × the reference lap time (crawling)
+    fault      the simulator failed numerically (a learned model's prediction: ``s2s deploy --sim learned``)
 """
 
 from __future__ import annotations
@@ -28,14 +29,14 @@ import torch
 
 from s2s.core import conventions as cv
 from s2s.core.config import Config, option
+from s2s.core.errors import ConfigError
 from s2s.core.policy.bundle import Policy
 from s2s.core.policy.step import Eager, PolicyStep, Runtime, step_inputs
 from s2s.core.sim.interface import Simulator, VehicleState
 from s2s.core.track.track import Track
-from s2s.core.rl.env import EnvSettings
-from s2s.core.transfer.reference import SCHEDULE, LapReference, Pace, ReferenceClock
+from s2s.core.transfer.reference import SCHEDULE, WAYPOINT_CLOCKS, LapReference, Pace, ReferenceClock
 
-OUTCOMES = ("lap", "off_road", "spin", "stalled", "timeout")
+OUTCOMES = ("lap", "off_road", "spin", "stalled", "timeout", "fault")
 # The per-step trace: column → unit (docs/deploy.md). Pose and velocities are s_{t+1}, after the step;
 # ``t`` is when the step began; ``ref_*`` is the first waypoint given at t, and ``lag_m`` how far the car was
 # behind the reference's schedule then (ReferenceClock; 0 when the waypoints follow the car's projection).
@@ -125,7 +126,7 @@ class PolicyController:
                  excitation: Callable[[], np.ndarray] | None = None, runtime: Runtime | None = None,
                  device: str | torch.device = "cpu"):
         self.dt, self.waypoints = policy.dt, policy.observation.waypoints
-        self.pace = Pace.of(EnvSettings.of_policy(policy.info, "the policy bundle"))  # what its training allowed
+        self.pace = Pace.of_policy(policy.info, "the policy bundle")  # what its training allowed
         self.step = PolicyStep(policy)
         self.runtime = runtime or Eager(self.step, device)
         self.size = np.asarray(car_size, dtype=np.float32)  # [2] body length, width (m)
@@ -168,6 +169,8 @@ def lap_steps(sim: Simulator, controller: Controller, reference: LapReference, s
     state = sim.reset(float(x), float(y), float(track.heading(start.s) + start.heading), start.speed)
     controller.reset()
     s_unwrapped, prev_delta, s_history = start.s, None, []
+    if waypoints not in WAYPOINT_CLOCKS:
+        raise ConfigError(f"waypoints = {waypoints!r}: expected one of {', '.join(WAYPOINT_CLOCKS)}")
     clock = ReferenceClock(reference, start.s, controller.dt, controller.pace if waypoints == SCHEDULE else None)
     max_time = limits.time_factor * reference.lap_time
     stall_steps = math.ceil(limits.stall_s / controller.dt)
@@ -186,7 +189,8 @@ def lap_steps(sim: Simulator, controller: Controller, reference: LapReference, s
         row = _row(before, state, action, ref[0], s_unwrapped, d, latency_ms,
                    math.nan if prev_delta is None else abs(float(action[1]) - prev_delta), lag)
         prev_delta = float(action[1])
-        end = _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
+        end = ("fault" if sim.faulted else None) \
+            or _lost_control(state, track.heading(s_new), abs(d) > track.half_width(s_new, d), limits) \
             or _stalled(s_history, stall_steps, limits.stall_m) \
             or ("lap" if s_unwrapped - start.s >= lap_length(track, start) else None) \
             or ("timeout" if state.t >= max_time else None)

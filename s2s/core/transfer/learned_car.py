@@ -6,10 +6,13 @@ high-fidelity car, separates its own tracking error from the transfer gap (docs/
 
 As in the learned env: the model sees the last ``horizon`` steps (body-frame deltas, velocities, commands)
 and the command about to be held; a conditional model sees the surface under the car's centre of gravity
-too. A car reset at speed has the history of straight driving at that speed with no command, as the env's
-cars start with their log's history and zero throttle. There are no physics substeps: :attr:`substeps`
-holds the control step's one state, whose ``ax``, ``ay`` are the change of the body-frame velocities over the
-step, the wheels carry only the surface and its μ, and ``steer_rad`` is the command's angle.
+too; a prediction that is not finite or beyond the env's fault limits (dynamics.base) is a fault — the car
+stays where it was and :attr:`faulted` is set (the run ends: outcome ``fault``). A car reset at speed has
+the history of straight driving at that speed with no command, as the env's cars start with their log's
+history and zero throttle. There are no physics substeps: :attr:`substeps` holds the control step's one
+state, whose ``ax``, ``ay`` are the change of the body-frame velocities over the step, the wheels carry
+only the surface and its nominal μ (what the model is told is its label, not μ), and ``steer_rad`` is the
+command's angle.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import numpy as np
 import torch
 
 from s2s.core import conventions as cv
-from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.dynamics.base import MAX_SPEED_MPS, MAX_YAW_RATE, DynamicsModel
 from s2s.core.errors import ConfigError
 from s2s.core.sim.interface import Rates, Simulator, VehicleState, WheelState
 from s2s.core.sim.surface import SurfaceMap
@@ -42,7 +45,7 @@ class LearnedCar(Simulator):
         row = np.zeros(len(cv.HISTORY))
         row[cv.HISTORY.index("dx_b")], row[cv.HISTORY.index("vx")] = speed * dt, speed
         self._history = np.tile(row, (self.model.spec.horizon, 1))  # [H, 11] conventions.HISTORY, oldest first
-        self._ticks = 0
+        self._ticks, self._faulted = 0, False
         self._current = self._vehicle_state(0.0, 0.0, np.zeros(2))
         return self._current
 
@@ -55,7 +58,9 @@ class LearnedCar(Simulator):
                                 torch.tensor([surface], device=self.device) if self.model.conditional else None)
         change = change[0].double().cpu().numpy()  # [6] conventions.DELTA, body frame at t
         state = np.asarray(cv.apply_body_delta(self._state, change))
-        if not np.isfinite(state).all():  # as the learned env does: a fault holds the car where it was
+        self._faulted = not np.isfinite(state).all() or bool((np.abs(state[[cv.VX, cv.VY]]) > MAX_SPEED_MPS).any()) \
+            or abs(state[cv.YAW_RATE]) > MAX_YAW_RATE
+        if self._faulted:  # as the learned env does: the car stays where it was, and the run ends (lap: fault)
             state, change = self._state.copy(), np.zeros(6)
         acceleration = change[[cv.VX, cv.VY]] / self.rates.control_dt
         self._history = np.concatenate([self._history[1:], np.concatenate([change, state[cv.BODY_VELOCITY],
@@ -67,6 +72,10 @@ class LearnedCar(Simulator):
     @property
     def substeps(self) -> list[VehicleState]:
         return [self._current]
+
+    @property
+    def faulted(self) -> bool:
+        return self._faulted
 
     @property
     def state(self) -> VehicleState:

@@ -11,11 +11,15 @@ has what each does to a deployment).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from s2s.core.errors import ConfigError
 from s2s.core.track.track import Track
+from s2s.core.tracking.limits import MAX_LAG_S, MIN_LAG_M
 
 # Where a run's waypoints start (docs/deploy.md#waypoints): the car's projection, or the reference's own schedule.
 PROJECTION, SCHEDULE = "projection", "schedule"
@@ -67,9 +71,20 @@ class Pace:
     min_lag_m: float
 
     @classmethod
-    def of(cls, settings) -> Pace:  # noqa: ANN001 — an rl.env.EnvSettings, not imported: it pulls in torchrl
-        """The lag limit of the learned env's ``settings`` (a policy's: ``EnvSettings.of_policy``)."""
-        return cls(settings.max_lag_s, settings.min_lag_m)
+    def of_policy(cls, info: dict[str, Any], source: str) -> Pace:
+        """The lag limit a policy bundle's ``info`` records it trained under (``env.max_lag_s``,
+        ``env.min_lag_m``; the learned env's defaults where absent). Read here, not through
+        ``rl.env.EnvSettings``, so that a deployment's workers never load torchrl."""
+        env = info.get("env", {})
+        env = env if isinstance(env, dict) else {}
+        values = []
+        for key, default in (("max_lag_s", MAX_LAG_S), ("min_lag_m", MIN_LAG_M)):
+            value = env.get(key, default)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ConfigError(f"{source}: env.{key} = {value!r}: expected a positive number")
+            values.append(float(value))
+        return cls(*values)
 
 
 class ReferenceClock:
@@ -95,4 +110,4 @@ class ReferenceClock:
             return
         s = float(self.reference.s_after(self.s, np.array([self.dt]))[0])
         limit = max(self.pace.max_lag_s * float(self.reference.speed(s)), self.pace.min_lag_m)
-        self.s = min(s, car_s + limit)
+        self.s = max(self.s, min(s, car_s + limit))  # waits for the car, never runs back

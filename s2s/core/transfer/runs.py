@@ -18,9 +18,6 @@ from s2s.core.transfer.learned_car import LearnedCar
 from s2s.core.transfer.lap import Controller, LapLimits, LapResult, Start, run_lap
 from s2s.core.transfer.reference import LapReference
 
-# What a run's car is (``s2s deploy --sim``): the high-fidelity car, or a dynamics model stepping it.
-SIMULATORS = ("pybullet", "learned")
-
 
 @dataclass(frozen=True)
 class CarSpec:
