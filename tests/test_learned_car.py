@@ -96,3 +96,26 @@ def test_a_run_whose_model_races_off_beyond_the_envs_limits_ends_as_a_fault() ->
     expert = ExpertController(reference, VehicleParams(), 0.1, ExpertConfig())
     result = run_lap(car, expert, reference, Start(0.0, 0.0, 0.0, 5.0), LapLimits(), PROJECTION)
     assert result.outcome == "fault" and max(result.trace["speed"]) <= MAX_SPEED_MPS
+
+
+def test_the_learned_car_steps_as_the_learned_env_steps_a_car_from_the_same_history() -> None:
+    from tests.test_env import make_env, scene, straight_log
+
+    class HistoryAware(Kinematic):  # its step depends on every row of the history, not only the last
+        def forward(self, history, action, surface=None):
+            delta = super().forward(history, action, surface)
+            delta[:, 0] += 1e-3 * history[:, :, cv.HISTORY.index("dx_b")].sum(1)
+            delta[:, 5] += 1e-2 * history[:, :, cv.HISTORY.index("prev_delta")].sum(1)
+            return delta
+
+    model = HistoryAware()
+    env = make_env([scene([straight_log(speed=10.0)], [True])], model=model, steering_g=0.0)
+    td = env.reset()
+    x, y, yaw, vx, _, _ = env.state[0].tolist()
+    car = LearnedCar(model, VehicleParams(), SurfaceMap(), Rates())
+    car.reset(x, y, yaw, vx)  # the env's car starts on its straight log: the same history
+    for command in [(0.3, 0.1), (0.0, -0.2), (-0.5, 0.05), (1.0, 0.4), (0.2, -0.3)] * 3:
+        td["action"] = torch.tensor([command])
+        _, td = env.step_and_maybe_reset(td)
+        state = car.step(*command)
+        assert state.state() == pytest.approx(env.state[0].double().numpy(), abs=1e-4)
