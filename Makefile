@@ -26,8 +26,14 @@ PROFILE ?= default
 reproduce: setup
 	$(BIN)/s2s reproduce --profile $(PROFILE)
 
-# One test process per core, each test file on one of them (its module fixtures are built once).
-test: setup
+# One test process per core, each test file on one of them (its module fixtures are built once). The tests
+# also run the Ray executor, an extra the demo does not need: installed here.
+RAY_STAMP := $(VENV)/.installed-ray-stamp
+$(RAY_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[ray]'
+	touch $(RAY_STAMP)
+
+test: setup $(RAY_STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 clean:

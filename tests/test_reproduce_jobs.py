@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 
 from s2s.core.errors import S2SError
 from s2s.core import heap
-from s2s.core.pipeline.jobs import Pool, child_step, inputs_of, share, threads_per_job
+from s2s.core.pipeline.jobs import Pool, child_step, inputs_of, run_child, share, threads_per_job
 from s2s.core.pipeline.plan import Step, plan
+from s2s.core.pipeline.stages import STAGES
 from s2s.core.pipeline.reproduce import STEP_KEY, Runner, run_steps
 from s2s.core.registry import Registry
 from s2s.core.stages.collect import CollectConfig
 from s2s.core.stages.deploy import DeployConfig
+from s2s.core.stages.scenes import ScenesConfig
 from s2s.core.stages.train import TrainConfig
 
 SCENES = [Step("scenes/a", "scenes", {"set": "train", "count": 6, "seed": 0}),
@@ -77,3 +80,21 @@ def test_a_step_that_needs_the_machine_runs_alone() -> None:
         pool.running[object()] = (Step("deploy/x", "deploy"), 0.0)  # type: ignore[index]
         assert pool.busy(alone=False)
         pool.running.clear()
+
+
+def test_a_retried_step_returns_what_its_dead_attempt_published_instead_of_running_again(tmp_path,
+                                                                                         monkeypatch) -> None:
+    registry = Registry(tmp_path / "reg")
+    runs = []
+    scenes = STAGES["scenes"]
+    monkeypatch.setitem(STAGES, "scenes", dataclasses.replace(scenes, run=lambda *a, **k: runs.append(1)
+                                                              or scenes.run(*a, **k)))
+    step = Step("scenes/a", "scenes", {"set": "train", "count": 4, "seed": 0})
+    task = dataclasses.replace(child_step(step, ScenesConfig(set="train", count=4, seed=0),
+                                          {STEP_KEY: "k1", "reproduce_profile": "test"}, registry.root, jobs=1,
+                                          show_progress=False), own_group=False)
+    first = run_child(task)
+    second = run_child(task)  # as a Ray retry of an attempt that died after publishing would
+    assert first == second and len(registry.list()) == 1 and len(runs) == 1
+    run_child(dataclasses.replace(task, rerun=True))  # the report's steps are rebuilt every time
+    assert len(runs) == 2

@@ -255,6 +255,10 @@ def reproduce(
         "--seeds", help="Training seeds per policy (the report: mean ± std across them).")] = None,
     jobs: Annotated[Optional[int], typer.Option(
         "--jobs", help="Steps side by side, each with a share of the machine (default 1).")] = None,
+    executor: Annotated[Optional[str], typer.Option(
+        "--executor", help="local (this machine) or ray (each step a Ray task; pip install 's2s[ray]').")] = None,
+    ray_address: Annotated[Optional[str], typer.Option(
+        "--ray-address", help="With --executor ray: auto or HOST:PORT (default: a local Ray instance).")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Run the whole study (every step the tables need, then the report); rerun to resume."""
@@ -263,7 +267,8 @@ def reproduce(
 
     s = stage_state(ctx, options=options)
     cfg = resolve_config(s, pipeline.ReproduceConfig, {"profile": profile, "plan_only": plan_only, "seeds": seeds,
-                                                        "jobs": jobs})
+                                                        "jobs": jobs, "executor": executor,
+                                                        "ray_address": ray_address})
     if s.print_config:
         return print_config(s, cfg)
     out = console()
@@ -273,7 +278,7 @@ def reproduce(
     ran = [o for o in outcomes if o.version is not None and not o.skipped]
     summary = {"profile": cfg.profile, "steps": _steps(outcomes), "wall_s": wall}
     report = outcomes[-1].version if ran and outcomes[-1].step.stage == "report" else None
-    side_by_side = f", {wall / 60:.1f} min of wall time" if cfg.jobs > 1 else ""  # step times overlap then
+    side_by_side = f", {wall / 60:.1f} min of wall time" if cfg.side_by_side else ""  # step times overlap
     emit(s, summary, lambda: out.print(
         (printed(report) + "\n" if report else "") + f"reproduce --profile {cfg.profile}: {len(ran)} steps run, "
         f"{sum(o.skipped for o in outcomes)} already done, {sum(o.seconds for o in ran) / 60:.1f} min of step time"

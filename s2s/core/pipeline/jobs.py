@@ -41,6 +41,10 @@ from s2s.core.registry.refs import digest_ref
 from s2s.core.signals import terminate_as_interrupt
 
 
+LOCAL, RAY = "local", "ray"
+EXECUTORS = (LOCAL, RAY)  # what runs steps side by side: processes on this machine, or Ray tasks (pipeline.ray_pool)
+
+
 @dataclass(frozen=True)
 class ChildStep:
     """What a process needs to run one step: the registry, the stage, its resolved config, its stamps, and
@@ -54,20 +58,28 @@ class ChildStep:
     heap: str  # core.heap mode
     show_progress: bool
     label: str  # the step id, in error messages
+    rerun: bool  # run it even when a version with its stamps exists (the report: always rebuilt)
+    own_group: bool = True  # a local child process: a process group of its own, SIGTERM as an interrupt
 
 
 def run_child(task: ChildStep) -> str:
-    """Run one step in this (fresh) process; returns the digest ref of the version it published."""
-    os.setpgrp()  # a group of its own with the workers it starts: an interrupt reaches them all (Pool)
-    terminate_as_interrupt()
+    """Run one step in this process; returns the digest ref of the version it published — or, when a
+    version with the step's stamps already exists (an earlier attempt published it and then died: a Ray
+    retry), of that one, so a retried step is never published twice."""
+    if task.own_group:
+        os.setpgrp()  # a group of its own with the workers it starts: an interrupt reaches them all (Pool)
+        terminate_as_interrupt()
     heap.configure(task.heap)
     torch.set_num_threads(task.threads)
     stage = STAGES[task.stage]
     config = stage.config.from_dict(task.config, source=f"reproduce step {task.label}")
     registry = Registry(task.root)
-    with registry.stamped(stage.kind, **task.stamps):
-        version = stage(config, registry, show_progress=task.show_progress, **stage.run_kwargs)
-    return digest_ref(version.name, version.digest)
+    stamped = lambda v: all(v.metadata.get(k) == value for k, value in task.stamps.items())  # noqa: E731
+    done = None if task.rerun else registry.newest(stage.kind, where=stamped)
+    if done is None:
+        with registry.stamped(stage.kind, **task.stamps):
+            done = stage(config, registry, show_progress=task.show_progress, **stage.run_kwargs)
+    return digest_ref(done.name, done.digest)
 
 
 def share(config: dict[str, Any], run_only: tuple[str, ...], jobs: int) -> dict[str, Any]:
@@ -87,7 +99,7 @@ def child_step(step: Step, config: Config, stamps: dict[str, Any], root: Path, j
     alone)."""
     shares = 1 if STAGES[step.stage].alone else jobs
     return ChildStep(root, step.stage, share(config.to_dict(), type(config).RUN_ONLY, shares), stamps,
-                     threads_per_job(shares), heap.mode(), show_progress, step.id)
+                     threads_per_job(shares), heap.mode(), show_progress, step.id, rerun=step.stage == "report")
 
 
 def inputs_of(step: Step) -> set[str]:
@@ -96,14 +108,31 @@ def inputs_of(step: Step) -> set[str]:
     return {v[1:] for v in values if isinstance(v, str) and v.startswith("@")}
 
 
-class Pool:
+class Slots:
+    """Which steps run now, and whether another may start: at most ``jobs``, and one that runs alone with
+    nothing beside it. What runs them is a subclass's: :class:`Pool` (local processes) or
+    :class:`s2s.core.pipeline.ray_pool.RayPool`."""
+
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self.running: dict[Any, tuple[Step, float]] = {}  # a running step's handle → (step, start time)
+
+    def busy(self, alone: bool) -> bool:
+        """Whether a step (``alone``: one that needs the machine to itself) must wait for a free slot."""
+        if not self.running:
+            return False
+        if alone or any(STAGES[step.stage].alone for step, _ in self.running.values()):
+            return True
+        return len(self.running) >= self.jobs
+
+
+class Pool(Slots):
     """Up to ``jobs`` child processes, one step each (``max_tasks_per_child=1``: a step's memory is the
     kernel's again when it ends)."""
 
     def __init__(self, jobs: int):
-        self.jobs = jobs
+        super().__init__(jobs)
         self.pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
-        self.running: dict[Future, tuple[Step, float]] = {}
 
     def __enter__(self) -> Pool:
         return self
@@ -122,14 +151,6 @@ class Pool:
         wait(list(self.running), timeout=2 * GRACE_S)
         for group in groups:
             _signal_group(group, signal.SIGKILL)
-
-    def busy(self, alone: bool) -> bool:
-        """Whether a step (``alone``: one that needs the machine to itself) must wait for a free slot."""
-        if not self.running:
-            return False
-        if alone or any(STAGES[step.stage].alone for step, _ in self.running.values()):
-            return True
-        return len(self.running) >= self.jobs
 
     def submit(self, step: Step, task: ChildStep) -> None:
         self.running[self.pool.submit(run_child, task)] = (step, time.perf_counter())

@@ -5,6 +5,7 @@
     s2s reproduce --profile paper        # the paper's scale
     s2s reproduce --profile default --plan   # list the steps and which are already done
     s2s reproduce --profile default --jobs 2  # independent steps side by side (pipeline.jobs)
+    s2s reproduce --profile default --executor ray --ray-address auto   # as Ray tasks (pipeline.ray_pool)
 
 Each step (:mod:`s2s.core.pipeline.plan`) is keyed by its stage and resolved config, in which every input
 is pinned by digest; the key is stamped on the artifact the step publishes, in the same transaction. A
@@ -27,7 +28,7 @@ from typing import Any
 from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.pipeline.jobs import Pool, child_step, inputs_of
+from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, Pool, Slots, child_step, inputs_of
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -51,10 +52,22 @@ class ReproduceConfig(Config):
     plan_only: bool = option(False, "List the steps and which are done; run nothing.")
     jobs: int = option(1, "Steps run side by side, each in a process of its own with a share of the machine, "
                           "as soon as the steps they read are done (collect, deploy, efficiency and the report "
-                          "run alone); the same artifacts and step keys as one at a time.", ge=1, le=64)
+                          "run alone); the same artifacts and step keys as one at a time.", ge=1, le=1024)
+    executor: str = option(LOCAL, "What runs the steps: local (this machine; side by side with jobs > 1) or ray "
+                                  "(each step a Ray task, jobs at once; the ray extra).", choices=EXECUTORS)
+    ray_address: str = option("", "With executor = ray: the cluster (auto, HOST:PORT); empty = start a local Ray "
+                                  "instance for the run.")
+
+    @property
+    def side_by_side(self) -> bool:
+        """Whether steps may run at once (their times then overlap)."""
+        return self.jobs > 1 or self.executor == RAY
 
     def validate(self) -> None:
         self.check_with(device=check_device)
+        if self.ray_address and self.executor != RAY:
+            raise ConfigError(f"ray_address = {self.ray_address!r} is used only with executor = ray")
+
 
 
 @dataclass(frozen=True)
@@ -73,8 +86,9 @@ Log = Callable[[str], None]
 def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, log: Log = print) -> list[Outcome]:
     """Run (or, with ``plan_only``, list) every step of the profile, then the report; one line per step."""
     steps = plan(cfg.profile, cfg.seed, cfg.seeds) + [Step("report", "report", {"table": "all"})]
-    return run_steps(steps, registry, Runner(cfg.profile, cfg.device, cfg.plan_only, show_progress, jobs=cfg.jobs),
-                     log)
+    runner = Runner(cfg.profile, cfg.device, cfg.plan_only, show_progress, jobs=cfg.jobs, executor=cfg.executor,
+                    ray_address=cfg.ray_address)
+    return run_steps(steps, registry, runner, log)
 
 
 @dataclass(frozen=True)
@@ -87,6 +101,16 @@ class Runner:
     show_progress: bool = True
     stamps: dict[str, dict[str, Any]] = field(default_factory=dict)  # step id → extra metadata to stamp
     jobs: int = 1  # steps side by side (pipeline.jobs)
+    executor: str = LOCAL  # pipeline.jobs.EXECUTORS
+    ray_address: str = ""  # with the ray executor: the cluster (empty: a local instance)
+
+    def pool(self) -> Slots:
+        """What runs the steps side by side."""
+        if self.executor == RAY:
+            from s2s.core.pipeline.ray_pool import RayPool  # Ray is an optional extra
+
+            return RayPool(self.jobs, self.ray_address)
+        return Pool(self.jobs)
 
     def stamps_of(self, step: Step, key: str) -> dict[str, Any]:
         """What ``step``'s artifact is stamped with: its key, this runner's label, any extra stamps."""
@@ -98,7 +122,7 @@ def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = 
     ``runner.jobs`` > 1 side by side (:func:`_side_by_side`)."""
     for step in steps:  # every step's config checked before the first one runs, inputs as placeholders
         _config(step, STAGES[step.stage], {}, runner.device)
-    if runner.jobs > 1 and not runner.plan_only:
+    if (runner.jobs > 1 or runner.executor == RAY) and not runner.plan_only:
         return _side_by_side(steps, registry, runner, log)
     made: dict[str, Version] = {}
     outcomes = []
@@ -145,7 +169,7 @@ def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Lo
     outcomes: dict[str, Outcome] = {}
     failed: dict[str, BaseException | None] = {}  # None: not run because an input failed
     pending = list(steps)
-    with Pool(runner.jobs) as pool:
+    with runner.pool() as pool:
         while pending or pool.running:
             before = len(pending)
             for step in list(pending):

@@ -1,0 +1,82 @@
+"""Steps as Ray tasks: ``s2s reproduce --executor ray [--ray-address auto|HOST:PORT]`` (the ``ray`` extra).
+
+The same scheduling as the local executor (:mod:`s2s.core.pipeline.jobs`: a step starts once the steps it
+reads are done, at most ``--jobs`` at once, a stage that runs alone with nothing beside it); each step is a
+Ray task asking for as many CPUs as the threads it is given, so Ray places it on a node with room. Without
+an address a local Ray instance is started for the run and stopped after it.
+
+Every task publishes into the one registry itself, so the registry must be on a filesystem every node mounts
+at the same path (docs/reproduce.md). A task whose worker dies is retried by Ray; the retry first looks for
+a version stamped with the step's key — one the dead attempt committed before dying — and returns it rather
+than publishing the step twice (:func:`s2s.core.pipeline.jobs.run_child`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+from s2s.core.errors import ConfigError, S2SError
+from s2s.core.pipeline.jobs import ChildStep, Slots, run_child
+from s2s.core.pipeline.plan import Step
+
+RETRIES = 2  # attempts after a worker's death (a node lost, a process killed); a step that raises is not retried
+
+
+class RayResult:
+    """A finished task's outcome: :meth:`result` returns its digest ref or raises the step's own error."""
+
+    def __init__(self, ref: Any):
+        self.ref = ref
+
+    def result(self) -> str:
+        import ray
+
+        try:
+            return ray.get(self.ref)
+        except ray.exceptions.RayTaskError as err:  # the step raised: its own error, not Ray's wrapper
+            raise err.cause if isinstance(err.cause, BaseException) else S2SError(str(err)) from None
+        except ray.exceptions.RayError as err:  # the worker died more often than it is retried
+            raise S2SError(f"Ray lost the task ({type(err).__name__}): {str(err).splitlines()[0]}") from None
+
+
+class RayPool(Slots):
+    """Steps as Ray tasks on the cluster at ``address`` (empty: a local instance for this run)."""
+
+    def __init__(self, jobs: int, address: str):
+        super().__init__(jobs)
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("executor = ray needs Ray: pip install 's2s[ray]'") from None
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            ray.init(address=address or None, include_dashboard=False, configure_logging=False)
+        self.task = ray.remote(max_retries=RETRIES)(run_child)
+
+    def __enter__(self) -> RayPool:
+        return self
+
+    def __exit__(self, kind: type | None, *_: object) -> None:
+        if kind is not None:  # an interrupt, or the run failed: stop the steps in flight (KeyboardInterrupt in each)
+            for ref in self.running:
+                self.ray.cancel(ref)
+            self.ray.wait(list(self.running), num_returns=len(self.running), timeout=30.0)
+        if self.started:
+            self.ray.shutdown()
+
+    def submit(self, step: Step, task: ChildStep) -> None:
+        remote = dataclasses.replace(task, own_group=False)  # a Ray worker's signals and process group are Ray's
+        ref = self.task.options(num_cpus=task.threads).remote(remote)
+        self.running[ref] = (step, time.perf_counter())
+
+    def finished(self) -> list[tuple[Step, float, RayResult]]:
+        """Wait for at least one running task; return those done with their seconds and results."""
+        ready, _ = self.ray.wait(list(self.running), num_returns=1)
+        out = []
+        for ref in ready:
+            step, began = self.running.pop(ref)
+            out.append((step, time.perf_counter() - began, RayResult(ref)))
+        return out

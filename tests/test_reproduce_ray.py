@@ -1,0 +1,43 @@
+"""`s2s reproduce --executor ray`: the steps as tasks of a real local Ray instance (``ray.init(num_cpus=2)``)."""
+
+from __future__ import annotations
+
+import pytest
+
+from s2s.core.errors import S2SError
+from s2s.core.pipeline.plan import Step
+from s2s.core.pipeline.reproduce import Runner, run_steps
+from s2s.core.registry import Registry
+from tests.test_reproduce_jobs import SCENES, _published
+
+ray = pytest.importorskip("ray")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    yield
+    ray.shutdown()
+
+
+def test_ray_tasks_publish_what_the_local_executor_publishes(tmp_path, local_ray) -> None:
+    local, remote = Registry(tmp_path / "local"), Registry(tmp_path / "ray")
+    run_steps(SCENES, local, Runner("test"), log=lambda _: None)
+    lines: list[str] = []
+    outcomes = run_steps(SCENES, remote, Runner("test", jobs=2, executor="ray"), log=lines.append)
+    assert _published(local) == _published(remote) and not any(o.skipped for o in outcomes)
+    again = run_steps(SCENES, remote, Runner("test", executor="ray"), log=lambda _: None)
+    assert all(o.skipped for o in again) and len(remote.list()) == 2
+
+
+def test_under_ray_a_failed_step_fails_only_its_dependents(tmp_path, local_ray) -> None:
+    registry = Registry(tmp_path / "reg")
+    steps = [Step("scenes/bad", "scenes-import", {"paths": [str(tmp_path / "no-such-scenario.json")]}),
+             Step("train/on-bad", "train", {"dynamics": "dyn-bicycle", "scenes": "@scenes/bad", "steps": 10}),
+             *SCENES]
+    lines: list[str] = []
+    with pytest.raises(S2SError, match="no-such-scenario"):  # the step's own error, not Ray's wrapper
+        run_steps(steps, registry, Runner("test", jobs=2, executor="ray"), log=lines.append)
+    assert sorted(v.name for v in registry.list()) == ["scenes-b", "scenes-train"]
+    assert any("train/on-bad: not run (scenes/bad failed)" in line for line in lines)
+
