@@ -6,6 +6,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+import torch
 
 from s2s.core.errors import S2SError
 from s2s.core import heap
@@ -85,6 +86,7 @@ def test_a_step_that_needs_the_machine_runs_alone() -> None:
 def test_a_retried_step_returns_what_its_dead_attempt_published_instead_of_running_again(tmp_path,
                                                                                          monkeypatch) -> None:
     registry = Registry(tmp_path / "reg")
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # in this process: keep the suite's threads
     runs = []
     scenes = STAGES["scenes"]
     monkeypatch.setitem(STAGES, "scenes", dataclasses.replace(scenes, run=lambda *a, **k: runs.append(1)

@@ -15,7 +15,7 @@ ray = pytest.importorskip("ray")
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
     yield
     ray.shutdown()
 
@@ -36,8 +36,10 @@ def test_under_ray_a_failed_step_fails_only_its_dependents(tmp_path, local_ray) 
              Step("train/on-bad", "train", {"dynamics": "dyn-bicycle", "scenes": "@scenes/bad", "steps": 10}),
              *SCENES]
     lines: list[str] = []
-    with pytest.raises(S2SError, match="no-such-scenario"):  # the step's own error, not Ray's wrapper
+    with pytest.raises(S2SError, match="no-such-scenario") as raised:
         run_steps(steps, registry, Runner("test", jobs=2, executor="ray"), log=lines.append)
+    # the step's own error, one line, not Ray's wrapper with the remote traceback in its text
+    assert not isinstance(raised.value, ray.exceptions.RayError) and "\n" not in str(raised.value)
     assert sorted(v.name for v in registry.list()) == ["scenes-b", "scenes-train"]
     assert any("train/on-bad: not run (scenes/bad failed)" in line for line in lines)
 

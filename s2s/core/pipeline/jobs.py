@@ -41,6 +41,7 @@ from s2s.core.registry.refs import digest_ref
 from s2s.core.signals import terminate_as_interrupt
 
 
+STEP_KEY = "reproduce_step"  # metadata every step's artifact carries: the key a rerun finds it by
 LOCAL, RAY = "local", "ray"
 EXECUTORS = (LOCAL, RAY)  # what runs steps side by side: processes on this machine, or Ray tasks (pipeline.ray_pool)
 
@@ -74,12 +75,16 @@ def run_child(task: ChildStep) -> str:
     stage = STAGES[task.stage]
     config = stage.config.from_dict(task.config, source=f"reproduce step {task.label}")
     registry = Registry(task.root)
-    stamped = lambda v: all(v.metadata.get(k) == value for k, value in task.stamps.items())  # noqa: E731
-    done = None if task.rerun else registry.newest(stage.kind, where=stamped)
-    if done is None:
-        with registry.stamped(stage.kind, **task.stamps):
-            done = stage(config, registry, show_progress=task.show_progress, **stage.run_kwargs)
-    return digest_ref(done.name, done.digest)
+    try:
+        key = task.stamps.get(STEP_KEY)
+        done = None if task.rerun or key is None else \
+            registry.newest(stage.kind, where=lambda v: v.metadata.get(STEP_KEY) == key)  # as a resume finds it
+        if done is None:
+            with registry.stamped(stage.kind, **task.stamps):
+                done = stage(config, registry, show_progress=task.show_progress, **stage.run_kwargs)
+        return digest_ref(done.name, done.digest)
+    finally:
+        registry.close()
 
 
 def share(config: dict[str, Any], run_only: tuple[str, ...], jobs: int) -> dict[str, Any]:

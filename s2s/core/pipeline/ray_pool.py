@@ -2,8 +2,9 @@
 
 The same scheduling as the local executor (:mod:`s2s.core.pipeline.jobs`: a step starts once the steps it
 reads are done, at most ``--jobs`` at once, a stage that runs alone with nothing beside it); each step is a
-Ray task asking for as many CPUs as the threads it is given, so Ray places it on a node with room. Without
-an address a local Ray instance is started for the run and stopped after it.
+Ray task asking for as many CPUs as the threads it is given (at most the largest node's), so Ray places it
+on a node with room, in a worker process of its own. Without an address a new local Ray instance is started
+for the run and stopped after it.
 
 Every task publishes into the one registry itself, so the registry must be on a filesystem every node mounts
 at the same path (docs/reproduce.md). A task whose worker dies is retried by Ray; the retry first looks for
@@ -36,7 +37,9 @@ class RayResult:
         try:
             return ray.get(self.ref)
         except ray.exceptions.RayTaskError as err:  # the step raised: its own error, not Ray's wrapper
-            raise err.cause if isinstance(err.cause, BaseException) else S2SError(str(err)) from None
+            if isinstance(err.cause, S2SError):
+                raise err.cause from None  # one line, as from a local step
+            raise err.cause from RuntimeError(err.traceback_str)  # a bug: keep where it happened
         except ray.exceptions.RayError as err:  # the worker died more often than it is retried
             raise S2SError(f"Ray lost the task ({type(err).__name__}): {str(err).splitlines()[0]}") from None
 
@@ -53,8 +56,17 @@ class RayPool(Slots):
         self.ray = ray
         self.started = not ray.is_initialized()
         if self.started:
-            ray.init(address=address or None, include_dashboard=False, configure_logging=False)
-        self.task = ray.remote(max_retries=RETRIES)(run_child)
+            try:  # "local": a new instance, never a cluster RAY_ADDRESS or `ray start` left on this machine
+                ray.init(address=address or "local", include_dashboard=False, configure_logging=False)
+            except Exception as err:  # noqa: BLE001 — ConnectionError, ValueError, …: one line naming it
+                raise ConfigError(f"ray_address = {address or 'local'!r}: {str(err).splitlines()[0]}") from None
+        self.node_cpus = max((int(node["Resources"].get("CPU", 0)) for node in ray.nodes() if node["Alive"]),
+                             default=0)
+        if self.node_cpus < 1:
+            self.__exit__(None)
+            raise ConfigError("executor = ray: the cluster has no node with a CPU")
+        # One step per worker process (max_calls=1): its memory, threads and heap mode end with it, as locally.
+        self.task = ray.remote(max_retries=RETRIES, max_calls=1)(run_child)
 
     def __enter__(self) -> RayPool:
         return self
@@ -68,8 +80,11 @@ class RayPool(Slots):
             self.ray.shutdown()
 
     def submit(self, step: Step, task: ChildStep) -> None:
-        remote = dataclasses.replace(task, own_group=False)  # a Ray worker's signals and process group are Ray's
-        ref = self.task.options(num_cpus=task.threads).remote(remote)
+        # A Ray worker's signals and process group are Ray's; a step asks for no more CPUs than a node has
+        # (more would wait for ever), and uses as many threads as it asked for.
+        cpus = min(task.threads, self.node_cpus)
+        remote = dataclasses.replace(task, own_group=False, threads=cpus)
+        ref = self.task.options(num_cpus=cpus).remote(remote)
         self.running[ref] = (step, time.perf_counter())
 
     def finished(self) -> list[tuple[Step, float, RayResult]]:

@@ -28,7 +28,7 @@ from typing import Any
 from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, Pool, Slots, child_step, inputs_of
+from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, STEP_KEY, Pool, Slots, child_step, inputs_of
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -36,7 +36,8 @@ from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import digest_ref
 from s2s.core.runtime import check_device
 
-STEP_KEY = "reproduce_step"  # metadata every step's artifact carries
+
+MAX_LOCAL_JOBS = 64  # processes on one machine; a Ray cluster may take more
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,8 @@ class ReproduceConfig(Config):
     plan_only: bool = option(False, "List the steps and which are done; run nothing.")
     jobs: int = option(1, "Steps run side by side, each in a process of its own with a share of the machine, "
                           "as soon as the steps they read are done (collect, deploy, efficiency and the report "
-                          "run alone); the same artifacts and step keys as one at a time.", ge=1, le=1024)
+                          "run alone); the same artifacts and step keys as one at a time (local: at most "
+                          f"{MAX_LOCAL_JOBS}).", ge=1, le=1024)
     executor: str = option(LOCAL, "What runs the steps: local (this machine; side by side with jobs > 1) or ray "
                                   "(each step a Ray task, jobs at once; the ray extra).", choices=EXECUTORS)
     ray_address: str = option("", "With executor = ray: the cluster (auto, HOST:PORT); empty = start a local Ray "
@@ -65,6 +67,8 @@ class ReproduceConfig(Config):
 
     def validate(self) -> None:
         self.check_with(device=check_device)
+        if self.jobs > MAX_LOCAL_JOBS and self.executor == LOCAL:
+            raise ConfigError(f"jobs = {self.jobs}: the local executor runs at most {MAX_LOCAL_JOBS} steps at once")
         if self.ray_address and self.executor != RAY:
             raise ConfigError(f"ray_address = {self.ray_address!r} is used only with executor = ray")
 
