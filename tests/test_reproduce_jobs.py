@@ -10,7 +10,7 @@ import torch
 
 from s2s.core.errors import S2SError
 from s2s.core import heap
-from s2s.core.pipeline.jobs import Pool, child_step, inputs_of, run_child, share, threads_per_job
+from s2s.core.pipeline.jobs import Pool, child_step, inputs_of, levels, run_child, share, threads_per_job
 from s2s.core.pipeline.plan import Step, plan
 from s2s.core.pipeline.stages import STAGES
 from s2s.core.pipeline.reproduce import STEP_KEY, Runner, run_steps
@@ -100,3 +100,11 @@ def test_a_retried_step_returns_what_its_dead_attempt_published_instead_of_runni
     assert first == second and len(registry.list()) == 1 and len(runs) == 1
     run_child(dataclasses.replace(task, rerun=True))  # the report's steps are rebuilt every time
     assert len(runs) == 2
+
+
+def test_the_plan_is_a_graph_whose_levels_give_its_critical_path_and_width() -> None:
+    steps = plan("default", seeds=3)
+    graph = levels(steps + [Step("report", "report", {"table": "all"})])
+    assert [level[0].stage for level in graph] == ["scenes", "distill", "train", "evaluate", "report"]
+    assert {step.stage for step in graph[0]} == {"scenes", "collect"} and len(graph[-1]) == 1
+    assert len(graph[2]) == 36 and sum(map(len, graph)) == len(steps) + 1  # 12 policies × 3 seeds side by side

@@ -113,6 +113,20 @@ def inputs_of(step: Step) -> set[str]:
     return {v[1:] for v in values if isinstance(v, str) and v.startswith("@")}
 
 
+def levels(steps: list[Step]) -> list[list[Step]]:
+    """The plan as a graph, by depth: a step's level is one more than the deepest step it reads (the report:
+    after every other step). The number of levels is the critical path in steps; the largest level is how
+    many steps could run at once."""
+    depth: dict[str, int] = {}
+    for step in steps:  # plan order puts every input first
+        needs = inputs_of(step) if step.stage != "report" else set(depth)
+        depth[step.id] = 1 + max((depth[need] for need in needs), default=-1)
+    out: list[list[Step]] = [[] for _ in range(max(depth.values(), default=-1) + 1)]
+    for step in steps:
+        out[depth[step.id]].append(step)
+    return out
+
+
 class Slots:
     """Which steps run now, and whether another may start: at most ``jobs``, and one that runs alone with
     nothing beside it. What runs them is a subclass's: :class:`Pool` (local processes) or

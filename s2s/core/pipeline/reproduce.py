@@ -28,7 +28,7 @@ from typing import Any
 from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, STEP_KEY, Pool, Slots, child_step, inputs_of
+from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, STEP_KEY, Pool, Slots, child_step, inputs_of, levels
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -92,7 +92,13 @@ def run(cfg: ReproduceConfig, registry: Registry, show_progress: bool = True, lo
     steps = plan(cfg.profile, cfg.seed, cfg.seeds) + [Step("report", "report", {"table": "all"})]
     runner = Runner(cfg.profile, cfg.device, cfg.plan_only, show_progress, jobs=cfg.jobs, executor=cfg.executor,
                     ray_address=cfg.ray_address)
-    return run_steps(steps, registry, runner, log)
+    outcomes = run_steps(steps, registry, runner, log)
+    if cfg.plan_only:
+        graph = levels(steps)
+        log(f"graph: {len(steps)} steps in {len(graph)} levels — the critical path is {len(graph)} steps "
+            f"({' → '.join(level[0].stage for level in graph)}); at most {max(len(level) for level in graph)} "
+            f"could run at once (" + ", ".join(f"{len(level)}" for level in graph) + " by level)")
+    return outcomes
 
 
 @dataclass(frozen=True)
