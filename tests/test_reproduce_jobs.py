@@ -108,3 +108,17 @@ def test_the_plan_is_a_graph_whose_levels_give_its_critical_path_and_width() -> 
     assert [level[0].stage for level in graph] == ["scenes", "distill", "train", "evaluate", "report"]
     assert {step.stage for step in graph[0]} == {"scenes", "collect"} and len(graph[-1]) == 1
     assert len(graph[2]) == 36 and sum(map(len, graph)) == len(steps) + 1  # 12 policies × 3 seeds side by side
+
+
+def test_a_ray_address_where_nothing_answers_is_one_line_at_once() -> None:
+    import socket
+
+    from s2s.core.errors import ConfigError
+    from s2s.core.pipeline.ray_pool import _answers
+
+    with socket.socket() as free:  # a port nothing listens on
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    with pytest.raises(ConfigError, match=f"ray_address = '127.0.0.1:{port}': no Ray cluster answers there"):
+        _answers(f"127.0.0.1:{port}")
+    _answers("auto")  # Ray's to resolve

@@ -15,6 +15,7 @@ than publishing the step twice (:func:`s2s.core.pipeline.jobs.run_child`).
 from __future__ import annotations
 
 import dataclasses
+import socket
 import time
 from typing import Any
 
@@ -22,6 +23,7 @@ from s2s.core.errors import ConfigError, S2SError
 from s2s.core.pipeline.jobs import ChildStep, Slots, run_child
 from s2s.core.pipeline.plan import Step
 
+CONNECT_TIMEOUT_S = 5.0  # for a cluster address to answer at all
 RETRIES = 2  # attempts after a worker's death (a node lost, a process killed); a step that raises is not retried
 
 
@@ -56,6 +58,7 @@ class RayPool(Slots):
         self.ray = ray
         self.started = not ray.is_initialized()
         if self.started:
+            _answers(address)
             try:  # "local": a new instance, never a cluster RAY_ADDRESS or `ray start` left on this machine
                 ray.init(address=address or "local", include_dashboard=False, configure_logging=False)
             except Exception as err:  # noqa: BLE001 — ConnectionError, ValueError, …: one line naming it
@@ -95,3 +98,15 @@ class RayPool(Slots):
             step, began = self.running.pop(ref)
             out.append((step, time.perf_counter() - began, RayResult(ref)))
         return out
+
+
+def _answers(address: str) -> None:
+    """One line naming ``address`` (HOST:PORT, or ray://HOST:PORT) when nothing listens there: Ray itself
+    retries such a connection for minutes. ``auto`` and an empty address are Ray's to resolve."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as err:
+        raise ConfigError(f"ray_address = {address!r}: no Ray cluster answers there ({err.strerror or err})") from None
