@@ -104,7 +104,7 @@ def child_step(step: Step, config: Config, stamps: dict[str, Any], root: Path, j
     alone)."""
     shares = 1 if STAGES[step.stage].alone else jobs
     return ChildStep(root, step.stage, share(config.to_dict(), type(config).RUN_ONLY, shares), stamps,
-                     threads_per_job(shares), heap.mode(), show_progress, step.id, rerun=step.stage == "report")
+                     threads_per_job(shares), heap.mode(), show_progress, step.id, rerun=STAGES[step.stage].rebuilt)
 
 
 def inputs_of(step: Step) -> set[str]:
@@ -113,14 +113,20 @@ def inputs_of(step: Step) -> set[str]:
     return {v[1:] for v in values if isinstance(v, str) and v.startswith("@")}
 
 
+def dependencies(steps: list[Step]) -> dict[str, set[str]]:
+    """Each step's id → the ids of the steps it must wait for: those it reads, or for a stage that is
+    rebuilt from everything (the report), every other step."""
+    return {step.id: {s.id for s in steps if s is not step} if STAGES[step.stage].rebuilt else inputs_of(step)
+            for step in steps}
+
+
 def levels(steps: list[Step]) -> list[list[Step]]:
-    """The plan as a graph, by depth: a step's level is one more than the deepest step it reads (the report:
-    after every other step). The number of levels is the critical path in steps; the largest level is how
+    """The plan as a graph, by depth: a step's level is one more than the deepest step it waits for
+    (:func:`dependencies`). The number of levels is the critical path in steps; the largest level is how
     many steps could run at once."""
-    depth: dict[str, int] = {}
-    for step in steps:  # plan order puts every input first
-        needs = inputs_of(step) if step.stage != "report" else set(depth)
-        depth[step.id] = 1 + max((depth[need] for need in needs), default=-1)
+    needs, depth = dependencies(steps), {}
+    for step in steps:  # plan order puts every input first; a rebuilt step comes last
+        depth[step.id] = 1 + max((depth[need] for need in needs[step.id]), default=-1)
     out: list[list[Step]] = [[] for _ in range(max(depth.values(), default=-1) + 1)]
     for step in steps:
         out[depth[step.id]].append(step)

@@ -28,7 +28,7 @@ from typing import Any
 from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, STEP_KEY, Pool, Slots, child_step, inputs_of, levels
+from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, STEP_KEY, Pool, Slots, child_step, dependencies, levels
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -164,7 +164,7 @@ def _prepared(step: Step, registry: Registry, runner: Runner,
     config = _config(step, stage, made, runner.device)
     key = step_key(step.stage, config, runner.stamps.get(step.id))
     # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
-    done = None if step.stage == "report" else \
+    done = None if stage.rebuilt else \
         registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
     return config, key, done
 
@@ -173,8 +173,7 @@ def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Lo
     """Each step in a process of its own, up to ``runner.jobs`` at once, as soon as its inputs are made (the
     report after every other step); a failed step's dependents are not run, the first failure is raised."""
     counter = {step.id: f"[{i}/{len(steps)}] {step.id}" for i, step in enumerate(steps, 1)}
-    needs = {step.id: inputs_of(step) if step.stage != "report" else {s.id for s in steps if s is not step}
-             for step in steps}
+    needs = dependencies(steps)
     made: dict[str, Version] = {}
     outcomes: dict[str, Outcome] = {}
     failed: dict[str, BaseException | None] = {}  # None: not run because an input failed

@@ -25,7 +25,8 @@ class Stage:
     steps); ``run_kwargs`` are what ``s2s reproduce`` passes (train resumes its checkpoint); ``alone``: under
     ``s2s reproduce --jobs`` it runs with nothing beside it — its timings are results (a deployment's latency,
     the efficiency table), it drives workers of its own that its result depends on (collect), or it reads
-    everything (report)."""
+    everything (report); ``rebuilt``: it reads the newest of every other step's artifacts, so it runs after
+    all of them and again on every rerun (report)."""
 
     config: type[Config]
     run: Callable[..., Version]
@@ -33,6 +34,7 @@ class Stage:
     revision: int | None = None
     run_kwargs: dict[str, Any] = field(default_factory=dict)
     alone: bool = False
+    rebuilt: bool = False
 
     def __call__(self, cfg: Config, registry: Registry, show_progress: bool = True, **kwargs: Any) -> Version:
         return self.run(cfg, registry, show_progress=show_progress, **kwargs)
@@ -49,5 +51,5 @@ STAGES: dict[str, Stage] = {
     "deploy": Stage(deploy.DeployConfig, deploy.run, "evaluation", revision=deploy.REVISION, alone=True),
     "efficiency": Stage(efficiency.EfficiencyConfig, efficiency.run, "evaluation", alone=True),
     "export": Stage(export.ExportConfig, export.run, "export"),
-    "report": Stage(report.ReportConfig, report.run, "report", alone=True),
+    "report": Stage(report.ReportConfig, report.run, "report", alone=True, rebuilt=True),
 }
