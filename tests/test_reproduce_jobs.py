@@ -114,7 +114,7 @@ def test_a_ray_address_where_nothing_answers_is_one_line_at_once() -> None:
     import socket
 
     from s2s.core.errors import ConfigError
-    from s2s.core.pipeline.ray_pool import _answers
+    from s2s.core.cluster import _answers
 
     with socket.socket() as free:  # a port nothing listens on
         free.bind(("127.0.0.1", 0))

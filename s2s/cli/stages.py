@@ -47,6 +47,11 @@ def collect(
     name: Annotated[Optional[str], typer.Option("--name", help="Dataset name (default pybullet-<layouts>).")] = None,
     policy: Annotated[Optional[str], typer.Option(
         "--policy", help="Policy ref: it drives part of the time on generated roads (re-distillation data).")] = None,
+    executor: Annotated[str, typer.Option(
+        "--executor", help="local (worker processes here) or ray (each worker a Ray task; pip install "
+                           "'s2s[ray]'). The same data either way.")] = "local",
+    ray_address: Annotated[str, typer.Option(
+        "--ray-address", help="With --executor ray: auto or HOST:PORT (default: a local Ray instance).")] = "",
     options: StageOptions = StageOptions(),
 ) -> None:
     """Drive the high-fidelity car and record a dynamics dataset."""
@@ -54,7 +59,7 @@ def collect(
                {"sim": sim, "surfaces": tuple(surface) if surface else None, "duration": duration,
                 "workers": workers, "name": name, "policy": policy},
                lambda v: f"published {v.ref}: {v.metrics['samples']} samples, {v.metrics['episodes']} episodes",
-               options=options)
+               run_kwargs={"executor": executor, "ray_address": ray_address}, options=options)
 
 
 @stage_command()

@@ -1,7 +1,8 @@
 """Run independent tasks in worker processes (one simulator each), reporting progress as they go.
 
 Results come back in task order whatever order the workers finish in, so a run is repeatable for the same
-tasks. ``workers == 1`` runs in this process.
+tasks. ``workers == 1`` runs in this process. With the ``ray`` executor every task is a Ray task instead
+(:mod:`s2s.core.cluster`), on this machine or a cluster.
 """
 
 from __future__ import annotations
@@ -11,12 +12,17 @@ import os
 import queue
 import signal
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
+from s2s.core.errors import ConfigError
 from s2s.core.signals import terminate_as_interrupt
 
 GRACE_S = 10.0  # how long interrupted workers get to finish their files
+POLL_S = 0.2  # how often the parent passes the workers' progress on
+LOCAL, RAY = "local", "ray"
+EXECUTORS = (LOCAL, RAY)  # what runs a stage's workers or the study's steps: this machine, or Ray tasks
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -31,6 +37,25 @@ def _init_worker(q: Any) -> None:
     terminate_as_interrupt()  # the parent passes interrupts on as SIGTERM (SIGINT may be ignored in jobs)
 
 
+def check_executor(executor: str, ray_address: str) -> None:
+    """One line for an executor s2s does not know, or a Ray address without Ray."""
+    if executor not in EXECUTORS:
+        raise ConfigError(f"executor = {executor!r}: expected one of {', '.join(EXECUTORS)}")
+    if ray_address and executor != RAY:
+        raise ConfigError(f"ray_address = {ray_address!r} is used only with executor = ray")
+
+
+@contextmanager
+def reporting_to(q: Any) -> Iterator[None]:
+    """Within the block, :func:`report` puts what it is given on ``q`` (anything with ``put``)."""
+    global _progress_queue
+    previous, _progress_queue = _progress_queue, q
+    try:
+        yield
+    finally:
+        _progress_queue = previous
+
+
 def report(amount: float) -> None:
     """Called from inside a task: add ``amount`` to the caller's progress."""
     if _progress_queue is not None:
@@ -40,16 +65,24 @@ def report(amount: float) -> None:
 
 
 def run_tasks(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
-              on_progress: Callable[[float], None] = lambda _: None) -> list[R]:
-    """``[fn(task) for task in tasks]``, in ``workers`` processes."""
-    return list(ordered_results(fn, tasks, workers, on_progress))
+              on_progress: Callable[[float], None] = lambda _: None, executor: str = LOCAL,
+              ray_address: str = "") -> list[R]:
+    """``[fn(task) for task in tasks]``, in ``workers`` processes (or as Ray tasks)."""
+    return list(ordered_results(fn, tasks, workers, on_progress, executor, ray_address))
 
 
 def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
-                    on_progress: Callable[[float], None] = lambda _: None) -> Iterator[R]:
+                    on_progress: Callable[[float], None] = lambda _: None, executor: str = LOCAL,
+                    ray_address: str = "") -> Iterator[R]:
     """``fn(task)`` for each task, yielded in task order as soon as it and every task before it are done (so
-    a caller can write each result away instead of holding them all)."""
+    a caller can write each result away instead of holding them all). With ``executor == RAY`` each task is
+    a Ray task on the cluster at ``ray_address`` (empty: a local instance), as many at once as it has CPUs."""
     global _local_report
+    if executor == RAY:
+        from s2s.core.cluster import ray_results  # Ray is an optional extra
+
+        yield from ray_results(fn, tasks, ray_address, on_progress)
+        return
     if workers <= 1 or len(tasks) <= 1:
         _local_report = on_progress
         try:
@@ -67,7 +100,7 @@ def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
         pending = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
         try:
             while pending or following < len(tasks):
-                done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                done, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 _drain(progress, on_progress)
                 for future in done:
                     finished[pending.pop(future)] = future.result()

@@ -42,8 +42,6 @@ from s2s.core.signals import terminate_as_interrupt
 
 
 STEP_KEY = "reproduce_step"  # metadata every step's artifact carries: the key a rerun finds it by
-LOCAL, RAY = "local", "ray"
-EXECUTORS = (LOCAL, RAY)  # what runs steps side by side: processes on this machine, or Ray tasks (pipeline.ray_pool)
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,8 @@ from typing import Any
 from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
-from s2s.core.pipeline.jobs import EXECUTORS, LOCAL, RAY, STEP_KEY, Pool, Slots, child_step, dependencies, levels
+from s2s.core.parallel import EXECUTORS, LOCAL, RAY, check_executor
+from s2s.core.pipeline.jobs import STEP_KEY, Pool, Slots, child_step, dependencies, levels
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -69,8 +70,7 @@ class ReproduceConfig(Config):
         self.check_with(device=check_device)
         if self.jobs > MAX_LOCAL_JOBS and self.executor == LOCAL:
             raise ConfigError(f"jobs = {self.jobs}: the local executor runs at most {MAX_LOCAL_JOBS} steps at once")
-        if self.ray_address and self.executor != RAY:
-            raise ConfigError(f"ray_address = {self.ray_address!r} is used only with executor = ray")
+        check_executor(self.executor, self.ray_address)
 
 
 
@@ -111,7 +111,7 @@ class Runner:
     show_progress: bool = True
     stamps: dict[str, dict[str, Any]] = field(default_factory=dict)  # step id → extra metadata to stamp
     jobs: int = 1  # steps side by side (pipeline.jobs)
-    executor: str = LOCAL  # pipeline.jobs.EXECUTORS
+    executor: str = LOCAL  # core.parallel.EXECUTORS
     ray_address: str = ""  # with the ray executor: the cluster (empty: a local instance)
 
     def pool(self) -> Slots:

@@ -3,10 +3,15 @@
     s2s collect --sim pybullet --surface mixed --duration 10m --seed 1
     s2s collect --surface asphalt --surface mixed --duration 4h --workers 2   # the paper's 8 h dataset
     s2s collect --surface mixed --policy policy-ddm-re-c-mixed-full --duration 1h   # the policy's own states
+    s2s collect --surface asphalt --duration 4h --workers 8 --executor ray --ray-address auto   # on a cluster
 
 With ``--policy``, a share of each layout's time (``policy_driver.share``) is driven by that policy on
 generated road courses laid across the arena (:mod:`s2s.core.driving.policy_driver`), the rest by the
 scripted driver; the dataset's parent is the policy.
+
+With ``--executor ray`` each worker's slice is a Ray task (:mod:`s2s.core.cluster`) instead of a local
+process: the same slices, seeded the same way, so the dataset is the same (same digest) for the same seed
+and worker count. Where the slices run is not part of the dataset's config.
 
 Published artifact (kind ``dataset``, default name ``pybullet-<layouts>``, e.g. ``pybullet-asphalt-mixed``,
 or ``pybullet-<layouts>-<policy name>`` with a policy)::
@@ -40,7 +45,7 @@ from s2s.core.driving.arena import LAYOUTS, MixedLayoutConfig
 from s2s.core.driving.policy_driver import MIN_ARENA_M, PolicyDriverConfig
 from s2s.core.driving.session import DriverConfig
 from s2s.core.errors import ConfigError, Interrupted, RegistryError
-from s2s.core.parallel import run_tasks
+from s2s.core.parallel import LOCAL, check_executor, run_tasks
 from s2s.core.policy.bundle import load_policy
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
@@ -110,7 +115,11 @@ class CollectConfig(Config):
         return self.name or "-".join([self.sim, *self.surfaces] + ([policy.name] if policy else []))
 
 
-def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> Version:
+def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True, executor: str = LOCAL,
+        ray_address: str = "") -> Version:
+    """Drive, record and publish; the slices run as local processes or, with ``executor = ray``, as Ray tasks
+    on the cluster at ``ray_address`` (empty: a local Ray instance)."""
+    check_executor(executor, ray_address)
     policy = registry.get(cfg.policy, kind="policy") if cfg.policy else None
     registry.check_publishable(cfg.dataset_name(policy), "dataset")
     spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz,
@@ -123,11 +132,12 @@ def run(cfg: CollectConfig, registry: Registry, show_progress: bool = True) -> V
         raw = registry.run_folder(run_key) / DATASET.raw
         raw.mkdir()
         tasks = _plan(cfg, raw, policy is not None)
-        # 2. Drive every slice (in worker processes when workers > 1).
+        # 2. Drive every slice (in worker processes when workers > 1, or as Ray tasks).
         progress = Progress("collect", cfg.duration_s * len(cfg.surfaces), "sim-s", enabled=show_progress)
         try:
             with progress.running():
-                tables = run_tasks(_record, [(t, spec) for t in tasks], cfg.workers, progress.advance)
+                tables = run_tasks(_record, [(t, spec) for t in tasks], cfg.workers, progress.advance, executor,
+                                   ray_address)
         except KeyboardInterrupt:
             raise Interrupted(f"collect stopped by a signal: no dataset published; the logs recorded so far are "
                               f"in {raw} (finished MCAP files; a killed run leaves .partial ones for `s2s logs "
