@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
+from s2s.core.artifacts import DYNAMICS, POLICY
 from s2s.core.errors import S2SError
 from s2s.core.pipeline.plan import Step
 from s2s.core.pipeline.reproduce import Runner, run_steps
@@ -43,3 +46,41 @@ def test_under_ray_a_failed_step_fails_only_its_dependents(tmp_path, local_ray) 
     assert sorted(v.name for v in registry.list()) == ["scenes-b", "scenes-train"]
     assert any("train/on-bad: not run (scenes/bad failed)" in line for line in lines)
 
+
+
+# The study's chain at its smallest: every stage a step reads from the one before, in a plan of its own.
+CHAIN = [
+    Step("scenes/train", "scenes", {"set": "train", "count": 6, "seed": 0}),
+    Step("collect/asphalt", "collect", {"surfaces": ["asphalt"], "duration": "30s", "workers": 2, "raw_log": False}),
+    Step("distill/bicycle", "distill", {"model": "bicycle", "dataset": "@collect/asphalt", "epochs": 1,
+                                        "windows_per_epoch": 256, "validation_windows": 64, "eval_windows": 32,
+                                        "batch_size": 64, "warmup_steps": 2}),
+    Step("train/bicycle", "train", {"dynamics": "@distill/bicycle", "scenes": "@scenes/train", "evaluate": False,
+                                    "steps": 1024, "env.worlds": 8, "ppo.minibatch": 256, "policy.backbone": 16}),
+    Step("evaluate/bicycle", "evaluate", {"policy": "@train/bicycle", "scenes": "@scenes/train"}),
+]
+
+
+def test_the_chain_of_stages_under_ray_publishes_what_the_local_executor_publishes(tmp_path, local_ray) -> None:
+    local, remote = Registry(tmp_path / "local"), Registry(tmp_path / "ray")
+    run_steps(CHAIN, local, Runner("test", jobs=2), log=lambda _: None)
+    run_steps(CHAIN, remote, Runner("test", jobs=2, executor="ray"), log=lambda _: None)
+    assert _content(remote) == _content(local) and len(_content(remote)) == len(CHAIN)
+
+
+CURVES = {DYNAMICS.training, POLICY.training}  # training curves: they carry wall times
+
+
+def _content(registry: Registry) -> dict[str, tuple]:
+    """Each version's files by hash and its metrics, less what times the run: the training curves' wall
+    times (so a distilled model's or a policy's digest is never repeated) and its speeds."""
+    return {v.name: (sorted((f.path, f.sha256) for f in v.files if f.path not in CURVES),
+                     [_untimed(json.loads(v.path(f.path).read_text())) for f in v.files if f.path in CURVES],
+                     _untimed(v.metrics))
+            for v in registry.list()}
+
+
+def _untimed(obj):
+    if isinstance(obj, dict):
+        return {k: _untimed(v) for k, v in obj.items() if not k.endswith(("_s", "_minutes", "per_second", "sps"))}
+    return [_untimed(v) for v in obj] if isinstance(obj, list) else obj
