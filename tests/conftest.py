@@ -61,3 +61,13 @@ def run_s2s(*args: str, env: dict[str, str] | None = None, cwd: Path | None = No
     """The real console entry point in a subprocess, as a user would run it."""
     return subprocess.run([sys.executable, "-m", "s2s", *args], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, cwd=cwd, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A real local Ray instance for the module, with this machine's cores (so a step gets the threads under
+    Ray that it gets locally)."""
+    ray = pytest.importorskip("ray")
+    ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, configure_logging=False)
+    yield ray
+    ray.shutdown()

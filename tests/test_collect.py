@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 
 import duckdb
@@ -14,6 +15,7 @@ import pytest
 
 from s2s.core.data.dataset import COLUMNS, DataError, read_parquet, validate_table
 from s2s.core.data.mcap_log import TOPICS, LogError, log_summary, read_log
+from s2s.core.errors import ConfigError
 from s2s.core.registry import Registry
 from s2s.core.stages.collect import CollectConfig, run
 from tests.conftest import run_s2s
@@ -128,6 +130,18 @@ def test_a_failing_collect_publishes_nothing(registry: Registry, monkeypatch) ->
 def test_bad_collect_options_are_one_line_errors(cli, registry, args, message) -> None:
     result = cli("collect", *args)
     assert result.exit_code == 2 and result.stderr.count("\n") == 1 and message in result.stderr
+    assert registry.list() == []
+
+
+def test_a_bad_executor_or_a_missing_ray_is_one_line(registry: Registry, monkeypatch) -> None:
+    cfg = CollectConfig(duration="5s")
+    with pytest.raises(ConfigError, match="ray_address = 'auto' is used only with executor = ray"):
+        run(cfg, registry, show_progress=False, ray_address="auto")
+    with pytest.raises(ConfigError, match="executor = 'dask': expected one of local, ray"):
+        run(cfg, registry, show_progress=False, executor="dask")
+    monkeypatch.setitem(sys.modules, "ray", None)  # as where the ray extra is not installed
+    with pytest.raises(ConfigError, match=r"executor = ray needs Ray: pip install 's2s\[ray\]'"):
+        run(cfg, registry, show_progress=False, executor="ray")
     assert registry.list() == []
 
 

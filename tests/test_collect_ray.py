@@ -1,16 +1,18 @@
-"""`s2s collect --executor ray`: each worker's slice a task of a real local Ray instance (``ray.init(num_cpus=2)``)."""
+"""`s2s collect --executor ray`: each worker's slice a task of a real local Ray instance (the ``local_ray`` fixture)."""
 
 from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from s2s.core.errors import ConfigError
+from s2s.core import cluster
 from s2s.core.registry import Registry
 from s2s.core.registry.maintenance import verify
 from s2s.core.stages.collect import CollectConfig, run
@@ -21,16 +23,13 @@ TWO_LAYOUTS = CollectConfig(surfaces=("asphalt", "mixed"), duration="20s", worke
 ONE_SLICE = CollectConfig(surfaces=("mixed",), duration="90s", workers=1, seed=5)
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
-    yield
-    ray.shutdown()
-
-
-def test_ray_workers_make_the_dataset_the_local_workers_make(tmp_path, local_ray) -> None:
+def test_ray_workers_make_the_dataset_the_local_workers_make(tmp_path, local_ray, monkeypatch) -> None:
     local = run(TWO_LAYOUTS, Registry(tmp_path / "local"), show_progress=False)
+    calls = []
+    as_ray_tasks = cluster.ray_results
+    monkeypatch.setattr(cluster, "ray_results", lambda *args: calls.append(args[1]) or as_ray_tasks(*args))
     remote = run(TWO_LAYOUTS, Registry(tmp_path / "ray"), show_progress=False, executor="ray")
+    assert [len(tasks) for tasks in calls] == [4]  # two layouts × two slices, as Ray tasks
     assert remote.digest == local.digest  # the same rows, logs, summary and config
     assert [f.path for f in remote.files if f.path.endswith(".mcap")] == [
         "raw/asphalt-0.mcap", "raw/asphalt-1.mcap", "raw/mixed-0.mcap", "raw/mixed-1.mcap"]
@@ -50,11 +49,27 @@ def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp
     assert verify(registry) == (1, []) and not list((registry.root / "runs").iterdir())  # no run folder left
 
 
-def test_a_ray_address_with_the_local_executor_is_one_line(tmp_path) -> None:
-    with pytest.raises(ConfigError, match="ray_address = 'auto' is used only with executor = ray"):
-        run(TWO_LAYOUTS, Registry(tmp_path / "reg"), show_progress=False, ray_address="auto")
-    with pytest.raises(ConfigError, match="executor = 'dask': expected one of local, ray"):
-        run(TWO_LAYOUTS, Registry(tmp_path / "reg"), show_progress=False, executor="dask")
+def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_published(tmp_path) -> None:
+    registry = tmp_path / "reg"
+    command = [sys.executable, "-m", "s2s", "--registry", str(registry), "collect", "--duration", "20m",
+               "--workers", "2", "--executor", "ray"]  # a Ray instance of its own, started by the command
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: len(list((registry / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
+        proc.send_signal(signal.SIGTERM)  # `kill PID`: Ray's own SIGTERM handler must not take it
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode != 0 and "collect stopped by a signal: no dataset published" in err
+    assert sorted(p.name for p in registry.glob("runs/*/raw/*")) == ["mixed-0.mcap", "mixed-1.mcap"]
+    assert Registry(registry).list() == []
+
+
+def _wait_for(condition, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
 
 
 def _kill_the_writer_of_a_log(runs: Path, killed: list[int], timeout_s: float = 60.0) -> None:
@@ -67,7 +82,7 @@ def _kill_the_writer_of_a_log(runs: Path, killed: list[int], timeout_s: float = 
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
                 return
-        time.sleep(0.01)
+        time.sleep(0.05)
 
 
 def _holder_of(path: Path) -> int | None:

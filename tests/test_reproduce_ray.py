@@ -1,4 +1,4 @@
-"""`s2s reproduce --executor ray`: the steps as tasks of a real local Ray instance (``ray.init(num_cpus=2)``)."""
+"""`s2s reproduce --executor ray`: the steps as tasks of a real local Ray instance (the ``local_ray`` fixture)."""
 
 from __future__ import annotations
 
@@ -14,13 +14,6 @@ from s2s.core.registry import Registry
 from tests.test_reproduce_jobs import SCENES, _published
 
 ray = pytest.importorskip("ray")
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
-    yield
-    ray.shutdown()
 
 
 def test_ray_tasks_publish_what_the_local_executor_publishes(tmp_path, local_ray) -> None:
@@ -80,7 +73,11 @@ def _content(registry: Registry) -> dict[str, tuple]:
             for v in registry.list()}
 
 
+# What a run's own pace sets: wall times of the curves' rows and of the run, and speeds.
+TIMINGS = {"wall_s", "collect_s", "update_s", "sps", "agent_sps", "train_minutes", "sim_seconds_per_second"}
+
+
 def _untimed(obj):
     if isinstance(obj, dict):
-        return {k: _untimed(v) for k, v in obj.items() if not k.endswith(("_s", "_minutes", "per_second", "sps"))}
+        return {k: _untimed(v) for k, v in obj.items() if k not in TIMINGS}
     return [_untimed(v) for v in obj] if isinstance(obj, list) else obj

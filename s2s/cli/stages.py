@@ -10,6 +10,7 @@ import typer
 
 from s2s.cli.common import StageOptions, console, emit, print_config, resolve_config, stage_command, stage_state
 from s2s.core.dynamics.families import NAMES as FAMILY_NAMES
+from s2s.core.parallel import LOCAL
 from s2s.core.report.tables import BY_KEY as TABLE_KEYS
 from s2s.core.registry import Version
 
@@ -49,7 +50,7 @@ def collect(
         "--policy", help="Policy ref: it drives part of the time on generated roads (re-distillation data).")] = None,
     executor: Annotated[str, typer.Option(
         "--executor", help="local (worker processes here) or ray (each worker a Ray task; pip install "
-                           "'s2s[ray]'). The same data either way.")] = "local",
+                           "'s2s[ray]'). The same data either way.")] = LOCAL,
     ray_address: Annotated[str, typer.Option(
         "--ray-address", help="With --executor ray: auto or HOST:PORT (default: a local Ray instance).")] = "",
     options: StageOptions = StageOptions(),

@@ -2,8 +2,8 @@
 there (``s2s collect --executor ray``; the study's steps: :mod:`s2s.core.pipeline.ray_pool`).
 
 A session without an address starts a new local Ray instance and stops it after; with one (``auto``,
-``HOST:PORT``) it joins that cluster. Inside a Ray worker (a task that starts tasks of its own) the running
-session is used as it is.
+``HOST:PORT``) it joins that cluster. Where Ray is already initialised (a task that starts tasks of its own,
+a test) the running session is used as it is, and never stopped here.
 
 Worker tasks write where the stage tells them (the registry's run folder), so on a cluster that folder must
 be on a filesystem every node mounts at the same path (docs/reproduce.md). A task whose worker dies is
@@ -12,12 +12,16 @@ retried by Ray; a stage's tasks are seeded and write their files afresh, so a re
 
 from __future__ import annotations
 
+import signal
 import socket
+import threading
+import uuid
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from s2s.core.errors import ConfigError, S2SError
-from s2s.core.parallel import GRACE_S, POLL_S, reporting_to
+from s2s.core.parallel import GRACE_S, POLL_S, in_task_order, reporting_to
 
 CONNECT_TIMEOUT_S = 5.0  # for a cluster address to answer at all
 RETRIES = 2  # attempts after a worker's death (a node lost, a process killed); a task that raises is not retried
@@ -25,22 +29,30 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
+def require_ray() -> Any:
+    """The ``ray`` module, or one line saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("executor = ray needs Ray: pip install 's2s[ray]'") from None
+    return ray
+
+
 class RaySession:
     """Ray, connected to the cluster at ``address`` (empty: a local instance for this session) for the block."""
 
     def __init__(self, address: str):
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError("executor = ray needs Ray: pip install 's2s[ray]'") from None
-        self.ray = ray
+        self.ray = ray = require_ray()
         self.started = not ray.is_initialized()
+        if not self.started and address:
+            raise ConfigError(f"ray_address = {address!r}: this process is already connected to a Ray cluster")
         if self.started:
             _answers(address)
-            try:  # "local": a new instance, never a cluster RAY_ADDRESS or `ray start` left on this machine
-                ray.init(address=address or "local", include_dashboard=False, configure_logging=False)
-            except Exception as err:  # noqa: BLE001 — ConnectionError, ValueError, …: one line naming it
-                raise ConfigError(f"ray_address = {address or 'local'!r}: {str(err).splitlines()[0]}") from None
+            with _signal_handlers_kept():  # Ray's own SIGTERM handler would exit without the stages' cleanup
+                try:  # "local": a new instance, never a cluster RAY_ADDRESS or `ray start` left on this machine
+                    ray.init(address=address or "local", include_dashboard=False, configure_logging=False)
+                except Exception as err:  # noqa: BLE001 — ConnectionError, ValueError, …: one line naming it
+                    raise ConfigError(f"ray_address = {address or 'local'!r}: {_first_line(err)}") from None
         self.node_cpus = max((int(node["Resources"].get("CPU", 0)) for node in ray.nodes() if node["Alive"]),
                              default=0)
         if self.node_cpus < 1:
@@ -58,7 +70,7 @@ class RaySession:
     def __exit__(self, *_: object) -> None:
         self.close()
 
-    def get(self, ref: Any) -> Any:
+    def get(self, ref: Any, what: str) -> Any:
         """A finished task's value, or the task's own error (an s2s error stays one line)."""
         try:
             return self.ray.get(ref)
@@ -67,14 +79,14 @@ class RaySession:
                 raise err.cause from None
             raise err.cause from RuntimeError(err.traceback_str)  # a bug: keep where it happened
         except self.ray.exceptions.RayError as err:  # the worker died more often than it is retried
-            raise S2SError(f"Ray lost the task ({type(err).__name__}): {str(err).splitlines()[0]}") from None
+            raise S2SError(f"Ray lost {what} ({type(err).__name__}): {_first_line(err)}") from None
 
-    def stop(self, refs: list[Any]) -> None:
+    def stop(self, refs: list[Any], grace_s: float) -> None:
         """Interrupt the tasks (KeyboardInterrupt in each: it finishes the file it writes), give them
-        ``GRACE_S``, then end whatever still runs."""
+        ``grace_s``, then end whatever still runs."""
         for ref in refs:
             self.ray.cancel(ref)
-        _, running = self.ray.wait(refs, num_returns=len(refs), timeout=GRACE_S)
+        _, running = self.ray.wait(refs, num_returns=len(refs), timeout=grace_s)
         for ref in running:
             self.ray.cancel(ref, force=True)
 
@@ -83,49 +95,88 @@ def ray_results(fn: Callable[[T], R], tasks: Sequence[T], address: str,
                 on_progress: Callable[[float], None]) -> Iterator[R]:
     """``fn(task)`` for each task as a Ray task of one CPU, each in a fresh worker process, yielded in task
     order as soon as it and every task before it are done; what the tasks report
-    (:func:`s2s.core.parallel.report`) reaches ``on_progress``."""
-    from ray.util.queue import Queue
-
+    (:func:`s2s.core.parallel.report`) reaches ``on_progress``, a retried task's counted once."""
     with RaySession(address) as session:
-        progress = Queue()
+        from ray.util.queue import Queue
+
+        progress, counted = Queue(actor_options={"num_cpus": 0}), Attempts(on_progress)
         remote = session.ray.remote(num_cpus=1, max_retries=RETRIES, max_calls=1)(_reporting_task)
-        pending = {remote.remote(fn, task, progress): i for i, task in enumerate(tasks)}
-        finished: dict[int, R] = {}
-        following = 0  # the next task to yield
+        pending = {remote.remote(fn, task, i, progress): i for i, task in enumerate(tasks)}
+        names = {ref: f"task {i + 1} of {len(tasks)}" for ref, i in pending.items()}
+
+        def done_now(refs: list) -> list:
+            done, _ = session.ray.wait(refs, num_returns=len(refs), timeout=POLL_S)
+            counted.drain(progress)
+            return done
+
         try:
-            while pending or following < len(tasks):
-                done, _ = session.ray.wait(list(pending), num_returns=len(pending), timeout=POLL_S)
-                _drain(progress, on_progress)
-                for ref in done:
-                    finished[pending.pop(ref)] = session.get(ref)  # a failed task raises here, at once
-                while following in finished:
-                    yield finished.pop(following)
-                    following += 1
+            yield from in_task_order(pending, len(tasks), done_now, lambda ref: session.get(ref, names[ref]))
+            counted.drain(progress)
         except BaseException:  # an interrupt, a task that failed, or a caller that stopped reading
-            session.stop(list(pending))
+            session.stop(list(pending), GRACE_S)
             raise
-        _drain(progress, on_progress)
+        finally:
+            progress.shutdown()
 
 
-def _reporting_task(fn: Callable[[T], R], task: T, progress: Any) -> R:
-    with reporting_to(progress):
+class Attempts:
+    """Progress from the tasks' attempts: what a dead attempt reported is taken back when its retry starts."""
+
+    def __init__(self, on_progress: Callable[[float], None]):
+        self.on_progress = on_progress
+        self.by_task: dict[int, tuple[str, float]] = {}  # task index → (its latest attempt, what it reported)
+
+    def drain(self, progress: Any) -> None:
+        waiting = progress.qsize()
+        for task, attempt, amount in progress.get_nowait_batch(waiting) if waiting else []:
+            seen, total = self.by_task.get(task, (attempt, 0.0))
+            if seen != attempt:  # a retry: the dead attempt's progress is redone
+                self.on_progress(-total)
+                total = 0.0
+            self.by_task[task] = (attempt, total + amount)
+            self.on_progress(amount)
+
+
+class _Tagged:
+    """What a task's :func:`~s2s.core.parallel.report` puts on the queue: its index and attempt with each amount."""
+
+    def __init__(self, queue: Any, task: int):
+        self.queue, self.task, self.attempt = queue, task, uuid.uuid4().hex
+
+    def put(self, amount: float) -> None:
+        self.queue.put((self.task, self.attempt, amount))
+
+
+def _reporting_task(fn: Callable[[T], R], task: T, index: int, progress: Any) -> R:
+    with reporting_to(_Tagged(progress, index)):
         return fn(task)
 
 
-def _drain(progress: Any, on_progress: Callable[[float], None]) -> None:
-    waiting = progress.qsize()
-    if waiting:
-        for amount in progress.get_nowait_batch(waiting):
-            on_progress(amount)
+@contextmanager
+def _signal_handlers_kept() -> Iterator[None]:
+    """Restore SIGINT's and SIGTERM's handlers after the block (``ray.init`` installs its own)."""
+    main = threading.current_thread() is threading.main_thread()
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).splitlines() or [type(err).__name__])[0]
 
 
 def _answers(address: str) -> None:
-    """One line naming ``address`` (HOST:PORT, or ray://HOST:PORT) when nothing listens there: Ray itself
-    retries such a connection for minutes. ``auto`` and an empty address are Ray's to resolve."""
+    """One line naming ``address`` (HOST:PORT, [IPv6]:PORT, or ray://…) when nothing listens there: Ray
+    itself retries such a connection for minutes. ``auto`` and an empty address are Ray's to resolve."""
     host, _, port = address.removeprefix("ray://").rpartition(":")
-    if not host or not port.isdigit():
+    host = host.removeprefix("[").removesuffix("]")
+    if not host or not (port.isascii() and port.isdigit()):
         return
     try:
         socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
-    except OSError as err:
-        raise ConfigError(f"ray_address = {address!r}: no Ray cluster answers there ({err.strerror or err})") from None
+    except (OSError, UnicodeError, ValueError) as err:  # refused, unreachable, a name that is no name
+        reason = getattr(err, "strerror", None) or _first_line(err)
+        raise ConfigError(f"ray_address = {address!r}: no Ray cluster answers there ({reason})") from None

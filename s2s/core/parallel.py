@@ -11,7 +11,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
@@ -43,6 +43,10 @@ def check_executor(executor: str, ray_address: str) -> None:
         raise ConfigError(f"executor = {executor!r}: expected one of {', '.join(EXECUTORS)}")
     if ray_address and executor != RAY:
         raise ConfigError(f"ray_address = {ray_address!r} is used only with executor = ray")
+    if executor == RAY:
+        from s2s.core.cluster import require_ray  # Ray is an optional extra
+
+        require_ray()
 
 
 @contextmanager
@@ -93,24 +97,37 @@ def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
         return
     context = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited Bullet or torch state
     progress = context.Queue()
-    finished: dict[int, R] = {}
-    following = 0  # the next task to yield
+
+    def done_now(futures: list) -> set:
+        done, _ = wait(futures, timeout=POLL_S, return_when=FIRST_COMPLETED)
+        _drain(progress, on_progress)
+        return done
+
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                              initargs=(progress,)) as pool:
         pending = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
         try:
-            while pending or following < len(tasks):
-                done, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                _drain(progress, on_progress)
-                for future in done:
-                    finished[pending.pop(future)] = future.result()
-                while following in finished:
-                    yield finished.pop(following)
-                    following += 1
+            yield from in_task_order(pending, len(tasks), done_now, lambda future: future.result())
         except BaseException:  # an interrupt, a task that failed, or a caller that stopped reading (it failed)
             interrupt_children(pool, list(pending))
             raise
         _drain(progress, on_progress)
+
+
+def in_task_order(pending: dict[Any, int], count: int, done_now: Callable[[list], Iterable[Any]],
+                  result: Callable[[Any], R]) -> Iterator[R]:
+    """The results of ``count`` tasks in task order, each as soon as it and every task before it are done.
+    ``pending`` maps each running task's handle to its index and loses the handles as they finish;
+    ``done_now(handles)`` waits a moment and returns those finished; ``result(handle)`` is its value (or
+    raises the task's error, at once)."""
+    finished: dict[int, R] = {}
+    following = 0  # the next task to yield
+    while pending or following < count:
+        for handle in done_now(list(pending)):
+            finished[pending.pop(handle)] = result(handle)
+        while following in finished:
+            yield finished.pop(following)
+            following += 1
 
 
 def _drain(q: Any, on_progress: Callable[[float], None]) -> None:

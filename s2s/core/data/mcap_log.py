@@ -126,7 +126,9 @@ class RawLogWriter:
         messages, or more ``foxglove.SceneUpdate`` drawings)."""
         self.path = path
         self.partial = path.with_name(path.name + PARTIAL_SUFFIX)
-        self._file = open(self.partial, "wb")
+        # A new file, never a truncated old one: a retried task's dead attempt may still hold the old one open.
+        self.partial.unlink(missing_ok=True)
+        self._file = open(self.partial, "xb")
         self._writer = Writer(self._file, chunk_size=1 << 20, compression=CompressionType.ZSTD,
                               index_types=IndexType.ALL, enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile="", library="s2s")

@@ -42,6 +42,7 @@ from s2s.core.signals import terminate_as_interrupt
 
 
 STEP_KEY = "reproduce_step"  # metadata every step's artifact carries: the key a rerun finds it by
+STEP_GRACE_S = 2 * GRACE_S  # an interrupted step's grace: as long as it gives its own workers, and as much again
 
 
 @dataclass(frozen=True)
@@ -171,7 +172,7 @@ class Pool(Slots):
         groups = [child.pid for child in mp.active_children()]
         for group in groups:
             _signal_group(group, signal.SIGTERM)
-        wait(list(self.running), timeout=2 * GRACE_S)
+        wait(list(self.running), timeout=STEP_GRACE_S)
         for group in groups:
             _signal_group(group, signal.SIGKILL)
 

@@ -19,18 +19,18 @@ import time
 from typing import Any
 
 from s2s.core.cluster import RETRIES, RaySession
-from s2s.core.pipeline.jobs import ChildStep, Slots, run_child
+from s2s.core.pipeline.jobs import STEP_GRACE_S, ChildStep, Slots, run_child
 from s2s.core.pipeline.plan import Step
 
 
 class RayResult:
     """A finished task's outcome: :meth:`result` returns its digest ref or raises the step's own error."""
 
-    def __init__(self, session: RaySession, ref: Any):
-        self.session, self.ref = session, ref
+    def __init__(self, session: RaySession, ref: Any, step: Step):
+        self.session, self.ref, self.step = session, ref, step
 
     def result(self) -> str:
-        return self.session.get(self.ref)
+        return self.session.get(self.ref, f"step {self.step.id}")
 
 
 class RayPool(Slots):
@@ -47,7 +47,7 @@ class RayPool(Slots):
 
     def __exit__(self, kind: type | None, *_: object) -> None:
         if kind is not None and self.running:  # an interrupt, or the run failed: stop the steps in flight
-            self.session.stop(list(self.running))
+            self.session.stop(list(self.running), STEP_GRACE_S)
         self.session.close()
 
     def submit(self, step: Step, task: ChildStep) -> None:
@@ -64,5 +64,5 @@ class RayPool(Slots):
         out = []
         for ref in ready:
             step, began = self.running.pop(ref)
-            out.append((step, time.perf_counter() - began, RayResult(self.session, ref)))
+            out.append((step, time.perf_counter() - began, RayResult(self.session, ref, step)))
         return out
