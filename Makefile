@@ -21,10 +21,13 @@ $(STAMP): pyproject.toml
 demo: setup
 	PATH="$(abspath $(BIN)):$$PATH" bash scripts/demo.sh
 
-# The whole study at a chosen scale (docs/reproduce.md): make reproduce PROFILE=default
+# The whole study at a chosen scale (docs/reproduce.md): make reproduce PROFILE=default SEEDS=3
+# Two steps side by side by default: two one-thread PPO runs do more on two cores than one two-thread run.
 PROFILE ?= default
+SEEDS ?= 1
+JOBS ?= 2
 reproduce: setup
-	$(BIN)/s2s reproduce --profile $(PROFILE)
+	$(BIN)/s2s reproduce --profile $(PROFILE) --seeds $(SEEDS) --jobs $(JOBS)
 
 # One test process per core, each test file on one of them (its module fixtures are built once). The tests
 # also run the Ray executor, an extra the demo does not need: installed here.
