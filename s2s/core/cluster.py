@@ -15,6 +15,7 @@ from __future__ import annotations
 import signal
 import socket
 import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -25,6 +26,7 @@ from s2s.core.parallel import GRACE_S, POLL_S, in_task_order, reporting_to
 
 CONNECT_TIMEOUT_S = 5.0  # for a cluster address to answer at all
 RETRIES = 2  # attempts after a worker's death (a node lost, a process killed); a task that raises is not retried
+STARTED, ENDED = "started", "ended"  # what a task tells its session (RaySession.remote)
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -58,8 +60,31 @@ class RaySession:
         if self.node_cpus < 1:
             self.close()
             raise ConfigError("executor = ray: the cluster has no node with a CPU")
+        self.lifecycle: Any = None  # a queue actor: each task says when it starts and when it has unwound
+        self.token_of: dict[Any, str] = {}  # task ref → its token on that queue
+        self.running_tokens: set[str] = set()
+
+    def remote(self, fn: Callable[..., R], **options: Any) -> Callable[..., Any]:
+        """``fn`` as a Ray task with ``options``: the returned ``submit(*args, **more_options)`` starts one and
+        returns its ref. Each task tells the session when it starts and when it has finished unwinding, so
+        :meth:`stop` waits for that rather than for Ray to mark it cancelled (which it does at once)."""
+        if self.lifecycle is None:
+            from ray.util.queue import Queue
+
+            self.lifecycle = Queue(actor_options={"num_cpus": 0})
+        task = self.ray.remote(**options)(_announced)
+
+        def submit(*args: Any, **more_options: Any) -> Any:
+            token = uuid.uuid4().hex
+            ref = (task.options(**more_options) if more_options else task).remote(fn, token, self.lifecycle, *args)
+            self.token_of[ref] = token
+            return ref
+        return submit
 
     def close(self) -> None:
+        if self.lifecycle is not None:
+            self.lifecycle.shutdown()
+            self.lifecycle = None
         if self.started:
             self.ray.shutdown()
             self.started = False
@@ -82,13 +107,25 @@ class RaySession:
             raise S2SError(f"Ray lost {what} ({type(err).__name__}): {_first_line(err)}") from None
 
     def stop(self, refs: list[Any], grace_s: float) -> None:
-        """Interrupt the tasks (KeyboardInterrupt in each: it finishes the file it writes), give them
-        ``grace_s``, then end whatever still runs."""
+        """Interrupt the tasks (KeyboardInterrupt in each: it finishes the file it writes), give those that
+        had started ``grace_s`` to unwind, then end whatever still runs."""
         for ref in refs:
             self.ray.cancel(ref)
-        _, running = self.ray.wait(refs, num_returns=len(refs), timeout=grace_s)
-        for ref in running:
-            self.ray.cancel(ref, force=True)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and self._unwinding(refs):
+            time.sleep(POLL_S)
+        for ref in refs:
+            self.ray.cancel(ref, force=True)  # nothing for a task that has ended
+
+    def _unwinding(self, refs: list[Any]) -> bool:
+        """Whether any of the tasks has started and not yet ended (after reading what they said so far)."""
+        waiting = self.lifecycle.qsize() if self.lifecycle is not None else 0
+        for event, token in self.lifecycle.get_nowait_batch(waiting) if waiting else []:
+            if event == STARTED:
+                self.running_tokens.add(token)
+            else:
+                self.running_tokens.discard(token)
+        return any(self.token_of.get(ref) in self.running_tokens for ref in refs)
 
 
 def ray_results(fn: Callable[[T], R], tasks: Sequence[T], address: str,
@@ -100,8 +137,8 @@ def ray_results(fn: Callable[[T], R], tasks: Sequence[T], address: str,
         from ray.util.queue import Queue
 
         progress, counted = Queue(actor_options={"num_cpus": 0}), Attempts(on_progress)
-        remote = session.ray.remote(num_cpus=1, max_retries=RETRIES, max_calls=1)(_reporting_task)
-        pending = {remote.remote(fn, task, i, progress): i for i, task in enumerate(tasks)}
+        submit = session.remote(_reporting_task, num_cpus=1, max_retries=RETRIES, max_calls=1)
+        pending = {submit(fn, task, i, progress): i for i, task in enumerate(tasks)}
         names = {ref: f"task {i + 1} of {len(tasks)}" for ref, i in pending.items()}
 
         def done_now(refs: list) -> list:
@@ -145,6 +182,15 @@ class _Tagged:
 
     def put(self, amount: float) -> None:
         self.queue.put((self.task, self.attempt, amount))
+
+
+def _announced(fn: Callable[..., R], token: str, lifecycle: Any, *args: Any) -> R:
+    """``fn(*args)`` inside a Ray worker, telling ``lifecycle`` when it starts and when it has unwound."""
+    lifecycle.put((STARTED, token))
+    try:
+        return fn(*args)
+    finally:
+        lifecycle.put((ENDED, token))
 
 
 def _reporting_task(fn: Callable[[T], R], task: T, index: int, progress: Any) -> R:

@@ -40,7 +40,7 @@ class RayPool(Slots):
         super().__init__(jobs)
         self.session = RaySession(address)
         # One step per worker process (max_calls=1): its memory, threads and heap mode end with it, as locally.
-        self.task = self.session.ray.remote(max_retries=RETRIES, max_calls=1)(run_child)
+        self.task = self.session.remote(run_child, max_retries=RETRIES, max_calls=1)
 
     def __enter__(self) -> RayPool:
         return self
@@ -55,7 +55,7 @@ class RayPool(Slots):
         # (more would wait for ever), and uses as many threads as it asked for.
         cpus = min(task.threads, self.session.node_cpus)
         remote = dataclasses.replace(task, own_group=False, threads=cpus)
-        ref = self.task.options(num_cpus=cpus).remote(remote)
+        ref = self.task(remote, num_cpus=cpus)
         self.running[ref] = (step, time.perf_counter())
 
     def finished(self) -> list[tuple[Step, float, RayResult]]:

@@ -112,7 +112,8 @@ TABLES: tuple[Table, ...] = (
                 for f in CONDITIONAL for s in ("asphalt", "mixed")),
           {"backend": "learned", "set": "turning", "surface": "ice-from-3s", **STUDY}),
     Table("tracking", "Tracking, steering smoothness and inference latency (the bundle in torch, one thread) on "
-          "Putnam Park under nominal asphalt, by observation; mean ± std over runs.", "evaluation", ("Model", "Obs"),
+          "Putnam Park under nominal asphalt, by observation; mean ± std over runs (over training seeds where "
+          "several were trained).", "evaluation", ("Model", "Obs"),
           (Column("CTE (m)", "cte_m", spread=True), Column("PTE (m)", "pte_m", spread=True),
            Column("HE (rad)", "he_rad", 3, spread=True), Column("STE (m/s)", "ste_mps", spread=True),
            Column("Steer D1 (1e-2)", "steer_d1", 2, 100.0, True), Column("Inference (ms)", "latency_ms", spread=True),
@@ -121,7 +122,7 @@ TABLES: tuple[Table, ...] = (
                 for f in PLAIN for o in ("speed", "full")) + _expert_rows(0, "Track"),
           {**PUTNAM, "ice_patches": 0}),
     Table("ice-patch", "Tracking stability and distance travelled on Putnam Park with 7 ice patches; mean ± std "
-          "over runs.", "evaluation", ("Model", "Training Env"),
+          "over runs (over training seeds where several were trained).", "evaluation", ("Model", "Training Env"),
           (Column("HE (rad)", "he_rad", 3, spread=True), Column("Dist. (%)", "distance_pct", 1, spread=True)),
           tuple(Row((LABELS[f], SCHEDULES[s]), _traits(f, s), f"{_train(f, s)}; {_deploy(f, 7, s)}")
                 for f, s in (("ddm", "asphalt"), ("ddm-re-c", "asphalt"), ("ddm-re-c", "mixed"),
