@@ -181,7 +181,9 @@ class _Tagged:
         self.queue, self.task, self.attempt = queue, task, uuid.uuid4().hex
 
     def put(self, amount: float) -> None:
-        self.queue.put((self.task, self.attempt, amount))
+        # Sent without waiting for the queue's answer: the simulation never blocks on (or is interrupted in)
+        # a call to the driver's progress.
+        self.queue.actor.put_nowait.remote((self.task, self.attempt, amount))
 
 
 def _announced(fn: Callable[..., R], token: str, lifecycle: Any, *args: Any) -> R:
