@@ -261,6 +261,21 @@ def test_training_respects_its_time_budget_and_keeps_the_best_epoch() -> None:
     assert result.stopped == "time" and result.epochs_run == 1 and result.best_epoch == 1
 
 
+def test_training_without_a_time_budget_runs_its_epochs_however_slow(monkeypatch) -> None:
+    """max_minutes = 0: the epochs alone decide, so a busy machine fits the same model as a quiet one."""
+    from s2s.core.dynamics import training
+
+    clock = iter(range(0, 10**9, 3600))  # every look at the clock is an hour later
+    monkeypatch.setattr(training.time, "monotonic", lambda: float(next(clock)))
+    windows = Windows.build(synthetic_steps([200, 200]), horizon=12)
+    settings = training.FitSettings(epochs=3, batch_size=64, lr=1e-3, weight_decay=0.0, warmup_steps=1,
+                                    patience=50, max_minutes=0, windows_per_epoch=0, validation_windows=100,
+                                    grad_clip=1.0, seed=0)
+    result = training.fit(make_model(ModelSpec("bicycle", hidden=8)), windows, windows, settings,
+                          torch.device("cpu"))
+    assert result.stopped == "epochs" and result.epochs_run == 3
+
+
 @pytest.mark.parametrize("conditional", [False, True])
 def test_query_only_last_layer_equals_the_full_encoder(conditional: bool) -> None:
     from s2s.core.dynamics.transformer import HistoryEncoder

@@ -1,5 +1,5 @@
 """Fit a dynamics model: MSE on normalised targets, AdamW with warm-up and cosine decay, early stopping on
-the validation loss, a wall-clock budget, seeded shuffling. Keeps the best validation state.
+the validation loss, an optional wall-clock budget, seeded shuffling. Keeps the best validation state.
 
 With ``mirror``, each training window is replaced by its left–right mirror image with probability ½
 (conventions.MIRRORED: lateral displacement, yaw, lateral velocity, yaw rate and steering change sign). The
@@ -31,7 +31,7 @@ class FitSettings:
     weight_decay: float
     warmup_steps: int
     patience: int
-    max_minutes: float
+    max_minutes: float  # 0 = no wall-clock budget
     windows_per_epoch: int  # 0 = all training windows every epoch
     validation_windows: int  # cap on windows scored per validation pass
     grad_clip: float
@@ -128,7 +128,7 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
             result.stopped = "early-stopping"
             break
         # Stop before an epoch that would not finish inside the budget (epochs take about equally long).
-        if time.monotonic() - start + (time.monotonic() - epoch_start) > 60 * s.max_minutes:
+        if s.max_minutes > 0 and time.monotonic() - start + (time.monotonic() - epoch_start) > 60 * s.max_minutes:
             result.stopped = "time"
             break
     model.load_state_dict(best_state)

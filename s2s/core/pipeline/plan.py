@@ -58,15 +58,18 @@ SCALES = {
                    train_scenes=40, expert_runs=1),
     # Policies that drive, short of the paper's: 1–2 hours on 2 cores (PPO by steps, so the time varies).
     "default": Scale(collect={"duration": "1h", "workers": 2},
-                     distill={"epochs": 40, "max_minutes": 3.0},
+                     # An epoch budget, no time limit: a wall-clock one gave the slowest family 7 of its 40
+                     # epochs beside another step (--jobs 2) and the seeded study one under-trained model.
+                     distill={"epochs": 40, "max_minutes": 0},
                      # A step budget, not a time one: the same policies on a slow or a busy machine.
                      train={"steps": 1_200_000},
                      # Two cars side by side: a deployment is the same on any number of workers.
                      deploy={"runs": 10, "workers": 2}, efficiency={},
                      train_scenes=1000),
-    # The paper's scale: 8 h of data, 14-minute distillations, 19-minute PPO runs (12 M-step budget).
+    # The paper's scale: 8 h of data, 20-epoch distillations (the paper's took 14 minutes), 19-minute PPO
+    # runs (12 M-step budget).
     "paper": Scale(collect={"duration": "4h", "workers": 2},
-                   distill={"max_minutes": 14.0},
+                   distill={"epochs": 20, "max_minutes": 0},
                    train={"steps": 12_000_000, "max_minutes": 19.0},
                    deploy={"runs": 10, "workers": 2}, efficiency={"worlds": 1024},
                    train_scenes=1000),

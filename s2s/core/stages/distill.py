@@ -71,7 +71,9 @@ class DistillConfig(Config):
     weight_decay: float = option(1e-4, "AdamW weight decay.", ge=0)
     warmup_steps: int = option(200, "Linear warm-up steps before the cosine decay.", ge=0)
     grad_clip: float = option(1.0, "Gradient-norm clip.", gt=0)
-    max_minutes: float = option(14.0, "Wall-clock budget for training; the best epoch so far is kept.", gt=0)
+    max_minutes: float = option(14.0, "Wall-clock budget for training; the best epoch so far is kept (0 = no "
+                                      "time limit: the epochs alone decide, so a busy machine fits the same "
+                                      "model).", ge=0)
     windows_per_epoch: int = option(0, "Training windows drawn per epoch (0 = all).", ge=0)
     validation_windows: int = option(20_000, "Most validation windows scored per epoch.", ge=1)
     eval_windows: int = option(4_000, "Most windows in each open-loop evaluation.", ge=1)
