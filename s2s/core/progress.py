@@ -29,7 +29,7 @@ class Progress:
         self.done += amount
         if not self.enabled:
             return
-        rate = f"{self.rate():,.0f} {self.unit}/s" + (f"  {note}" if note else "")
+        rate = self.rate_text() + (f"  {note}" if note else "")
         if self._bar is not None:
             self._bar.update(self._task, completed=self.done, rate=rate)
         elif time.monotonic() - self._last_line > 5.0 or (self.done >= self.total and not self._finished):
@@ -40,6 +40,14 @@ class Progress:
 
     def rate(self) -> float:
         return (self.done - self._before) / max(time.monotonic() - self._start, 1e-9)
+
+    def rate_text(self) -> str:
+        """The rate as a person reads it: "2,048 steps/s", "1.5 epochs/s", or, below one per second, the
+        time each takes ("6.2 s each": a rounded "0 epochs/s" said nothing)."""
+        rate = self.rate()
+        if 0 < rate < 1:
+            return f"{1 / rate:,.1f} s each"
+        return f"{rate:,.{0 if rate >= 10 or rate == 0 else 1}f} {self.unit}/s"
 
     @contextmanager
     def running(self) -> Iterator[Progress]:
