@@ -22,7 +22,7 @@ TINY_TRAIN = ("--set", "env.worlds=16", "--set", "ppo.minibatch=1024", "--set", 
 TINY_DISTILL = ("--set", "epochs=1", "--set", "windows_per_epoch=1024", "--set", "eval_windows=200",
                 "--set", "d_model=16", "--set", "hidden=16", "--set", "layers=1", "--set", "horizon=4")
 ROUND = ("dagger", "--policy", "p0", "--rounds", "1", "--duration", "10s", "--ice-patches", "1",
-         "--set", "workers=1", "--set", "train_steps=4096", "--set", "distill_minutes=0.02", "--set", "runs=1",
+         "--set", "workers=1", "--set", "train_steps=4096", "--set", "distill_epochs=1", "--set", "runs=1",
          "--set", "eval_scenes=scenes-train")
 
 

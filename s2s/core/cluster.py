@@ -119,8 +119,7 @@ class RaySession:
 
     def _unwinding(self, refs: list[Any]) -> bool:
         """Whether any of the tasks has started and not yet ended (after reading what they said so far)."""
-        waiting = self.lifecycle.qsize() if self.lifecycle is not None else 0
-        for event, token in self.lifecycle.get_nowait_batch(waiting) if waiting else []:
+        for event, token in _drained(self.lifecycle) if self.lifecycle is not None else []:
             if event == STARTED:
                 self.running_tokens.add(token)
             else:
@@ -164,8 +163,7 @@ class Attempts:
         self.by_task: dict[int, tuple[str, float]] = {}  # task index → (its latest attempt, what it reported)
 
     def drain(self, progress: Any) -> None:
-        waiting = progress.qsize()
-        for task, attempt, amount in progress.get_nowait_batch(waiting) if waiting else []:
+        for task, attempt, amount in _drained(progress):
             seen, total = self.by_task.get(task, (attempt, 0.0))
             if seen != attempt:  # a retry: the dead attempt's progress is redone
                 self.on_progress(-total)
@@ -210,6 +208,12 @@ def _signal_handlers_kept() -> Iterator[None]:
     finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
+
+
+def _drained(queue: Any) -> list:
+    """Everything waiting on a Ray ``queue`` now, oldest first (nothing if it is empty; never blocks)."""
+    waiting = queue.qsize()
+    return queue.get_nowait_batch(waiting) if waiting else []
 
 
 def _first_line(err: BaseException) -> str:

@@ -51,7 +51,8 @@ class DaggerConfig(Config):
     duration: str = option("1h", "Driving per layout per round (collect --duration).")
     share: float = option(0.8, "Share of that time the policy drives (the scripted driver the rest).", gt=0, le=1)
     workers: int = option(2, "Collect worker processes.", ge=1, le=64)
-    distill_minutes: float = option(3.0, "Wall-clock budget of each warm-started distillation.", gt=0)
+    distill_epochs: int = option(10, "Epochs of each warm-started distillation (no time limit: a busy machine "
+                                     "fits the same model; early stopping as the starting model's recipe).", ge=1)
     train_steps: int = option(600_000, "PPO env steps of each round's training (from the previous policy).",
                               ge=1)
     lr: float = option(3e-4, "PPO learning rate of each round's training (a fine-tuning rate).", gt=0)
@@ -131,7 +132,7 @@ def _distill(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, An
     first, *more = start.datasets
     return {**_inherited(start.dynamics), "dataset": _pinned(first),
             "more_datasets": [*map(_pinned, more), *(f"@dagger/r{k}/collect" for k in range(1, r + 1))],
-            "init": init, "max_minutes": cfg.distill_minutes, "name": f"{start.policy.name}-dyn-r{r}"}
+            "init": init, "epochs": cfg.distill_epochs, "max_minutes": 0, "name": f"{start.policy.name}-dyn-r{r}"}
 
 
 def _train(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, Any]:

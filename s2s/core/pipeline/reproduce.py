@@ -64,7 +64,7 @@ class ReproduceConfig(Config):
     @property
     def side_by_side(self) -> bool:
         """Whether steps may run at once (their times then overlap)."""
-        return self.jobs > 1 or self.executor == RAY
+        return side_by_side(self.jobs, self.executor)
 
     def validate(self) -> None:
         self.check_with(device=check_device)
@@ -72,6 +72,10 @@ class ReproduceConfig(Config):
             raise ConfigError(f"jobs = {self.jobs}: the local executor runs at most {MAX_LOCAL_JOBS} steps at once")
         check_executor(self.executor, self.ray_address)
 
+
+def side_by_side(jobs: int, executor: str) -> bool:
+    """Whether steps run at once: more than one job, or as Ray tasks (a pool however many jobs)."""
+    return jobs > 1 or executor == RAY
 
 
 @dataclass(frozen=True)
@@ -132,7 +136,7 @@ def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = 
     ``runner.jobs`` > 1 side by side (:func:`_side_by_side`)."""
     for step in steps:  # every step's config checked before the first one runs, inputs as placeholders
         _config(step, STAGES[step.stage], {}, runner.device)
-    if (runner.jobs > 1 or runner.executor == RAY) and not runner.plan_only:
+    if side_by_side(runner.jobs, runner.executor) and not runner.plan_only:
         return _side_by_side(steps, registry, runner, log)
     made: dict[str, Version] = {}
     outcomes = []
