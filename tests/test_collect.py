@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -184,6 +187,30 @@ def test_a_corrupted_log_is_refused(tmp_path: Path, collected) -> None:
     (tmp_path / "bad.mcap").write_bytes(bytes(data))
     with pytest.raises(LogError, match="bad.mcap: unreadable or corrupted"):
         list(read_log(tmp_path / "bad.mcap"))
+
+
+def test_an_interrupt_during_a_log_write_finishes_the_log_at_a_whole_control_step(tmp_path: Path,
+                                                                                  monkeypatch) -> None:
+    """SIGINT (what `kill PID` and Ray's cancel send a worker) arriving inside a write to the raw log: the
+    recording stops at the end of that control step, and the log is finished, every step whole."""
+    from s2s.core.data import mcap_log
+    from s2s.core.data.recording import RecordingSpec, RecordingTask, record
+
+    cfg = CollectConfig(duration="1m")
+    spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz)
+    log = tmp_path / "asphalt-0.mcap"
+    writes, write_state = itertools.count(), mcap_log.RawLogWriter.write_state
+
+    def interrupted(self, *args) -> None:
+        if next(writes) == 25:  # mid-step: a control step is physics_hz / control_hz writes
+            os.kill(os.getpid(), signal.SIGINT)
+        write_state(self, *args)
+
+    monkeypatch.setattr(mcap_log.RawLogWriter, "write_state", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        record(RecordingTask("asphalt", 0, 600, str(log)), spec)
+    states = log_summary(log)["topics"]["/vehicle/state"]
+    assert 25 < states < 600 * 20 and states % (cfg.rates.physics_hz // cfg.rates.control_hz) == 0
 
 
 def test_an_unfinished_log_is_recovered_up_to_its_last_complete_chunk(cli, tmp_path: Path) -> None:

@@ -62,10 +62,9 @@ def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_publish
         proc.kill()
     assert proc.returncode != 0 and "collect stopped by a signal: no dataset published" in err
     assert Registry(registry).list() == []
-    # The logs stay in the run folder; each task finishes its own within its grace (a log it could not
-    # finish would stay .partial, for `s2s logs recover`).
+    # The logs stay in the run folder, each finished by its task at the end of a control step.
     logs = sorted(p.name for p in registry.glob("runs/*/raw/*"))
-    assert [name.removesuffix(".partial") for name in logs] == ["mixed-0.mcap", "mixed-1.mcap"], err[-2000:]
+    assert logs == ["mixed-0.mcap", "mixed-1.mcap"], err[-2000:]
 
 
 def _wait_for(condition, timeout_s: float) -> None:

@@ -20,7 +20,7 @@ from s2s.core.driving.policy_driver import PolicyDriverConfig, drive_policy, exc
 from s2s.core.driving.session import ControlStep, DriverConfig, drive
 from s2s.core.parallel import report
 from s2s.core.policy.bundle import load_policy
-from s2s.core.signals import ignoring_interrupts
+from s2s.core.signals import deferred_stop, ignoring_interrupts
 from s2s.core.sim import Rates, Simulator, SurfaceMap, SurfaceTypes, VehicleParams
 from s2s.core.transfer.lap import PolicyController
 
@@ -67,58 +67,81 @@ def layout_surface(spec: RecordingSpec, layout: str) -> SurfaceMap:
 
 
 def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
-    """Drive one task; episode ids in the returned table are local (0, 1, …)."""
+    """Drive one task; episode ids in the returned table are local (0, 1, …).
+
+    SIGINT / SIGTERM (and Ray's cancel, which arrives as SIGINT) stop it at the end of a control step, never
+    inside a write to the log, which is then finished; any other failure leaves the ``.partial`` file for
+    ``s2s logs recover``."""
     from s2s.core.sim import PyBulletCar
 
     surface = layout_surface(spec, task.layout)
     rng = np.random.default_rng(np.random.SeedSequence(_stream(task, spec)))
-    car = PyBulletCar(spec.vehicle, surface, spec.rates)
-    rows = RowBuffer()
-    log = RawLogWriter(Path(task.log_path), _log_metadata(spec, task)) if task.log_path else None
-    ns = lambda tick: tick * 1_000_000_000 // spec.rates.physics_hz  # noqa: E731 — exact for any rate
-    viz_every = max(1, spec.rates.physics_hz // spec.viz_hz)
-    tick, threads = 0, torch.get_num_threads()
-    try:
-        if log:
-            log.write_surface(0, surface.to_json()["patches"])
-        for cs in _control_steps(car, task, spec, rng):
-            s = cs.state
-            rows.append(episode=cs.episode, step=cs.step, t=s.t, x=s.x, y=s.y, yaw=s.yaw, vx=s.vx, vy=s.vy,
-                        yaw_rate=s.yaw_rate, tau=cs.tau, delta=cs.delta, steer_rad=s.steer_rad,
-                        ax=float(np.mean([u.ax for u in cs.substeps])), ay=float(np.mean([u.ay for u in cs.substeps])),
-                        surface=s.surface, mu=surface.coefficients(s.surface).mu, layout=task.layout,
-                        maneuver=cs.maneuver)
+    rows, threads = RowBuffer(), torch.get_num_threads()
+    with deferred_stop() as stop:
+        car, log = PyBulletCar(spec.vehicle, surface, spec.rates), None
+        try:
+            log = _StepLog(task, spec, surface) if task.log_path else None
+            for cs in _control_steps(car, task, spec, rng):
+                s = cs.state
+                rows.append(episode=cs.episode, step=cs.step, t=s.t, x=s.x, y=s.y, yaw=s.yaw, vx=s.vx, vy=s.vy,
+                            yaw_rate=s.yaw_rate, tau=cs.tau, delta=cs.delta, steer_rad=s.steer_rad,
+                            ax=float(np.mean([u.ax for u in cs.substeps])),
+                            ay=float(np.mean([u.ay for u in cs.substeps])),
+                            surface=s.surface, mu=surface.coefficients(s.surface).mu, layout=task.layout,
+                            maneuver=cs.maneuver)
+                if log:
+                    log.write(cs)
+                if len(rows) % PROGRESS_EVERY == 0:
+                    report(PROGRESS_EVERY * spec.rates.control_dt)
+                if stop.requested:
+                    raise KeyboardInterrupt
+            report((len(rows) % PROGRESS_EVERY) * spec.rates.control_dt)
             if log:
-                if cs.step == 0:
-                    log.write("/episode", ns(tick), {"episode": cs.episode, "event": "start",
-                                                         "layout": task.layout, "reason": ""})
-                for sub in cs.substeps:
-                    tick += 1
-                    log.write_state(ns(tick), cs.episode, sub)
-                    if tick % viz_every == 0:
-                        log.write_pose(ns(tick), sub)
-                if cs.end:
-                    log.write("/episode", ns(tick), {"episode": cs.episode, "event": "end",
-                                                         "layout": task.layout, "reason": cs.end})
-                    log.flush()
-            if len(rows) % PROGRESS_EVERY == 0:
-                report(PROGRESS_EVERY * spec.rates.control_dt)
-        report((len(rows) % PROGRESS_EVERY) * spec.rates.control_dt)
-        if log:
-            log.finish()
-            log = None
-    except KeyboardInterrupt:  # SIGINT / SIGTERM: the log so far becomes a finished file, then stop
-        if log:
-            with ignoring_interrupts():
                 log.finish()
-            log = None
-        raise
-    finally:
-        if log:
-            log.abandon()  # any other failure: the .partial file stays for `s2s logs recover`
-        car.close()
-        torch.set_num_threads(threads)
+                log = None
+        except KeyboardInterrupt:  # the log so far becomes a finished file, then stop
+            if log:
+                with ignoring_interrupts():
+                    log.finish()
+                log = None
+            raise
+        finally:
+            if log:
+                log.writer.abandon()  # any other failure: the .partial file stays for `s2s logs recover`
+            car.close()
+            torch.set_num_threads(threads)
     return rows.to_table()
+
+
+class _StepLog:
+    """A task's raw MCAP log, written one control step (its physics substeps) at a time."""
+
+    def __init__(self, task: RecordingTask, spec: RecordingSpec, surface: SurfaceMap):
+        self.writer = RawLogWriter(Path(task.log_path), _log_metadata(spec, task))
+        self.layout, self.hz = task.layout, spec.rates.physics_hz
+        self.viz_every = max(1, spec.rates.physics_hz // spec.viz_hz)
+        self.tick = 0  # physics substeps written
+        self.writer.write_surface(0, surface.to_json()["patches"])
+
+    def ns(self) -> int:
+        return self.tick * 1_000_000_000 // self.hz  # exact for any rate
+
+    def write(self, cs: ControlStep) -> None:
+        if cs.step == 0:
+            self.writer.write("/episode", self.ns(), {"episode": cs.episode, "event": "start",
+                                                      "layout": self.layout, "reason": ""})
+        for sub in cs.substeps:
+            self.tick += 1
+            self.writer.write_state(self.ns(), cs.episode, sub)
+            if self.tick % self.viz_every == 0:
+                self.writer.write_pose(self.ns(), sub)
+        if cs.end:
+            self.writer.write("/episode", self.ns(), {"episode": cs.episode, "event": "end",
+                                                      "layout": self.layout, "reason": cs.end})
+            self.writer.flush()
+
+    def finish(self) -> None:
+        self.writer.finish()
 
 
 def _stream(task: RecordingTask, spec: RecordingSpec) -> list[int]:

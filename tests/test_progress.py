@@ -1,0 +1,22 @@
+"""The progress line a user watches during a long stage."""
+
+from __future__ import annotations
+
+import pytest
+
+from s2s.core import progress as progress_module
+from s2s.core.progress import Progress
+
+
+@pytest.mark.parametrize("done, seconds, text", [
+    (40_960, 2.0, "20,480 steps/s"),
+    (3, 2.0, "1.5 steps/s"),
+    (1, 6.2, "6.2 s each"),  # slower than one per second: the time each takes, not "0 steps/s"
+    (0, 1.0, "0 steps/s"),
+])
+def test_the_rate_reads_at_every_speed(monkeypatch, done, seconds, text) -> None:
+    clock = iter([100.0, 100.0 + seconds])
+    monkeypatch.setattr(progress_module.time, "monotonic", lambda: next(clock))
+    progress = Progress("train", 100, "steps", enabled=False)
+    progress.done = done
+    assert progress.rate_text() == text
