@@ -69,9 +69,7 @@ class RaySession:
         returns its ref. Each task tells the session when it starts and when it has finished unwinding, so
         :meth:`stop` waits for that rather than for Ray to mark it cancelled (which it does at once)."""
         if self.lifecycle is None:
-            from ray.util.queue import Queue
-
-            self.lifecycle = Queue(actor_options={"num_cpus": 0})
+            self.lifecycle = self.queue()
         task = self.ray.remote(**options)(_announced)
 
         def submit(*args: Any, **more_options: Any) -> Any:
@@ -80,6 +78,15 @@ class RaySession:
             self.token_of[ref] = token
             return ref
         return submit
+
+    def queue(self) -> Any:
+        """A Ray queue whose actor lives on this process's node: a worker node lost takes no bookkeeping with
+        it (left to Ray, a queue of no CPUs can land on any node, and the run died with that node)."""
+        from ray.util.queue import Queue
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        here = NodeAffinitySchedulingStrategy(self.ray.get_runtime_context().get_node_id(), soft=False)
+        return Queue(actor_options={"num_cpus": 0, "scheduling_strategy": here})
 
     def close(self) -> None:
         if self.lifecycle is not None:
@@ -133,9 +140,7 @@ def ray_results(fn: Callable[[T], R], tasks: Sequence[T], address: str,
     order as soon as it and every task before it are done; what the tasks report
     (:func:`s2s.core.parallel.report`) reaches ``on_progress``, a retried task's counted once."""
     with RaySession(address) as session:
-        from ray.util.queue import Queue
-
-        progress, counted = Queue(actor_options={"num_cpus": 0}), Attempts(on_progress)
+        progress, counted = session.queue(), Attempts(on_progress)
         submit = session.remote(_reporting_task, num_cpus=1, max_retries=RETRIES, max_calls=1)
         pending = {submit(fn, task, i, progress): i for i, task in enumerate(tasks)}
         names = {ref: f"task {i + 1} of {len(tasks)}" for ref, i in pending.items()}
