@@ -190,6 +190,15 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
         assert m["drift_3s_m"] == pytest.approx(0.0, abs=1e-3)
 
 
+def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> None:
+    """No wall-clock limit (max_minutes = 0, as `s2s reproduce` distils): a rerun gives the same model."""
+    recipe = dict(PHYSICS_BRIEF, epochs=2, windows_per_epoch=1024, max_minutes=0)
+    first, second = (distill(DistillConfig(model="ddm-re-c", name=f"dyn-again-{k}", **recipe), small_registry,
+                             show_progress=False) for k in range(2))
+    assert first.path("model.pt").read_bytes() == second.path("model.pt").read_bytes()
+    assert first.metrics["ade10_m"] == second.metrics["ade10_m"]
+
+
 def test_a_mirror_image_flips_exactly_the_lateral_components() -> None:
     from s2s.core.dynamics.training import mirrored
 
