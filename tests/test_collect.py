@@ -189,28 +189,38 @@ def test_a_corrupted_log_is_refused(tmp_path: Path, collected) -> None:
         list(read_log(tmp_path / "bad.mcap"))
 
 
-def test_an_interrupt_during_a_log_write_finishes_the_log_at_a_whole_control_step(tmp_path: Path,
-                                                                                  monkeypatch) -> None:
-    """SIGINT (what `kill PID` and Ray's cancel send a worker) arriving inside a write to the raw log: the
-    recording stops at the end of that control step, and the log is finished, every step whole."""
+@pytest.mark.parametrize("signals", [(signal.SIGINT,), (signal.SIGTERM,), (signal.SIGINT, signal.SIGTERM)])
+def test_an_interrupt_during_a_log_write_finishes_the_log_at_a_whole_control_step(tmp_path: Path, monkeypatch,
+                                                                                  signals) -> None:
+    """Ctrl-C (SIGINT; Ray's cancel arrives as one), `kill PID` (SIGTERM), or both at once arriving inside a
+    write to the raw log: the recording stops at the end of that control step, and the log is finished,
+    every step whole."""
     from s2s.core.data import mcap_log
     from s2s.core.data.recording import RecordingSpec, RecordingTask, record
+    from s2s.core.signals import terminate_as_interrupt
 
     cfg = CollectConfig(duration="1m")
     spec = RecordingSpec(cfg.seed, cfg.vehicle, cfg.rates, cfg.surface_types, cfg.mixed, cfg.driver, cfg.viz_hz)
-    log = tmp_path / "asphalt-0.mcap"
+    substeps, steps, log = cfg.rates.physics_hz // cfg.rates.control_hz, 600, tmp_path / "asphalt-0.mcap"
     writes, write_state = itertools.count(), mcap_log.RawLogWriter.write_state
 
     def interrupted(self, *args) -> None:
-        if next(writes) == 25:  # mid-step: a control step is physics_hz / control_hz writes
-            os.kill(os.getpid(), signal.SIGINT)
+        if next(writes) == 2 * substeps + 5:  # in the middle of the third control step
+            for signum in signals:
+                os.kill(os.getpid(), signum)
         write_state(self, *args)
 
     monkeypatch.setattr(mcap_log.RawLogWriter, "write_state", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        record(RecordingTask("asphalt", 0, 600, str(log)), spec)
-    states = log_summary(log)["topics"]["/vehicle/state"]
-    assert 25 < states < 600 * 20 and states % (cfg.rates.physics_hz // cfg.rates.control_hz) == 0
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # as the CLI has them (an in-process CLI test
+    terminate_as_interrupt()  # before this one may have left them ignored)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            record(RecordingTask("asphalt", 0, steps, str(log)), spec)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    assert log_summary(log)["topics"]["/vehicle/state"] == 3 * substeps
 
 
 def test_an_unfinished_log_is_recovered_up_to_its_last_complete_chunk(cli, tmp_path: Path) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import resource
 import shutil
 import signal
@@ -209,6 +210,25 @@ def test_sigterm_stops_collect_with_finished_logs_and_no_dataset(tmp_path: Path)
     assert len(finished) == 2 and not _logs(root, "*.partial")
     assert all(log_summary(p)["topics"]["/vehicle/state"] > 1000 for p in finished)
     assert Registry(root).list("dataset") == []
+
+
+def test_ctrl_c_stops_every_worker_between_control_steps_and_starts_no_queued_slice(tmp_path: Path) -> None:
+    """Ctrl-C reaches the whole process group and the parent passes SIGTERM on: two signals in each worker
+    within a control step. Four slices on two workers: the two running ones end with their logs finished and
+    every step whole; the queued ones never start."""
+    root = tmp_path / "registry"
+    proc = subprocess.Popen([sys.executable, "-m", "s2s", "--registry", str(root), "collect", "--surface", "asphalt",
+                             "--surface", "mixed", "--duration", "30m", "--workers", "2"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_for(lambda: len(_logs(root, "*.partial")) == 2 and all(p.stat().st_size > 1e6 for p in _logs(root, "*")),
+              proc)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal sends on Ctrl-C
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "no dataset published" in stderr and "Traceback" not in stderr
+    logs = sorted(p.name for p in (root / "runs").glob("collect-*/raw/*"))
+    assert logs == ["asphalt-0.mcap", "asphalt-1.mcap"], stderr[-2000:]
+    substeps = 200 // 10  # the default physics and control rates
+    assert all(log_summary(p)["topics"]["/vehicle/state"] % substeps == 0 for p in _logs(root, "*.mcap"))
 
 
 def test_sigkill_during_collect_leaves_a_recoverable_log_and_no_dataset(tmp_path: Path) -> None:

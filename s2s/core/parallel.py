@@ -17,7 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
 from s2s.core.errors import ConfigError
-from s2s.core.signals import terminate_as_interrupt
+from s2s.core.signals import STOP_SIGNALS
 
 GRACE_S = 10.0  # how long interrupted workers get to finish their files
 POLL_S = 0.2  # how often the parent passes the workers' progress on
@@ -31,10 +31,42 @@ _progress_queue: Any = None
 _local_report: Callable[[float], None] | None = None
 
 
+# In a worker process: whether an interrupt has arrived (then it starts no further task), and whether a task
+# is running. Only the first interrupt, and only in a task, raises: one that reached the pool's own loop would
+# kill the worker (the pool would count as broken, and the parent would kill the others before they finished
+# their files), and Ctrl-C brings two — the terminal's SIGINT, then the parent's SIGTERM — the second while
+# the task finishes its file.
+_stopping = False
+_running = False
+
+
 def _init_worker(q: Any) -> None:
     global _progress_queue
     _progress_queue = q
-    terminate_as_interrupt()  # the parent passes interrupts on as SIGTERM (SIGINT may be ignored in jobs)
+    # The parent passes interrupts on as SIGTERM; Ctrl-C also sends SIGINT, unless it is ignored (in jobs).
+    for sig in STOP_SIGNALS:
+        if sig == signal.SIGTERM or signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _stop_worker)
+
+
+def _stop_worker(_signum: int, _frame: object) -> None:
+    global _stopping
+    first, _stopping = not _stopping, True
+    if _running and first:
+        raise KeyboardInterrupt
+
+
+def _unless_stopping(fn: Callable[[T], R], task: T) -> R:
+    """``fn(task)`` in a worker process, unless an interrupt has already reached it: the pool hands a worker
+    its next task while the last one unwinds, and that task would only be killed half-written."""
+    global _running
+    _running = True  # before the check: an interrupt between the two then raises
+    try:
+        if _stopping:
+            raise KeyboardInterrupt
+        return fn(task)
+    finally:
+        _running = False
 
 
 def check_executor(executor: str, ray_address: str) -> None:
@@ -105,7 +137,7 @@ def ordered_results(fn: Callable[[T], R], tasks: Sequence[T], workers: int,
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                              initargs=(progress,)) as pool:
-        pending = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
+        pending = {pool.submit(_unless_stopping, fn, task): i for i, task in enumerate(tasks)}
         try:
             yield from in_task_order(pending, len(tasks), done_now, lambda future: future.result())
         except BaseException:  # an interrupt, a task that failed, or a caller that stopped reading (it failed)

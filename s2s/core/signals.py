@@ -87,7 +87,17 @@ def held_interrupts() -> Iterator[None]:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         for signum in dict.fromkeys(arrived):
-            signal.raise_signal(signum)
+            _deliver(signum, previous[signum])
+
+
+def _deliver(signum: int, handler: object) -> None:
+    """``signum`` to ``handler`` as if it arrived now. A Python handler is called, not reached through the
+    kernel: a thread may block the signal (a Ray worker blocks SIGINT; its cancel arrives through
+    ``_thread.interrupt_main``), and a raised one would stay pending for ever. An ignored one stays ignored."""
+    if callable(handler):
+        handler(signum, None)
+    elif handler != signal.SIG_IGN:  # the default action (or a handler installed outside Python)
+        signal.raise_signal(signum)
 
 
 def settle() -> None:

@@ -20,7 +20,7 @@ from s2s.core.driving.policy_driver import PolicyDriverConfig, drive_policy, exc
 from s2s.core.driving.session import ControlStep, DriverConfig, drive
 from s2s.core.parallel import report
 from s2s.core.policy.bundle import load_policy
-from s2s.core.signals import deferred_stop, ignoring_interrupts
+from s2s.core.signals import held_interrupts, ignoring_interrupts
 from s2s.core.sim import Rates, Simulator, SurfaceMap, SurfaceTypes, VehicleParams
 from s2s.core.transfer.lap import PolicyController
 
@@ -69,48 +69,53 @@ def layout_surface(spec: RecordingSpec, layout: str) -> SurfaceMap:
 def record(task: RecordingTask, spec: RecordingSpec) -> pa.Table:
     """Drive one task; episode ids in the returned table are local (0, 1, …).
 
-    SIGINT / SIGTERM (and Ray's cancel, which arrives as SIGINT) stop it at the end of a control step, never
-    inside a write to the log, which is then finished; any other failure leaves the ``.partial`` file for
+    A control step is recorded whole, in the rows and the log, or not at all: SIGINT / SIGTERM (Ray's cancel
+    arrives as SIGINT) are held back while it is written and then handled as the process handles them —
+    an interrupt finishes the log so far; any other failure leaves the ``.partial`` file for
     ``s2s logs recover``."""
     from s2s.core.sim import PyBulletCar
 
     surface = layout_surface(spec, task.layout)
     rng = np.random.default_rng(np.random.SeedSequence(_stream(task, spec)))
     rows, threads = RowBuffer(), torch.get_num_threads()
-    with deferred_stop() as stop:
-        car, log = PyBulletCar(spec.vehicle, surface, spec.rates), None
-        try:
+    car, log = PyBulletCar(spec.vehicle, surface, spec.rates), None
+    try:
+        with held_interrupts():  # an interrupt while the log opens finishes it (empty) below
             log = _StepLog(task, spec, surface) if task.log_path else None
-            for cs in _control_steps(car, task, spec, rng):
-                s = cs.state
-                rows.append(episode=cs.episode, step=cs.step, t=s.t, x=s.x, y=s.y, yaw=s.yaw, vx=s.vx, vy=s.vy,
-                            yaw_rate=s.yaw_rate, tau=cs.tau, delta=cs.delta, steer_rad=s.steer_rad,
-                            ax=float(np.mean([u.ax for u in cs.substeps])),
-                            ay=float(np.mean([u.ay for u in cs.substeps])),
-                            surface=s.surface, mu=surface.coefficients(s.surface).mu, layout=task.layout,
-                            maneuver=cs.maneuver)
+        for cs in _control_steps(car, task, spec, rng):
+            with held_interrupts():
+                rows.append(**_row(cs, surface, task.layout))
                 if log:
                     log.write(cs)
-                if len(rows) % PROGRESS_EVERY == 0:
-                    report(PROGRESS_EVERY * spec.rates.control_dt)
-                if stop.requested:
-                    raise KeyboardInterrupt
-            report((len(rows) % PROGRESS_EVERY) * spec.rates.control_dt)
-            if log:
+            if len(rows) % PROGRESS_EVERY == 0:
+                report(PROGRESS_EVERY * spec.rates.control_dt)
+        report((len(rows) % PROGRESS_EVERY) * spec.rates.control_dt)
+        if log:
+            with held_interrupts():  # a stop that arrives now is honoured once the log is finished
                 log.finish()
                 log = None
-        except KeyboardInterrupt:  # the log so far becomes a finished file, then stop
-            if log:
-                with ignoring_interrupts():
-                    log.finish()
-                log = None
-            raise
-        finally:
-            if log:
-                log.writer.abandon()  # any other failure: the .partial file stays for `s2s logs recover`
-            car.close()
-            torch.set_num_threads(threads)
+    except KeyboardInterrupt:  # the log so far becomes a finished file, then stop
+        if log:
+            with ignoring_interrupts():
+                log.finish()
+            log = None
+        raise
+    finally:
+        if log:
+            log.abandon()  # any other failure: the .partial file stays for `s2s logs recover`
+        car.close()
+        torch.set_num_threads(threads)
     return rows.to_table()
+
+
+def _row(cs: ControlStep, surface: SurfaceMap, layout: str) -> dict:
+    """One control step as a dataset row (:data:`s2s.core.data.dataset.COLUMNS`): the state at its start,
+    the command, the mean acceleration over its substeps."""
+    s = cs.state
+    return dict(episode=cs.episode, step=cs.step, t=s.t, x=s.x, y=s.y, yaw=s.yaw, vx=s.vx, vy=s.vy,
+                yaw_rate=s.yaw_rate, tau=cs.tau, delta=cs.delta, steer_rad=s.steer_rad,
+                ax=float(np.mean([u.ax for u in cs.substeps])), ay=float(np.mean([u.ay for u in cs.substeps])),
+                surface=s.surface, mu=surface.coefficients(s.surface).mu, layout=layout, maneuver=cs.maneuver)
 
 
 class _StepLog:
@@ -121,7 +126,11 @@ class _StepLog:
         self.layout, self.hz = task.layout, spec.rates.physics_hz
         self.viz_every = max(1, spec.rates.physics_hz // spec.viz_hz)
         self.tick = 0  # physics substeps written
-        self.writer.write_surface(0, surface.to_json()["patches"])
+        try:
+            self.writer.write_surface(0, surface.to_json()["patches"])
+        except BaseException:
+            self.writer.abandon()
+            raise
 
     def ns(self) -> int:
         return self.tick * 1_000_000_000 // self.hz  # exact for any rate
@@ -142,6 +151,9 @@ class _StepLog:
 
     def finish(self) -> None:
         self.writer.finish()
+
+    def abandon(self) -> None:
+        self.writer.abandon()
 
 
 def _stream(task: RecordingTask, spec: RecordingSpec) -> list[int]:

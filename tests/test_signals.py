@@ -1,0 +1,50 @@
+"""Interrupts held back around a write, then handed on: what decides whether a stop is honoured at all."""
+
+from __future__ import annotations
+
+import _thread
+import os
+import signal
+
+import pytest
+
+from s2s.core.signals import held_interrupts
+
+
+@pytest.fixture
+def python_default_sigint():
+    """SIGINT handled as in a fresh Python process (an in-process CLI test may have left it ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_a_signal_held_in_the_block_is_handled_when_it_ends(python_default_sigint) -> None:
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with held_interrupts():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("the rest of the block")
+    assert done == ["the rest of the block"]
+
+
+def test_a_held_interrupt_reaches_a_thread_that_blocks_the_signal(python_default_sigint) -> None:
+    """A Ray worker blocks SIGINT and receives its cancel through `_thread.interrupt_main`: handed on through
+    the kernel, the interrupt would stay pending for ever and the cancelled task run to its end."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with held_interrupts():
+                _thread.interrupt_main()
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a SIGINT left pending is dropped as it is unblocked
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+
+
+def test_an_ignored_signal_stays_ignored_after_the_block() -> None:
+    previous = signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        with held_interrupts():
+            os.kill(os.getpid(), signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
