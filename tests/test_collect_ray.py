@@ -6,9 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
-from pathlib import Path
 
 import pytest
 
@@ -16,6 +13,7 @@ from s2s.core import cluster
 from s2s.core.registry import Registry
 from s2s.core.registry.maintenance import verify
 from s2s.core.stages.collect import CollectConfig, run
+from tests.processes import Beside, holder_of, wait_for
 
 ray = pytest.importorskip("ray")
 
@@ -39,10 +37,16 @@ def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp
     expected = run(ONE_SLICE, Registry(tmp_path / "local"), show_progress=False)
     registry = Registry(tmp_path / "ray")
     killed: list[int] = []
-    killer = threading.Thread(target=_kill_the_writer_of_a_log, args=(registry.root / "runs", killed), daemon=True)
-    killer.start()
+
+    def kill_the_writer_of_a_log() -> None:  # SIGKILL the worker that writes a log (a Ray worker)
+        wait_for(lambda: any(holder_of(p) for p in (registry.root / "runs").glob("*/raw/*.mcap.partial")), 60)
+        pid = next(filter(None, map(holder_of, (registry.root / "runs").glob("*/raw/*.mcap.partial"))))
+        os.kill(pid, signal.SIGKILL)
+        killed.append(pid)
+
+    killer = Beside(kill_the_writer_of_a_log)
     got = run(ONE_SLICE, registry, show_progress=False, executor="ray")
-    killer.join(timeout=5)
+    killer.join()
     assert killed, "no worker was caught writing its log: the test proved nothing"
     assert got.digest == expected.digest
     assert [v.ref for v in registry.list()] == [got.ref]  # one version, nothing else published
@@ -55,7 +59,7 @@ def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_publish
                "--workers", "2", "--executor", "ray"]  # a Ray instance of its own, started by the command
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for(lambda: len(list((registry / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
+        wait_for(lambda: len(list((registry / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
         proc.send_signal(signal.SIGTERM)  # `kill PID`: Ray's own SIGTERM handler must not take it
         _, err = proc.communicate(timeout=60)
     finally:
@@ -65,34 +69,3 @@ def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_publish
     # The logs stay in the run folder, each finished by its task at the end of a control step.
     logs = sorted(p.name for p in registry.glob("runs/*/raw/*"))
     assert logs == ["mixed-0.mcap", "mixed-1.mcap"], err[-2000:]
-
-
-def _wait_for(condition, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.1)
-
-
-def _kill_the_writer_of_a_log(runs: Path, killed: list[int], timeout_s: float = 60.0) -> None:
-    """SIGKILL the first process found with an unfinished MCAP log under ``runs`` open (a Ray worker)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and not killed:
-        for partial in runs.glob("*/raw/*.mcap.partial"):
-            pid = _holder_of(partial)
-            if pid is not None and pid != os.getpid():
-                os.kill(pid, signal.SIGKILL)
-                killed.append(pid)
-                return
-        time.sleep(0.05)
-
-
-def _holder_of(path: Path) -> int | None:
-    target = str(path.resolve())
-    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
-        try:
-            if any(os.readlink(fd) == target for fd in fd_dir.iterdir()):
-                return int(fd_dir.parent.name)
-        except OSError:  # the process ended, or it is not ours to read
-            continue
-    return None

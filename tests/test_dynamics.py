@@ -191,12 +191,13 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
 
 
 def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> None:
-    """No wall-clock limit (max_minutes = 0, as `s2s reproduce` distils): a rerun gives the same model."""
+    """No wall-clock limit (max_minutes = 0, as the default and paper profiles distil): every epoch runs, and
+    a rerun gives the same model."""
     recipe = dict(PHYSICS_BRIEF, epochs=2, windows_per_epoch=1024, max_minutes=0)
     first, second = (distill(DistillConfig(model="ddm-re-c", name=f"dyn-again-{k}", **recipe), small_registry,
                              show_progress=False) for k in range(2))
     assert first.path("model.pt").read_bytes() == second.path("model.pt").read_bytes()
-    assert first.metrics["ade10_m"] == second.metrics["ade10_m"]
+    assert first.metrics["ade10_m"] == second.metrics["ade10_m"] and first.metrics["epochs"] == 2
 
 
 def test_a_mirror_image_flips_exactly_the_lateral_components() -> None:

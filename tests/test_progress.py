@@ -11,7 +11,7 @@ from s2s.core.progress import Progress
 @pytest.mark.parametrize("done, seconds, text", [
     (40_960, 2.0, "20,480 steps/s"),
     (3, 2.0, "1.5 steps/s"),
-    (1, 6.2, "6.2 s each"),  # slower than one per second: the time each takes, not "0 steps/s"
+    (1, 6.25, "0.16 steps/s"),  # slower than one per second: not a rounded "0 steps/s"
     (0, 1.0, "0 steps/s"),
 ])
 def test_the_rate_reads_at_every_speed(monkeypatch, done, seconds, text) -> None:

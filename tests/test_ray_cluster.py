@@ -3,9 +3,6 @@ and one lost in the middle of the work — what a lab's cluster does when a mach
 
 from __future__ import annotations
 
-import os
-import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -15,6 +12,7 @@ from s2s.core.pipeline.reproduce import Runner, run_steps
 from s2s.core.registry import Registry
 from s2s.core.registry.maintenance import verify
 from s2s.core.stages.collect import CollectConfig, run
+from tests.processes import Beside, holder_of, wait_for
 
 cluster_utils = pytest.importorskip("ray.cluster_utils")
 
@@ -38,14 +36,13 @@ def test_a_node_lost_mid_slice_is_retried_on_another_and_the_dataset_published_o
     removed = []
 
     def lose_a_node_once_both_slices_write() -> None:
-        _wait_for(lambda: len(list((registry.root / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
+        wait_for(lambda: len(list((registry.root / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
         cluster.remove_node(doomed, allow_graceful=False)  # its raylet and workers killed, as a machine lost
         removed.append(True)
 
-    remover = threading.Thread(target=lose_a_node_once_both_slices_write, daemon=True)
-    remover.start()
+    remover = Beside(lose_a_node_once_both_slices_write)
     got = run(TWO_SLICES, registry, show_progress=False, executor="ray", ray_address=cluster.address)
-    remover.join(timeout=5)
+    remover.join()
     assert removed, "the node was not removed while both slices ran: the test proved nothing"
     assert got.digest == expected.digest  # the lost slice driven again from its seed on the other node
     assert [v.ref for v in registry.list()] == [got.ref]
@@ -60,32 +57,21 @@ def test_a_node_lost_mid_step_is_retried_on_another_and_the_step_published_once(
     removed = []
 
     def lose_the_node_of_the_step() -> None:
-        _wait_for(lambda: list((registry.root / "runs").glob("*/raw/*.mcap.partial")), timeout_s=120)
-        writer = _holder_of(next((registry.root / "runs").glob("*/raw/*.mcap.partial")))
+        partials = lambda: list((registry.root / "runs").glob("*/raw/*.mcap.partial"))  # noqa: E731
+        wait_for(lambda: any(holder_of(p) for p in partials()), timeout_s=120)
+        writer = next(filter(None, map(holder_of, partials())))
         cluster.remove_node(next(node for node in nodes if _raylet_pid(node) == _parent_pid(writer)),
                             allow_graceful=False)
         removed.append(True)
 
-    remover = threading.Thread(target=lose_the_node_of_the_step, daemon=True)
-    remover.start()
+    remover = Beside(lose_the_node_of_the_step)
     lines: list[str] = []
     [outcome] = run_steps(steps, registry, Runner("test", executor="ray", ray_address=cluster.address),
                           log=lines.append)
-    remover.join(timeout=5)
+    remover.join()
     assert removed, "the step's node was not removed while it ran: the test proved nothing"
     assert outcome.version.digest == expected.digest and [v.ref for v in registry.list()] == [outcome.version.ref]
     assert verify(registry) == (1, []), lines
-
-
-def _holder_of(path: Path) -> int:
-    target = str(path.resolve())
-    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
-        try:
-            if any(os.readlink(fd) == target for fd in fd_dir.iterdir()):
-                return int(fd_dir.parent.name)
-        except OSError:  # the process ended, or it is not ours to read
-            continue
-    raise AssertionError(f"no process holds {path}")
 
 
 def _parent_pid(pid: int) -> int:
@@ -94,10 +80,3 @@ def _parent_pid(pid: int) -> int:
 
 def _raylet_pid(node) -> int:  # noqa: ANN001 — ray._private.node.Node
     return node.all_processes["raylet"][0].process.pid
-
-
-def _wait_for(condition, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.05)

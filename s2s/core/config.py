@@ -35,6 +35,7 @@ from s2s.core.errors import ConfigError, S2SError
 
 C = TypeVar("C", bound="Config")
 INT_LIMIT = 2**63 - 1  # what SQLite, torch seeds and int64 tensors hold
+NO_TIME_LIMIT = 0.0  # a stage's max_minutes (train, distill): no wall-clock limit, its budget alone decides
 _MISSING = dataclasses.MISSING
 
 

@@ -42,12 +42,10 @@ class Progress:
         return (self.done - self._before) / max(time.monotonic() - self._start, 1e-9)
 
     def rate_text(self) -> str:
-        """The rate as a person reads it: "2,048 steps/s", "1.5 epochs/s", or, below one per second, the
-        time each takes ("6.2 s each": a rounded "0 epochs/s" said nothing)."""
-        rate = self.rate()
-        if 0 < rate < 1:
-            return f"{1 / rate:,.1f} s each"
-        return f"{rate:,.{0 if rate >= 10 or rate == 0 else 1}f} {self.unit}/s"
+        """The rate as a person reads it: "2,048 steps/s", and below ten two significant digits ("1.5 sim-s/s",
+        "0.16 epochs/s": a rounded "0 epochs/s" said nothing)."""
+        rate = max(self.rate(), 0.0)  # a retried Ray task's progress taken back can dip it below zero
+        return f"{rate:,.0f} {self.unit}/s" if rate >= 10 or rate <= 0 else f"{rate:.2g} {self.unit}/s"
 
     @contextmanager
     def running(self) -> Iterator[Progress]:

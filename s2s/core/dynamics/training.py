@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from s2s.core import conventions as cv
+from s2s.core.config import NO_TIME_LIMIT
 from s2s.core.dynamics.base import DynamicsModel
 from s2s.core.dynamics.windows import Windows
 
@@ -31,7 +32,7 @@ class FitSettings:
     weight_decay: float
     warmup_steps: int
     patience: int
-    max_minutes: float  # 0 = no wall-clock budget
+    max_minutes: float  # config.NO_TIME_LIMIT: none
     windows_per_epoch: int  # 0 = all training windows every epoch
     validation_windows: int  # cap on windows scored per validation pass
     grad_clip: float
@@ -128,7 +129,8 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
             result.stopped = "early-stopping"
             break
         # Stop before an epoch that would not finish inside the budget (epochs take about equally long).
-        if s.max_minutes > 0 and time.monotonic() - start + (time.monotonic() - epoch_start) > 60 * s.max_minutes:
+        projected = time.monotonic() - start + (time.monotonic() - epoch_start)
+        if s.max_minutes != NO_TIME_LIMIT and projected > 60 * s.max_minutes:
             result.stopped = "time"
             break
     model.load_state_dict(best_state)

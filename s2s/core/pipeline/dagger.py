@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from s2s.core.artifacts import DYNAMICS, DynamicsMeta, PolicyMeta, RoundMeta
-from s2s.core.config import Config, option
+from s2s.core.config import NO_TIME_LIMIT, Config, option
 from s2s.core.errors import ConfigError, S2SError
 from s2s.core.pipeline.plan import Step
 from s2s.core.pipeline.reproduce import Outcome, Runner, run_steps
@@ -132,7 +132,8 @@ def _distill(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, An
     first, *more = start.datasets
     return {**_inherited(start.dynamics), "dataset": _pinned(first),
             "more_datasets": [*map(_pinned, more), *(f"@dagger/r{k}/collect" for k in range(1, r + 1))],
-            "init": init, "epochs": cfg.distill_epochs, "max_minutes": 0, "name": f"{start.policy.name}-dyn-r{r}"}
+            "init": init, "epochs": cfg.distill_epochs, "max_minutes": NO_TIME_LIMIT,
+            "name": f"{start.policy.name}-dyn-r{r}"}
 
 
 def _train(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, Any]:

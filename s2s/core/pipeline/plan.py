@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from s2s.core.config import NO_TIME_LIMIT
 from s2s.core.dynamics.families import CONDITIONAL, PLAIN
 from s2s.core.policy.naming import PREFIX, policy_name
 from s2s.core.transfer.expert import EXPERTS
@@ -60,16 +61,16 @@ SCALES = {
     "default": Scale(collect={"duration": "1h", "workers": 2},
                      # An epoch budget, no time limit: a wall-clock one gave the slowest family 7 of its 40
                      # epochs beside another step (--jobs 2) and the seeded study one under-trained model.
-                     distill={"epochs": 40, "max_minutes": 0},
+                     distill={"epochs": 40, "max_minutes": NO_TIME_LIMIT},
                      # A step budget, not a time one: the same policies on a slow or a busy machine.
                      train={"steps": 1_200_000},
                      # Two cars side by side: a deployment is the same on any number of workers.
                      deploy={"runs": 10, "workers": 2}, efficiency={},
                      train_scenes=1000),
     # The paper's scale: 8 h of data, 20-epoch distillations (the paper's took 14 minutes), 19-minute PPO
-    # runs (12 M-step budget).
+    # runs (12 M-step budget; PPO keeps its time limit until the paper-scale run sets a step budget that fits).
     "paper": Scale(collect={"duration": "4h", "workers": 2},
-                   distill={"epochs": 20, "max_minutes": 0},
+                   distill={"epochs": 20, "max_minutes": NO_TIME_LIMIT},
                    train={"steps": 12_000_000, "max_minutes": 19.0},
                    deploy={"runs": 10, "workers": 2}, efficiency={"worlds": 1024},
                    train_scenes=1000),

@@ -64,7 +64,7 @@ class ReproduceConfig(Config):
     @property
     def side_by_side(self) -> bool:
         """Whether steps may run at once (their times then overlap)."""
-        return side_by_side(self.jobs, self.executor)
+        return runs_side_by_side(self.jobs, self.executor)
 
     def validate(self) -> None:
         self.check_with(device=check_device)
@@ -73,7 +73,7 @@ class ReproduceConfig(Config):
         check_executor(self.executor, self.ray_address)
 
 
-def side_by_side(jobs: int, executor: str) -> bool:
+def runs_side_by_side(jobs: int, executor: str) -> bool:
     """Whether steps run at once: more than one job, or as Ray tasks (a pool however many jobs)."""
     return jobs > 1 or executor == RAY
 
@@ -136,7 +136,7 @@ def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = 
     ``runner.jobs`` > 1 side by side (:func:`_side_by_side`)."""
     for step in steps:  # every step's config checked before the first one runs, inputs as placeholders
         _config(step, STAGES[step.stage], {}, runner.device)
-    if side_by_side(runner.jobs, runner.executor) and not runner.plan_only:
+    if runs_side_by_side(runner.jobs, runner.executor) and not runner.plan_only:
         return _side_by_side(steps, registry, runner, log)
     made: dict[str, Version] = {}
     outcomes = []

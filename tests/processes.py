@@ -1,0 +1,57 @@
+"""Helpers for tests that watch other processes: wait for a condition, find who holds a file, and run a
+watcher beside the code under test without losing its failure."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+
+def wait_for(condition: Callable[[], object], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def holder_of(path: Path) -> int | None:
+    """The PID of a process (other than this one) with ``path`` open, or None."""
+    target = str(path.resolve())
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        pid = int(fd_dir.parent.name)
+        if pid == os.getpid():
+            continue
+        try:
+            fds = list(fd_dir.iterdir())
+        except OSError:  # the process ended, or it is not ours to read
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(fd) == target:
+                    return pid
+            except OSError:  # that descriptor closed meanwhile
+                continue
+    return None
+
+
+class Beside:
+    """``fn()`` in a thread beside the code under test; :meth:`join` re-raises whatever it raised."""
+
+    def __init__(self, fn: Callable[[], None]):
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, args=(fn,), daemon=True)
+        self.thread.start()
+
+    def _run(self, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except BaseException as err:  # noqa: BLE001 — handed to the test's thread in join()
+            self.error = err
+
+    def join(self, timeout_s: float = 5.0) -> None:
+        self.thread.join(timeout_s)
+        if self.error is not None:
+            raise self.error
