@@ -33,15 +33,16 @@ def test_ray_workers_make_the_dataset_the_local_workers_make(tmp_path, local_ray
         "raw/asphalt-0.mcap", "raw/asphalt-1.mcap", "raw/mixed-0.mcap", "raw/mixed-1.mcap"]
 
 
-def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp_path, local_ray) -> None:
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])  # a process killed; a node shutting down
+def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp_path, local_ray, how) -> None:
     expected = run(ONE_SLICE, Registry(tmp_path / "local"), show_progress=False)
     registry = Registry(tmp_path / "ray")
     killed: list[int] = []
 
-    def kill_the_writer_of_a_log() -> None:  # SIGKILL the worker that writes a log (a Ray worker)
+    def kill_the_writer_of_a_log() -> None:  # the worker that writes a log (a Ray worker)
         wait_for(lambda: any(holder_of(p) for p in (registry.root / "runs").glob("*/raw/*.mcap.partial")), 60)
         pid = next(filter(None, map(holder_of, (registry.root / "runs").glob("*/raw/*.mcap.partial"))))
-        os.kill(pid, signal.SIGKILL)
+        os.kill(pid, how)
         killed.append(pid)
 
     killer = Beside(kill_the_writer_of_a_log)
