@@ -4,6 +4,7 @@ watcher beside the code under test without losing its failure."""
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -15,6 +16,17 @@ def wait_for(condition: Callable[[], object], timeout_s: float) -> None:
     while not condition():
         assert time.monotonic() < deadline, "timed out"
         time.sleep(0.05)
+
+
+def typed_at_a_terminal() -> None:
+    """``preexec_fn``: SIGINT as a command typed at a terminal has it (under a test run started in the
+    background the command would inherit it ignored, and Ctrl-C rightly do nothing)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def started_in_the_background() -> None:
+    """``preexec_fn``: SIGINT ignored, as a script's ``command &`` (or a CI runner) leaves it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def holder_of(path: Path) -> int | None:

@@ -13,7 +13,7 @@ from s2s.core import cluster
 from s2s.core.registry import Registry
 from s2s.core.registry.maintenance import verify
 from s2s.core.stages.collect import CollectConfig, run
-from tests.processes import Beside, holder_of, wait_for
+from tests.processes import Beside, holder_of, started_in_the_background, typed_at_a_terminal, wait_for
 
 ray = pytest.importorskip("ray")
 
@@ -54,11 +54,13 @@ def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp
     assert verify(registry) == (1, []) and not list((registry.root / "runs").iterdir())  # no run folder left
 
 
-def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_published(tmp_path) -> None:
+# Ray cancels a task by SIGINT; started in the background, the command and its Ray workers inherit it ignored.
+@pytest.mark.parametrize("started", [typed_at_a_terminal, started_in_the_background])
+def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_published(tmp_path, started) -> None:
     registry = tmp_path / "reg"
     command = [sys.executable, "-m", "s2s", "--registry", str(registry), "collect", "--duration", "20m",
                "--workers", "2", "--executor", "ray"]  # a Ray instance of its own, started by the command
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=started)
     try:
         wait_for(lambda: len(list((registry / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
         proc.send_signal(signal.SIGTERM)  # `kill PID`: Ray's own SIGTERM handler must not take it

@@ -12,6 +12,7 @@ from s2s.core import conventions as cv
 from s2s.core.artifacts import DeploymentMeta, RoundMeta
 from s2s.core.errors import S2SError
 from s2s.core.pipeline import stages as stage_table
+from s2s.core.pipeline.dagger import DaggerConfig, plan, starting_point
 from s2s.core.registry import Registry
 from s2s.core.report.build import MISSING, build
 from s2s.core.report.tables import BY_KEY
@@ -102,3 +103,13 @@ def test_the_studys_table_skips_a_rounds_deployment_and_the_rounds_table_takes_i
     rounds = build(registry, BY_KEY["redistill-transfer"])
     taken = {tuple(cells[:2]): [v.name for v in group] for cells, group in zip(rounds.cells, rounds.groups)}
     assert taken[("1", "7 ice patches")] == ["round"] and taken[("0", "7 ice patches")] == []
+
+
+def test_policy_weight_gives_the_policys_data_its_share_of_each_redistillation(start: Registry) -> None:
+    first = starting_point(start, "p0")
+    distills = lambda weight: [s.settings for s in plan(DaggerConfig(policy="p0", rounds=2, policy_weight=weight),  # noqa: E731
+                                                      first) if s.stage == "distill"]
+    one, two = distills(0.5)
+    assert one["mix_weights"] == [0.5, 0.5] and two["mix_weights"] == [0.5, 0.25, 0.25]
+    assert len(two["more_datasets"]) + 1 == len(two["mix_weights"])  # one weight per dataset, in order
+    assert all("mix_weights" not in d for d in distills(0.0))  # by size, as before the option

@@ -15,6 +15,7 @@ from s2s.core.driving.policy_driver import PolicyDriverConfig
 from s2s.core.driving.session import DriverConfig
 from s2s.core.driving.supervisor import SupervisorConfig
 from s2s.core.dynamics.sources import combine
+from s2s.core.dynamics.training import epoch_order
 from s2s.core.dynamics.windows import Steps, split_episodes
 from s2s.core.registry import Registry
 from s2s.core.stages.collect import CollectConfig, run as collect
@@ -136,4 +137,39 @@ def test_a_warm_start_that_does_not_fit_is_one_line(policy_data, change, message
         assert cli("distill", *TINY_DISTILL, "--dataset", scripted.ref, "--name", "dyn-w").exit_code == 0
     result = cli("distill", *TINY_DISTILL, *change, "--dataset", scripted.ref, "--init", "dyn-w",
                  "--name", "dyn-x")
+    assert result.exit_code != 0 and result.stderr.count("\n") == 1 and message in result.stderr
+
+
+def test_mix_weights_set_each_datasets_share_of_an_epoch(policy_data) -> None:
+    registry, with_policy, scripted = policy_data
+    cli = Cli(registry.root)
+    shares = {}
+    for name, weights in (("dyn-sized", ()), ("dyn-mixed", ("--set", "mix_weights=[1, 3]"))):
+        result = cli("distill", *TINY_DISTILL, "--dataset", scripted.ref, "--dataset", with_policy.ref, *weights,
+                     "--name", name)
+        assert result.exit_code == 0, result.stderr
+        training = json.loads(registry.get(name, kind="dynamics").path("training.json").read_text())
+        shares[name] = [d["draw_share"] for d in training["datasets"]]
+        windows = [d["train_windows"] for d in training["datasets"]]
+    assert shares["dyn-mixed"] == [0.25, 0.75]
+    assert shares["dyn-sized"] == pytest.approx([w / sum(windows) for w in windows], abs=1e-4)
+
+
+def test_an_epoch_drawn_by_mix_weights_follows_them() -> None:
+    ends = np.arange(400)
+    draw = np.where(ends < 100, 0.25 / 100, 0.75 / 300)  # the first 100 windows: a quarter of the draws
+    order = epoch_order(np.random.default_rng(0), ends, 20_000, draw)
+    assert len(order) == 20_000 and np.mean(order < 100) == pytest.approx(0.25, abs=0.01)
+    shuffled = epoch_order(np.random.default_rng(0), ends, 400)
+    assert np.array_equal(np.sort(shuffled), ends)  # without weights: every window once
+
+
+@pytest.mark.parametrize("weights, message", [
+    ("[1]", "1 weights for 2 datasets"),
+    ("[1, 0]", "every weight must be > 0"),
+])
+def test_mix_weights_that_do_not_fit_are_one_line(policy_data, weights, message) -> None:
+    registry, with_policy, scripted = policy_data
+    result = Cli(registry.root)("distill", *TINY_DISTILL, "--dataset", scripted.ref, "--dataset", with_policy.ref,
+                                "--set", f"mix_weights={weights}")
     assert result.exit_code != 0 and result.stderr.count("\n") == 1 and message in result.stderr

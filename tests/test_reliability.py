@@ -31,6 +31,7 @@ from s2s.core.registry import Registry
 from s2s.core.scenes.artifact import generated_set
 from tests.conftest import REPO
 from tests.helpers.models import publish_model, publish_policy
+from tests.processes import typed_at_a_terminal
 
 TINY_TRAIN = ["--set", "env.worlds=8", "--set", "ppo.minibatch=256", "--set", "train_scenes=8",
               "--set", "ppo.checkpoint_every=1000", "--set", "evaluate=false"]
@@ -219,7 +220,8 @@ def test_ctrl_c_stops_every_worker_between_control_steps_and_starts_no_queued_sl
     root = tmp_path / "registry"
     proc = subprocess.Popen([sys.executable, "-m", "s2s", "--registry", str(root), "collect", "--surface", "asphalt",
                              "--surface", "mixed", "--duration", "30m", "--workers", "2"], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=typed_at_a_terminal)
     _wait_for(lambda: len(_logs(root, "*.partial")) == 2 and all(p.stat().st_size > 1e6 for p in _logs(root, "*")),
               proc)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal sends on Ctrl-C

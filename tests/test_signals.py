@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from s2s.core.signals import held_interrupts
+from s2s.core.signals import cancellable, held_interrupts
 
 
 @pytest.fixture
@@ -48,3 +48,17 @@ def test_an_ignored_signal_stays_ignored_after_the_block() -> None:
             os.kill(os.getpid(), signal.SIGTERM)
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def test_a_cancel_reaches_a_task_whose_process_inherited_sigint_ignored() -> None:
+    """A command started in the background or under `nohup` ignores SIGINT, and so do the Ray workers it
+    starts: Ray's cancel (`_thread.interrupt_main`) was dropped and the task ran on until killed."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with cancellable():
+                _thread.interrupt_main()
+                signal.pthread_sigmask(signal.SIG_BLOCK, [])  # a point where Python runs pending handlers
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # ignored again after the task
+    finally:
+        signal.signal(signal.SIGINT, previous)

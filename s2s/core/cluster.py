@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 
 from s2s.core.errors import ConfigError, S2SError
 from s2s.core.parallel import GRACE_S, POLL_S, in_task_order, reporting_to
+from s2s.core.signals import cancellable
 
 CONNECT_TIMEOUT_S = 5.0  # for a cluster address to answer at all
 RETRIES = 2  # attempts after a worker's death (a node lost, a process killed); a task that raises is not retried
@@ -193,7 +194,8 @@ def _announced(fn: Callable[..., R], token: str, lifecycle: Any, *args: Any) -> 
     """``fn(*args)`` inside a Ray worker, telling ``lifecycle`` when it starts and when it has unwound."""
     lifecycle.put((STARTED, token))
     try:
-        return fn(*args)
+        with cancellable():
+            return fn(*args)
     finally:
         lifecycle.put((ENDED, token))
 

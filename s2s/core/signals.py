@@ -90,6 +90,21 @@ def held_interrupts() -> Iterator[None]:
             _deliver(signum, previous[signum])
 
 
+@contextlib.contextmanager
+def cancellable() -> Iterator[None]:
+    """SIGINT raises ``KeyboardInterrupt`` within the block even where the process inherited it ignored (a
+    command started in the background or under ``nohup``, and every process it starts): a Ray worker learns
+    of its task's cancel by SIGINT alone, and an ignored one left the cancelled task running until killed."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) != signal.SIG_IGN:
+        yield
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _deliver(signum: int, handler: object) -> None:
     """``signum`` to ``handler`` as if it arrived now. A Python handler is called, not reached through the
     kernel: a thread may block the signal (a Ray worker blocks SIGINT; its cancel arrives through

@@ -35,6 +35,11 @@ class Sources:
     def val_episodes(self) -> np.ndarray:
         return np.concatenate(self.val)
 
+    def source_of(self, episodes: np.ndarray) -> np.ndarray:
+        """``[N]`` index of the source each of ``episodes [N]`` (shifted ids) belongs to."""
+        # side="right": a source without episodes shares its first id with the next one, which owns it.
+        return np.searchsorted(np.asarray(self.first_episode), episodes, side="right") - 1
+
 
 def combine(tables: list[pa.Table], validation: float, seed: int) -> Sources:
     """The sources' tables (dataset schema) as one :class:`Sources`, split with ``seed``."""

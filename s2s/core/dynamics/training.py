@@ -90,7 +90,10 @@ def validation_loss(model: DynamicsModel, windows: Windows, ends: np.ndarray, ba
 
 
 def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, device: torch.device,
-        on_epoch=lambda result: None) -> FitResult:
+        on_epoch=lambda result: None, draw: np.ndarray | None = None) -> FitResult:
+    """Train ``model`` on ``train``, keeping the epoch with the best loss on ``val``. ``draw [len(train)]``:
+    the probability of drawing each training window, epochs then drawn with replacement (a mix of sources);
+    None: every window once per epoch, shuffled."""
     rng = np.random.default_rng(s.seed)  # epoch shuffles
     flips = torch.Generator().manual_seed(s.seed)  # which training windows are mirrored
     val_rng = np.random.default_rng([s.seed, 1])  # the validation subsample, independent of the shuffles
@@ -105,7 +108,7 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
     model.train()
     for epoch in range(1, s.epochs + 1):
         epoch_start = time.monotonic()
-        order = rng.permutation(train.ends)[:per_epoch]
+        order = epoch_order(rng, train.ends, per_epoch, draw)
         train_loss = 0.0
         for i in range(0, per_epoch, s.batch_size):
             batch = order[i:i + s.batch_size]
@@ -137,6 +140,15 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
     model.eval()
     result.wall_s = time.monotonic() - start
     return result
+
+
+def epoch_order(rng: np.random.Generator, ends: np.ndarray, per_epoch: int,
+                draw: np.ndarray | None = None) -> np.ndarray:
+    """``[per_epoch]`` window ends of one epoch: a shuffled prefix of ``ends [W]``, or drawn with replacement
+    with probabilities ``draw [W]``."""
+    if draw is None:
+        return rng.permutation(ends)[:per_epoch]
+    return rng.choice(ends, per_epoch, replace=True, p=draw)
 
 
 def _lr_factor(step: int, warmup: int, total: int) -> float:

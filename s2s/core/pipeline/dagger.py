@@ -37,8 +37,8 @@ from s2s.core.registry.refs import digest_ref
 from s2s.core.runtime import check_device
 
 # Fields of the starting artifacts' configs a round does not inherit: its own names, inputs and run settings.
-_NOT_INHERITED = {"name", "init", "dataset", "more_datasets", "dynamics", "scenes", "device", "threads", "evaluate",
-                  "steps", "max_minutes"}
+_NOT_INHERITED = {"name", "init", "dataset", "more_datasets", "mix_weights", "dynamics", "scenes", "device",
+                  "threads", "evaluate", "steps", "max_minutes"}
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,9 @@ class DaggerConfig(Config):
     workers: int = option(2, "Collect worker processes.", ge=1, le=64)
     distill_epochs: int = option(10, "Epochs of each warm-started distillation (no time limit: a busy machine "
                                      "fits the same model; early stopping as the starting model's recipe).", ge=1)
+    policy_weight: float = option(0.0, "Share of each re-distillation epoch drawn from the policy's data (all "
+                                       "rounds so far together; distill mix_weights); 0 = by its size beside "
+                                       "the driver's data.", ge=0, lt=1)
     train_steps: int = option(600_000, "PPO env steps of each round's training (from the previous policy).",
                               ge=1)
     lr: float = option(3e-4, "PPO learning rate of each round's training (a fine-tuning rate).", gt=0)
@@ -133,7 +136,17 @@ def _distill(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, An
     return {**_inherited(start.dynamics), "dataset": _pinned(first),
             "more_datasets": [*map(_pinned, more), *(f"@dagger/r{k}/collect" for k in range(1, r + 1))],
             "init": init, "epochs": cfg.distill_epochs, "max_minutes": NO_TIME_LIMIT,
-            "name": f"{start.policy.name}-dyn-r{r}"}
+            **_mix_weights(cfg.policy_weight, len(start.datasets), r), "name": f"{start.policy.name}-dyn-r{r}"}
+
+
+def _mix_weights(policy_weight: float, driver_datasets: int, rounds: int) -> dict[str, list[float]]:
+    """Round ``rounds``' distill mix weights: the starting datasets share ``1 - policy_weight``, the rounds'
+    policy data ``policy_weight``, each equally; none (each by its size, and the step keys of rounds planned
+    before the option) when ``policy_weight`` is 0."""
+    if not policy_weight:
+        return {}
+    return {"mix_weights": [(1 - policy_weight) / driver_datasets] * driver_datasets
+            + [policy_weight / rounds] * rounds}
 
 
 def _train(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, Any]:

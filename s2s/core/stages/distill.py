@@ -33,7 +33,7 @@ from s2s.core.dynamics.base import DynamicsModel, ModelSpec, VehicleConstants
 from s2s.core.dynamics.evaluation import held_out_errors, model_predictor, straight_line_drift
 from s2s.core.dynamics.families import FAMILIES, NAMES
 from s2s.core.dynamics.models import load_model, make_model, save_model
-from s2s.core.dynamics.sources import combine
+from s2s.core.dynamics.sources import Sources, combine
 from s2s.core.dynamics.training import FitSettings, fit
 from s2s.core.dynamics.windows import Windows
 from s2s.core.errors import ConfigError, S2SError
@@ -56,6 +56,10 @@ class DistillConfig(Config):
     more_datasets: tuple[str, ...] = option((), "More dataset refs to train on beside `dataset` (e.g. a "
                                                 "policy's own states, `s2s collect --policy`), each split by "
                                                 "episode on its own; same car and control rate.")
+    mix_weights: tuple[float, ...] = option((), "Share of each epoch's training windows drawn from each dataset, "
+                                                "in the order given (`dataset` first), e.g. [1, 3]: a quarter "
+                                                "from the first; epochs are then drawn with replacement. Empty: "
+                                                "every window once per epoch (each dataset by its size).")
     init: str = option("", "Dynamics ref to start from (a warm start): the same model — family, horizon, dt, "
                            "sizes and car; its normalisation is kept.")
     subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
@@ -91,6 +95,12 @@ class DistillConfig(Config):
         self.check_with(device=check_device)
         if self.d_model % self.heads:
             raise ConfigError(f"DistillConfig.heads = {self.heads}: must divide d_model ({self.d_model})")
+        datasets = 1 + len(self.more_datasets)
+        if self.mix_weights and len(self.mix_weights) != datasets:
+            raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: {len(self.mix_weights)} "
+                              f"weights for {datasets} datasets (one per --dataset, in order)")
+        if any(w <= 0 for w in self.mix_weights):
+            raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: every weight must be > 0")
 
     @property
     def artifact_name(self) -> str:
@@ -128,9 +138,11 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                      _vehicle_constants(dataset))
     model = _warm_start(init, spec) if init else _fresh_model(spec, windows, train)
     model.to(device)
+    draw = _mix_draw(sources, train, datasets, cfg) if cfg.mix_weights else None
     progress = Progress(f"distill {cfg.model}", cfg.epochs, "epochs", enabled=show_progress)
     with progress.running():
-        result = fit(model, train, val, _fit_settings(cfg), device, on_epoch=lambda r: progress.advance(1))
+        result = fit(model, train, val, _fit_settings(cfg), device, on_epoch=lambda r: progress.advance(1),
+                     draw=draw)
     if not math.isfinite(result.best_val_loss):
         raise S2SError(f"distill {cfg.model} on {dataset.ref}: the validation loss was never finite in "
                        f"{result.epochs_run} epochs (learning rate {cfg.lr:g}); nothing was published")
@@ -153,8 +165,9 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
             "subset": cfg.training_subset, "train_episodes": len(train_eps), "val_episodes": len(val_eps),
             "datasets": [{"ref": d.ref, "digest": d.digest, "first_episode": first, "train_episodes": len(tr),
-                          "val_episodes": len(va)}
-                         for d, first, tr, va in zip(datasets, sources.first_episode, sources.train, sources.val)],
+                          "val_episodes": len(va), "train_windows": int(n), "draw_share": share}
+                         for d, first, tr, va, n, share in zip(datasets, sources.first_episode, sources.train,
+                                                               sources.val, *_draw_shares(sources, train, draw))],
             "init": init.ref if init else None,
         }))
         (out.path / DYNAMICS.open_loop).write_text(strict_json.dumps(by_step))
@@ -163,6 +176,29 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                                                 subset=cfg.training_subset)))
     assert out.version is not None
     return out.version
+
+
+def _mix_draw(sources: Sources, train: Windows, datasets: list[Version], cfg: DistillConfig) -> np.ndarray:
+    """``[len(train)]`` probability of drawing each training window: dataset k's windows share
+    ``mix_weights[k]`` of the total, equally among them."""
+    source = sources.source_of(train.steps.episode[train.ends])
+    counts = np.bincount(source, minlength=len(datasets))
+    for d, count in zip(datasets, counts):
+        if count == 0:
+            raise S2SError(f"dataset {d.ref}: no training windows on the {cfg.training_subset} subset to draw "
+                           "its mix weight from")
+    p = np.asarray(cfg.mix_weights)[source] / counts[source]
+    return p / p.sum()
+
+
+def _draw_shares(sources: Sources, train: Windows, draw: np.ndarray | None) -> tuple[np.ndarray, list]:
+    """Each source's training windows, and the share of an epoch drawn from it (its windows' share unless
+    ``draw`` says otherwise)."""
+    source = sources.source_of(train.steps.episode[train.ends])
+    counts = np.bincount(source, minlength=len(sources.first_episode))
+    weights = np.ones(len(train)) if draw is None else draw
+    mass = np.bincount(source, weights=weights, minlength=len(counts))
+    return counts, [round(float(m / max(mass.sum(), 1e-12)), 4) for m in mass]
 
 
 def _common_control_period(datasets: list[Version]) -> float:
