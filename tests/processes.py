@@ -9,13 +9,18 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
-def wait_for(condition: Callable[[], object], timeout_s: float) -> None:
+def wait_for(condition: Callable[[], T], timeout_s: float) -> T:
+    """The first truthy value ``condition()`` gives, polled until ``timeout_s`` (then the test fails)."""
     deadline = time.monotonic() + timeout_s
-    while not condition():
+    while not (value := condition()):
         assert time.monotonic() < deadline, "timed out"
         time.sleep(0.05)
+    return value
 
 
 def typed_at_a_terminal() -> None:

@@ -40,8 +40,8 @@ def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp
     killed: list[int] = []
 
     def kill_the_writer_of_a_log() -> None:  # the worker that writes a log (a Ray worker)
-        wait_for(lambda: any(holder_of(p) for p in (registry.root / "runs").glob("*/raw/*.mcap.partial")), 60)
-        pid = next(filter(None, map(holder_of, (registry.root / "runs").glob("*/raw/*.mcap.partial"))))
+        pid = wait_for(lambda: next(filter(None, map(holder_of, (registry.root / "runs").glob("*/raw/*.mcap.partial"))),
+                                    None), 60)
         os.kill(pid, how)
         killed.append(pid)
 

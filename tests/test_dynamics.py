@@ -191,8 +191,8 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
 
 
 def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> None:
-    """No wall-clock limit (max_minutes = 0, as the default and paper profiles distil): every epoch runs, and
-    a rerun gives the same model."""
+    """A rerun of a recipe gives the same model, bit for bit: what a step key promises. (Without a wall-clock
+    limit, as the default and paper profiles distil; with one a busier machine may stop at another epoch.)"""
     recipe = dict(PHYSICS_BRIEF, epochs=2, windows_per_epoch=1024, max_minutes=0)
     first, second = (distill(DistillConfig(model="ddm-re-c", name=f"dyn-again-{k}", **recipe), small_registry,
                              show_progress=False) for k in range(2))

@@ -12,6 +12,8 @@ from s2s.core.progress import Progress
     (40_960, 2.0, "20,480 steps/s"),
     (3, 2.0, "1.5 steps/s"),
     (1, 6.25, "0.16 steps/s"),  # slower than one per second: not a rounded "0 steps/s"
+    (1, 40_000.0, "0.000025 steps/s"),  # never an exponent
+    (99, 10.0, "9.9 steps/s"),
     (0, 1.0, "0 steps/s"),
 ])
 def test_the_rate_reads_at_every_speed(monkeypatch, done, seconds, text) -> None:

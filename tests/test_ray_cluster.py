@@ -36,14 +36,15 @@ def test_a_node_lost_mid_slice_is_retried_on_another_and_the_dataset_published_o
     removed = []
 
     def lose_a_node_once_both_slices_write() -> None:
-        wait_for(lambda: len(list((registry.root / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
+        writers = wait_for(lambda: len(held := _writers(registry)) == 2 and held, timeout_s=120)
+        log = next(path for path, pid in writers.items() if _parent_pid(pid) == _raylet_pid(doomed))
         cluster.remove_node(doomed, allow_graceful=False)  # its raylet and workers killed, as a machine lost
-        removed.append(True)
+        removed.append(log.exists())  # its slice's log left unfinished: the slice must be driven again
 
     remover = Beside(lose_a_node_once_both_slices_write)
     got = run(TWO_SLICES, registry, show_progress=False, executor="ray", ray_address=cluster.address)
     remover.join()
-    assert removed, "the node was not removed while both slices ran: the test proved nothing"
+    assert removed == [True], "the node was not removed mid-slice: the test proved nothing"
     assert got.digest == expected.digest  # the lost slice driven again from its seed on the other node
     assert [v.ref for v in registry.list()] == [got.ref]
     assert verify(registry) == (1, []) and not list((registry.root / "runs").iterdir())
@@ -57,9 +58,7 @@ def test_a_node_lost_mid_step_is_retried_on_another_and_the_step_published_once(
     removed = []
 
     def lose_the_node_of_the_step() -> None:
-        partials = lambda: list((registry.root / "runs").glob("*/raw/*.mcap.partial"))  # noqa: E731
-        wait_for(lambda: any(holder_of(p) for p in partials()), timeout_s=120)
-        writer = next(filter(None, map(holder_of, partials())))
+        writer = wait_for(lambda: next(iter(_writers(registry).values()), None), timeout_s=120)
         cluster.remove_node(next(node for node in nodes if _raylet_pid(node) == _parent_pid(writer)),
                             allow_graceful=False)
         removed.append(True)
@@ -72,6 +71,12 @@ def test_a_node_lost_mid_step_is_retried_on_another_and_the_step_published_once(
     assert removed, "the step's node was not removed while it ran: the test proved nothing"
     assert outcome.version.digest == expected.digest and [v.ref for v in registry.list()] == [outcome.version.ref]
     assert verify(registry) == (1, []), lines
+
+
+def _writers(registry: Registry) -> dict[Path, int]:
+    """Each log being written in the registry's run folders, and the PID of the process writing it."""
+    held = {path: holder_of(path) for path in (registry.root / "runs").glob("*/raw/*.mcap.partial")}
+    return {path: pid for path, pid in held.items() if pid}
 
 
 def _parent_pid(pid: int) -> int:

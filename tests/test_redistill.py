@@ -15,9 +15,10 @@ from s2s.core.driving.policy_driver import PolicyDriverConfig
 from s2s.core.driving.session import DriverConfig
 from s2s.core.driving.supervisor import SupervisorConfig
 from s2s.core.dynamics.sources import combine
-from s2s.core.dynamics.training import epoch_order
+from s2s.core.dynamics.training import epoch_order, fit
 from s2s.core.dynamics.windows import Steps, split_episodes
 from s2s.core.registry import Registry
+from s2s.core.stages import distill as distill_stage
 from s2s.core.stages.collect import CollectConfig, run as collect
 from tests.conftest import Cli
 from tests.helpers.models import publish_model, publish_policy
@@ -140,10 +141,14 @@ def test_a_warm_start_that_does_not_fit_is_one_line(policy_data, change, message
     assert result.exit_code != 0 and result.stderr.count("\n") == 1 and message in result.stderr
 
 
-def test_mix_weights_set_each_datasets_share_of_an_epoch(policy_data) -> None:
+def test_mix_weights_set_each_datasets_share_of_an_epoch(policy_data, monkeypatch) -> None:
     registry, with_policy, scripted = policy_data
-    cli = Cli(registry.root)
-    shares = {}
+    cli, fitted, shares = Cli(registry.root), {}, {}
+
+    def recording_fit(model, train, val, settings, device, on_epoch, draw_p):
+        fitted[name] = (train, draw_p)
+        return fit(model, train, val, settings, device, on_epoch, draw_p)
+    monkeypatch.setattr(distill_stage, "fit", recording_fit)
     for name, weights in (("dyn-sized", ()), ("dyn-mixed", ("--set", "mix_weights=[1, 3]"))):
         result = cli("distill", *TINY_DISTILL, "--dataset", scripted.ref, "--dataset", with_policy.ref, *weights,
                      "--name", name)
@@ -151,8 +156,14 @@ def test_mix_weights_set_each_datasets_share_of_an_epoch(policy_data) -> None:
         training = json.loads(registry.get(name, kind="dynamics").path("training.json").read_text())
         shares[name] = [d["draw_share"] for d in training["datasets"]]
         windows = [d["train_windows"] for d in training["datasets"]]
+        first_policy_episode = training["datasets"][1]["first_episode"]
     assert shares["dyn-mixed"] == [0.25, 0.75]
     assert shares["dyn-sized"] == pytest.approx([w / sum(windows) for w in windows], abs=1e-4)
+    assert fitted["dyn-sized"][1] is None  # every window once per epoch
+    train, draw_p = fitted["dyn-mixed"]
+    drawn = epoch_order(np.random.default_rng(0), train.ends, 20_000, draw_p)
+    from_policy = np.mean(train.steps.episode[drawn] >= first_policy_episode)
+    assert from_policy == pytest.approx(0.75, abs=0.02) and windows[1] / sum(windows) != pytest.approx(0.75, abs=0.05)
 
 
 def test_an_epoch_drawn_by_mix_weights_follows_them() -> None:
@@ -167,6 +178,7 @@ def test_an_epoch_drawn_by_mix_weights_follows_them() -> None:
 @pytest.mark.parametrize("weights, message", [
     ("[1]", "1 weights for 2 datasets"),
     ("[1, 0]", "every weight must be > 0"),
+    ("[1e308, 1e308]", "their sum finite"),
 ])
 def test_mix_weights_that_do_not_fit_are_one_line(policy_data, weights, message) -> None:
     registry, with_policy, scripted = policy_data

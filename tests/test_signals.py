@@ -46,19 +46,22 @@ def test_an_ignored_signal_stays_ignored_after_the_block() -> None:
     try:
         with held_interrupts():
             os.kill(os.getpid(), signal.SIGTERM)
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
     finally:
         signal.signal(signal.SIGTERM, previous)
 
 
-def test_a_cancel_reaches_a_task_whose_process_inherited_sigint_ignored() -> None:
-    """A command started in the background or under `nohup` ignores SIGINT, and so do the Ray workers it
-    starts: Ray's cancel (`_thread.interrupt_main`) was dropped and the task ran on until killed."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+@pytest.mark.parametrize("inherited", [signal.SIG_IGN, signal.SIG_DFL], ids=["ignored", "default"])
+def test_a_cancel_reaches_a_task_whose_process_does_not_handle_sigint(inherited) -> None:
+    """A command started in the background ignores SIGINT, and so do the Ray workers it starts: Ray's cancel
+    (`_thread.interrupt_main`, which does nothing where Python has no handler) was dropped and the task ran
+    on until killed."""
+    previous = signal.signal(signal.SIGINT, inherited)
     try:
         with pytest.raises(KeyboardInterrupt):
             with cancellable():
                 _thread.interrupt_main()
                 signal.pthread_sigmask(signal.SIG_BLOCK, [])  # a point where Python runs pending handlers
-        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # ignored again after the task
+        assert signal.getsignal(signal.SIGINT) == inherited  # as it was after the task
     finally:
         signal.signal(signal.SIGINT, previous)

@@ -5,6 +5,7 @@ Always on stderr, so stdout stays clean for ``--json``.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Iterator
@@ -45,7 +46,10 @@ class Progress:
         """The rate as a person reads it: "2,048 steps/s", and below ten two significant digits ("1.5 sim-s/s",
         "0.16 epochs/s": a rounded "0 epochs/s" said nothing)."""
         rate = max(self.rate(), 0.0)  # a retried Ray task's progress taken back can dip it below zero
-        return f"{rate:,.0f} {self.unit}/s" if rate >= 10 or rate <= 0 else f"{rate:.2g} {self.unit}/s"
+        if rate >= 10 or rate <= 0:
+            return f"{rate:,.0f} {self.unit}/s"
+        decimals = 1 - math.floor(math.log10(rate))  # two significant digits, never an exponent
+        return f"{rate:.{decimals}f} {self.unit}/s"
 
     @contextmanager
     def running(self) -> Iterator[Progress]:

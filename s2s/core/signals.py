@@ -86,23 +86,25 @@ def held_interrupts() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        for signum in dict.fromkeys(arrived):
+        for signum in dict.fromkeys(arrived):  # one delivery per kind: two Ctrl-C held read as one request
             _deliver(signum, previous[signum])
 
 
 @contextlib.contextmanager
 def cancellable() -> Iterator[None]:
-    """SIGINT raises ``KeyboardInterrupt`` within the block even where the process inherited it ignored (a
-    command started in the background or under ``nohup``, and every process it starts): a Ray worker learns
-    of its task's cancel by SIGINT alone, and an ignored one left the cancelled task running until killed."""
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) != signal.SIG_IGN:
+    """SIGINT raises ``KeyboardInterrupt`` within the block even where Python does not handle it (a command
+    started in the background by a non-interactive shell inherits it ignored, and so does every process it
+    starts): a Ray worker learns of its task's cancel by SIGINT alone, and an ignored one left the cancelled
+    task running until killed."""
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or callable(previous):
         yield
         return
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, previous)
 
 
 def _deliver(signum: int, handler: object) -> None:
@@ -110,8 +112,8 @@ def _deliver(signum: int, handler: object) -> None:
     kernel: a thread may block the signal (a Ray worker blocks SIGINT; its cancel arrives through
     ``_thread.interrupt_main``), and a raised one would stay pending for ever. An ignored one stays ignored."""
     if callable(handler):
-        handler(signum, None)
-    elif handler != signal.SIG_IGN:  # the default action (or a handler installed outside Python)
+        handler(signum, None)  # no frame: every handler here, and Python's default_int_handler, ignores it
+    elif handler != signal.SIG_IGN:  # SIG_DFL, or None (a handler installed outside Python): the kernel's way
         signal.raise_signal(signum)
 
 

@@ -90,10 +90,12 @@ def validation_loss(model: DynamicsModel, windows: Windows, ends: np.ndarray, ba
 
 
 def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, device: torch.device,
-        on_epoch=lambda result: None, draw: np.ndarray | None = None) -> FitResult:
-    """Train ``model`` on ``train``, keeping the epoch with the best loss on ``val``. ``draw [len(train)]``:
+        on_epoch=lambda result: None, draw_p: np.ndarray | None = None) -> FitResult:
+    """Train ``model`` on ``train``, keeping the epoch with the best loss on ``val``. ``draw_p [len(train)]``:
     the probability of drawing each training window, epochs then drawn with replacement (a mix of sources);
     None: every window once per epoch, shuffled."""
+    if draw_p is not None and len(draw_p) != len(train):
+        raise ValueError(f"draw_p has {len(draw_p)} probabilities for {len(train)} training windows")
     rng = np.random.default_rng(s.seed)  # epoch shuffles
     flips = torch.Generator().manual_seed(s.seed)  # which training windows are mirrored
     val_rng = np.random.default_rng([s.seed, 1])  # the validation subsample, independent of the shuffles
@@ -108,7 +110,7 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
     model.train()
     for epoch in range(1, s.epochs + 1):
         epoch_start = time.monotonic()
-        order = epoch_order(rng, train.ends, per_epoch, draw)
+        order = epoch_order(rng, train.ends, per_epoch, draw_p)
         train_loss = 0.0
         for i in range(0, per_epoch, s.batch_size):
             batch = order[i:i + s.batch_size]
@@ -143,12 +145,12 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
 
 
 def epoch_order(rng: np.random.Generator, ends: np.ndarray, per_epoch: int,
-                draw: np.ndarray | None = None) -> np.ndarray:
+                draw_p: np.ndarray | None = None) -> np.ndarray:
     """``[per_epoch]`` window ends of one epoch: a shuffled prefix of ``ends [W]``, or drawn with replacement
-    with probabilities ``draw [W]``."""
-    if draw is None:
+    with probabilities ``draw_p [W]``."""
+    if draw_p is None:
         return rng.permutation(ends)[:per_epoch]
-    return rng.choice(ends, per_epoch, replace=True, p=draw)
+    return rng.choice(ends, per_epoch, replace=True, p=draw_p)
 
 
 def _lr_factor(step: int, warmup: int, total: int) -> float:

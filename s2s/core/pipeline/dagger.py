@@ -141,8 +141,8 @@ def _distill(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, An
 
 def _mix_weights(policy_weight: float, driver_datasets: int, rounds: int) -> dict[str, list[float]]:
     """Round ``rounds``' distill mix weights: the starting datasets share ``1 - policy_weight``, the rounds'
-    policy data ``policy_weight``, each equally; none (each by its size, and the step keys of rounds planned
-    before the option) when ``policy_weight`` is 0."""
+    collections (the policy's driving and its scripted share alike) ``policy_weight``, each equally; none
+    (each dataset by its size) when ``policy_weight`` is 0."""
     if not policy_weight:
         return {}
     return {"mix_weights": [(1 - policy_weight) / driver_datasets] * driver_datasets

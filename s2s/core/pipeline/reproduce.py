@@ -132,8 +132,8 @@ class Runner:
 
 
 def run_steps(steps: list[Step], registry: Registry, runner: Runner, log: Log = print) -> list[Outcome]:
-    """Run the steps, skipping those whose key is already published (a rerun resumes): in order, or with
-    ``runner.jobs`` > 1 side by side (:func:`_side_by_side`)."""
+    """Run the steps, skipping those whose key is already published (a rerun resumes): in order, or side by
+    side (:func:`_side_by_side`) with ``runner.jobs`` > 1 or as Ray tasks."""
     for step in steps:  # every step's config checked before the first one runs, inputs as placeholders
         _config(step, STAGES[step.stage], {}, runner.device)
     if runs_side_by_side(runner.jobs, runner.executor) and not runner.plan_only:

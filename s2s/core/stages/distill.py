@@ -33,7 +33,7 @@ from s2s.core.dynamics.base import DynamicsModel, ModelSpec, VehicleConstants
 from s2s.core.dynamics.evaluation import held_out_errors, model_predictor, straight_line_drift
 from s2s.core.dynamics.families import FAMILIES, NAMES
 from s2s.core.dynamics.models import load_model, make_model, save_model
-from s2s.core.dynamics.sources import Sources, combine
+from s2s.core.dynamics.sources import combine
 from s2s.core.dynamics.training import FitSettings, fit
 from s2s.core.dynamics.windows import Windows
 from s2s.core.errors import ConfigError, S2SError
@@ -99,8 +99,9 @@ class DistillConfig(Config):
         if self.mix_weights and len(self.mix_weights) != datasets:
             raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: {len(self.mix_weights)} "
                               f"weights for {datasets} datasets (one per --dataset, in order)")
-        if any(w <= 0 for w in self.mix_weights):
-            raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: every weight must be > 0")
+        if any(not w > 0 for w in self.mix_weights) or not math.isfinite(sum(self.mix_weights)):
+            raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: every weight must be > 0 "
+                              "and their sum finite")
 
     @property
     def artifact_name(self) -> str:
@@ -138,11 +139,13 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                      _vehicle_constants(dataset))
     model = _warm_start(init, spec) if init else _fresh_model(spec, windows, train)
     model.to(device)
-    draw = _mix_draw(sources, train, datasets, cfg) if cfg.mix_weights else None
+    source = sources.source_of(train.steps.episode[train.ends])  # [len(train)] each window's dataset index
+    counts = np.bincount(source, minlength=len(datasets))  # [datasets] training windows of each
+    draw_p = _mix_draw(source, counts, datasets, cfg) if cfg.mix_weights else None
     progress = Progress(f"distill {cfg.model}", cfg.epochs, "epochs", enabled=show_progress)
     with progress.running():
         result = fit(model, train, val, _fit_settings(cfg), device, on_epoch=lambda r: progress.advance(1),
-                     draw=draw)
+                     draw_p=draw_p)
     if not math.isfinite(result.best_val_loss):
         raise S2SError(f"distill {cfg.model} on {dataset.ref}: the validation loss was never finite in "
                        f"{result.epochs_run} epochs (learning rate {cfg.lr:g}); nothing was published")
@@ -167,7 +170,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
             "datasets": [{"ref": d.ref, "digest": d.digest, "first_episode": first, "train_episodes": len(tr),
                           "val_episodes": len(va), "train_windows": int(n), "draw_share": share}
                          for d, first, tr, va, n, share in zip(datasets, sources.first_episode, sources.train,
-                                                               sources.val, *_draw_shares(sources, train, draw))],
+                                                               sources.val, counts,
+                                                               _draw_shares(source, counts, draw_p))],
             "init": init.ref if init else None,
         }))
         (out.path / DYNAMICS.open_loop).write_text(strict_json.dumps(by_step))
@@ -178,27 +182,24 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     return out.version
 
 
-def _mix_draw(sources: Sources, train: Windows, datasets: list[Version], cfg: DistillConfig) -> np.ndarray:
-    """``[len(train)]`` probability of drawing each training window: dataset k's windows share
-    ``mix_weights[k]`` of the total, equally among them."""
-    source = sources.source_of(train.steps.episode[train.ends])
-    counts = np.bincount(source, minlength=len(datasets))
+def _mix_draw(source: np.ndarray, counts: np.ndarray, datasets: list[Version], cfg: DistillConfig) -> np.ndarray:
+    """``[len(train)]`` probability of drawing each training window, from ``source [len(train)]`` (each
+    window's dataset index) and ``counts [datasets]``: dataset k's windows share ``mix_weights[k]`` of the
+    total, equally among them."""
     for d, count in zip(datasets, counts):
         if count == 0:
             raise S2SError(f"dataset {d.ref}: no training windows on the {cfg.training_subset} subset to draw "
                            "its mix weight from")
-    p = np.asarray(cfg.mix_weights)[source] / counts[source]
+    weights = np.asarray(cfg.mix_weights) / sum(cfg.mix_weights)  # [datasets], summing to 1
+    p = weights[source] / counts[source]
     return p / p.sum()
 
 
-def _draw_shares(sources: Sources, train: Windows, draw: np.ndarray | None) -> tuple[np.ndarray, list]:
-    """Each source's training windows, and the share of an epoch drawn from it (its windows' share unless
-    ``draw`` says otherwise)."""
-    source = sources.source_of(train.steps.episode[train.ends])
-    counts = np.bincount(source, minlength=len(sources.first_episode))
-    weights = np.ones(len(train)) if draw is None else draw
-    mass = np.bincount(source, weights=weights, minlength=len(counts))
-    return counts, [round(float(m / max(mass.sum(), 1e-12)), 4) for m in mass]
+def _draw_shares(source: np.ndarray, counts: np.ndarray, draw_p: np.ndarray | None) -> list[float]:
+    """``[datasets]`` the expected share of an epoch drawn from each dataset: its windows' share unless
+    ``draw_p [len(train)]`` says otherwise."""
+    mass = counts if draw_p is None else np.bincount(source, weights=draw_p, minlength=len(counts))
+    return [round(float(m / mass.sum()), 4) for m in mass]
 
 
 def _common_control_period(datasets: list[Version]) -> float:

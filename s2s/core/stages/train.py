@@ -25,7 +25,7 @@ import torch
 
 from s2s.core.artifacts import POLICY, DynamicsMeta, PolicyMeta
 from s2s.core import strict_json
-from s2s.core.config import Config, option
+from s2s.core.config import NO_TIME_LIMIT, Config, option
 from s2s.core.dynamics.families import CONDITIONAL
 from s2s.core.dynamics.models import load_model
 from s2s.core.errors import ConfigError, Interrupted
@@ -77,7 +77,8 @@ class TrainConfig(Config):
                                      "steering's state, which the learned dynamics see too.")
     waypoints: int = option(10, "Reference waypoints K in the observation.", ge=1)
     steps: int = option(6_000_000, "Env row-steps to train for (a collector's frames).", ge=1)
-    max_minutes: float = option(0.0, "Also stop once PPO has run this long (0 = no time limit).", ge=0)
+    max_minutes: float = option(NO_TIME_LIMIT, "Also stop once PPO has run this long (0 = no time limit).",
+                                ge=0)
     ice_start: float = option(0.3, "Mixed schedule: chance an episode starts on ice.", ge=0, le=1)
     mean_asphalt_s: float = option(4.0, "Mixed schedule: mean stay on asphalt, s.", gt=0)
     mean_ice_s: float = option(3.0, "Mixed schedule: mean stay on ice, s.", gt=0)
