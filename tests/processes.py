@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TypeVar
 
 T = TypeVar("T")
+STARTUP_S = 300  # for workers to start writing: seconds on a quiet machine, minutes on a loaded one (Ray, torch)
 
 
 def wait_for(condition: Callable[[], T], timeout_s: float) -> T:

@@ -13,7 +13,7 @@ from s2s.core import cluster
 from s2s.core.registry import Registry
 from s2s.core.registry.maintenance import verify
 from s2s.core.stages.collect import CollectConfig, run
-from tests.processes import Beside, holder_of, started_in_the_background, typed_at_a_terminal, wait_for
+from tests.processes import Beside, STARTUP_S, holder_of, started_in_the_background, typed_at_a_terminal, wait_for
 
 ray = pytest.importorskip("ray")
 
@@ -41,7 +41,7 @@ def test_a_worker_killed_mid_slice_is_retried_and_the_dataset_published_once(tmp
 
     def kill_the_writer_of_a_log() -> None:  # the worker that writes a log (a Ray worker)
         pid = wait_for(lambda: next(filter(None, map(holder_of, (registry.root / "runs").glob("*/raw/*.mcap.partial"))),
-                                    None), 60)
+                                    None), STARTUP_S)
         os.kill(pid, how)
         killed.append(pid)
 
@@ -62,7 +62,7 @@ def test_kill_pid_stops_a_ray_collect_with_its_logs_finished_and_nothing_publish
                "--workers", "2", "--executor", "ray"]  # a Ray instance of its own, started by the command
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=started)
     try:
-        wait_for(lambda: len(list((registry / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=120)
+        wait_for(lambda: len(list((registry / "runs").glob("*/raw/*.mcap.partial"))) == 2, timeout_s=STARTUP_S)
         proc.send_signal(signal.SIGTERM)  # `kill PID`: Ray's own SIGTERM handler must not take it
         _, err = proc.communicate(timeout=60)
     finally:

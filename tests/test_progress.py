@@ -14,6 +14,9 @@ from s2s.core.progress import Progress
     (1, 6.25, "0.16 steps/s"),  # slower than one per second: not a rounded "0 steps/s"
     (1, 40_000.0, "0.000025 steps/s"),  # never an exponent
     (99, 10.0, "9.9 steps/s"),
+    (996, 100.0, "10 steps/s"),  # rounds up into the next decade: as the rates of ten and more read
+    (999, 10_000.0, "0.10 steps/s"),
+    (1, 1e300, "0.000000 steps/s"),
     (0, 1.0, "0 steps/s"),
 ])
 def test_the_rate_reads_at_every_speed(monkeypatch, done, seconds, text) -> None:

@@ -12,11 +12,11 @@ from s2s.core.pipeline.reproduce import Runner, run_steps
 from s2s.core.registry import Registry
 from s2s.core.registry.maintenance import verify
 from s2s.core.stages.collect import CollectConfig, run
-from tests.processes import Beside, holder_of, wait_for
+from tests.processes import Beside, STARTUP_S, holder_of, wait_for
 
 cluster_utils = pytest.importorskip("ray.cluster_utils")
 
-TWO_SLICES = CollectConfig(surfaces=("mixed",), duration="2m", workers=2, seed=7)
+TWO_SLICES = CollectConfig(surfaces=("mixed",), duration="4m", workers=2, seed=7)  # slices long enough to catch
 
 
 @pytest.fixture
@@ -36,10 +36,11 @@ def test_a_node_lost_mid_slice_is_retried_on_another_and_the_dataset_published_o
     removed = []
 
     def lose_a_node_once_both_slices_write() -> None:
-        writers = wait_for(lambda: len(held := _writers(registry)) == 2 and held, timeout_s=120)
-        log = next(path for path, pid in writers.items() if _parent_pid(pid) == _raylet_pid(doomed))
+        writers = wait_for(lambda: len(held := _writers(registry)) == 2 and held, timeout_s=STARTUP_S)
+        log, pid = next((path, pid) for path, pid in writers.items() if _parent_pid(pid) == _raylet_pid(doomed))
         cluster.remove_node(doomed, allow_graceful=False)  # its raylet and workers killed, as a machine lost
-        removed.append(log.exists())  # its slice's log left unfinished: the slice must be driven again
+        wait_for(lambda: not Path(f"/proc/{pid}").exists(), timeout_s=30)
+        removed.append(log.exists())  # its writer gone, its log unfinished: the slice must be driven again
 
     remover = Beside(lose_a_node_once_both_slices_write)
     got = run(TWO_SLICES, registry, show_progress=False, executor="ray", ray_address=cluster.address)
@@ -58,7 +59,7 @@ def test_a_node_lost_mid_step_is_retried_on_another_and_the_step_published_once(
     removed = []
 
     def lose_the_node_of_the_step() -> None:
-        writer = wait_for(lambda: next(iter(_writers(registry).values()), None), timeout_s=120)
+        writer = wait_for(lambda: next(iter(_writers(registry).values()), None), timeout_s=STARTUP_S)
         cluster.remove_node(next(node for node in nodes if _raylet_pid(node) == _parent_pid(writer)),
                             allow_graceful=False)
         removed.append(True)
@@ -79,8 +80,12 @@ def _writers(registry: Registry) -> dict[Path, int]:
     return {path: pid for path, pid in held.items() if pid}
 
 
-def _parent_pid(pid: int) -> int:
-    return int(Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[1])
+def _parent_pid(pid: int) -> int | None:
+    """The parent's PID, or None once ``pid`` has exited."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[1])
+    except FileNotFoundError:
+        return None
 
 
 def _raylet_pid(node) -> int:  # noqa: ANN001 — ray._private.node.Node

@@ -15,6 +15,7 @@ from s2s.core.driving.policy_driver import PolicyDriverConfig
 from s2s.core.driving.session import DriverConfig
 from s2s.core.driving.supervisor import SupervisorConfig
 from s2s.core.dynamics.sources import combine
+from s2s.core.dynamics import training
 from s2s.core.dynamics.training import epoch_order, fit
 from s2s.core.dynamics.windows import Steps, split_episodes
 from s2s.core.registry import Registry
@@ -143,27 +144,30 @@ def test_a_warm_start_that_does_not_fit_is_one_line(policy_data, change, message
 
 def test_mix_weights_set_each_datasets_share_of_an_epoch(policy_data, monkeypatch) -> None:
     registry, with_policy, scripted = policy_data
-    cli, fitted, shares = Cli(registry.root), {}, {}
+    cli, trained_on, drawn, shares = Cli(registry.root), {}, {}, {}
 
-    def recording_fit(model, train, val, settings, device, on_epoch, draw_p):
-        fitted[name] = (train, draw_p)
-        return fit(model, train, val, settings, device, on_epoch, draw_p)
+    def recording_fit(model, train, *args, **kwargs):
+        trained_on[name] = train
+        return fit(model, train, *args, **kwargs)
+
+    def recording_order(*args, **kwargs):
+        drawn.setdefault(name, []).append(order := epoch_order(*args, **kwargs))
+        return order
     monkeypatch.setattr(distill_stage, "fit", recording_fit)
+    monkeypatch.setattr(training, "epoch_order", recording_order)
     for name, weights in (("dyn-sized", ()), ("dyn-mixed", ("--set", "mix_weights=[1, 3]"))):
-        result = cli("distill", *TINY_DISTILL, "--dataset", scripted.ref, "--dataset", with_policy.ref, *weights,
-                     "--name", name)
+        result = cli("distill", *TINY_DISTILL, "--set", "epochs=3", "--dataset", scripted.ref, "--dataset",
+                     with_policy.ref, *weights, "--name", name)
         assert result.exit_code == 0, result.stderr
-        training = json.loads(registry.get(name, kind="dynamics").path("training.json").read_text())
-        shares[name] = [d["draw_share"] for d in training["datasets"]]
-        windows = [d["train_windows"] for d in training["datasets"]]
-        first_policy_episode = training["datasets"][1]["first_episode"]
+        datasets = json.loads(registry.get(name, kind="dynamics").path("training.json").read_text())["datasets"]
+        shares[name] = [d["draw_share"] for d in datasets]
+    windows = [d["train_windows"] for d in datasets]
     assert shares["dyn-mixed"] == [0.25, 0.75]
     assert shares["dyn-sized"] == pytest.approx([w / sum(windows) for w in windows], abs=1e-4)
-    assert fitted["dyn-sized"][1] is None  # every window once per epoch
-    train, draw_p = fitted["dyn-mixed"]
-    drawn = epoch_order(np.random.default_rng(0), train.ends, 20_000, draw_p)
-    from_policy = np.mean(train.steps.episode[drawn] >= first_policy_episode)
-    assert from_policy == pytest.approx(0.75, abs=0.02) and windows[1] / sum(windows) != pytest.approx(0.75, abs=0.05)
+    for name, policy_share in (("dyn-sized", windows[1] / sum(windows)), ("dyn-mixed", 0.75)):
+        episodes = trained_on[name].steps.episode[np.concatenate(drawn[name])]  # every epoch's draws
+        assert np.mean(episodes >= datasets[1]["first_episode"]) == pytest.approx(policy_share, abs=0.03)
+    assert abs(windows[1] / sum(windows) - 0.75) > 0.1  # the weights changed what was drawn
 
 
 def test_an_epoch_drawn_by_mix_weights_follows_them() -> None:

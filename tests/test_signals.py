@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from s2s.core.signals import cancellable, held_interrupts
+from s2s.core.signals import cancellable_call, held_interrupts
 
 
 @pytest.fixture
@@ -51,17 +51,39 @@ def test_an_ignored_signal_stays_ignored_after_the_block() -> None:
         signal.signal(signal.SIGTERM, previous)
 
 
-@pytest.mark.parametrize("inherited", [signal.SIG_IGN, signal.SIG_DFL], ids=["ignored", "default"])
-def test_a_cancel_reaches_a_task_whose_process_does_not_handle_sigint(inherited) -> None:
+def _cancel() -> None:
+    """What Ray does to cancel a task, then a point where Python runs pending handlers."""
+    _thread.interrupt_main()
+    signal.pthread_sigmask(signal.SIG_BLOCK, [])
+
+
+@pytest.mark.parametrize("inherited", [signal.SIG_IGN, signal.SIG_DFL, signal.default_int_handler],
+                         ids=["ignored", "default", "python"])
+def test_a_cancel_interrupts_the_call_however_sigint_was_inherited(inherited) -> None:
     """A command started in the background ignores SIGINT, and so do the Ray workers it starts: Ray's cancel
     (`_thread.interrupt_main`, which does nothing where Python has no handler) was dropped and the task ran
     on until killed."""
+    told: list[str] = []
     previous = signal.signal(signal.SIGINT, inherited)
     try:
         with pytest.raises(KeyboardInterrupt):
-            with cancellable():
-                _thread.interrupt_main()
-                signal.pthread_sigmask(signal.SIG_BLOCK, [])  # a point where Python runs pending handlers
-        assert signal.getsignal(signal.SIGINT) == inherited  # as it was after the task
+            cancellable_call(lambda: (_cancel(), told.append("ran on"))[1], before=lambda: told.append("start"),
+                             after=lambda: told.append("end"))
+        assert told == ["start", "end"] and signal.getsignal(signal.SIGINT) == inherited
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_a_cancel_while_the_start_is_told_stops_the_call_before_it_runs() -> None:
+    told: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        cancellable_call(lambda: told.append("ran"), before=lambda: (_cancel(), told.append("start")),
+                         after=lambda: told.append("end"))
+    assert told == ["start", "end"]
+
+
+def test_a_cancel_while_the_end_is_told_cuts_nothing() -> None:
+    told: list[str] = []
+    result = cancellable_call(lambda: 42, before=lambda: told.append("start"),
+                              after=lambda: (_cancel(), told.append("end")))
+    assert result == 42 and told == ["start", "end"]

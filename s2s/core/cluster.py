@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 from s2s.core.errors import ConfigError, S2SError
 from s2s.core.parallel import GRACE_S, POLL_S, in_task_order, reporting_to
-from s2s.core.signals import cancellable, held_interrupts
+from s2s.core.signals import cancellable_call
 
 CONNECT_TIMEOUT_S = 5.0  # for a cluster address to answer at all
 RETRIES = 2  # attempts after a worker's death (a node lost, a process killed); a task that raises is not retried
@@ -191,15 +191,11 @@ class _Tagged:
 
 
 def _announced(fn: Callable[..., R], token: str, lifecycle: Any, *args: Any) -> R:
-    """``fn(*args)`` inside a Ray worker, telling ``lifecycle`` when it starts and when it has unwound. A cancel
-    that arrives while either is told is not lost, and never leaves a start without its end."""
-    with cancellable():
-        try:
-            lifecycle.put((STARTED, token))
-            return fn(*args)
-        finally:
-            with held_interrupts():
-                lifecycle.put((ENDED, token))
+    """``fn(*args)`` inside a Ray worker, telling ``lifecycle`` when it starts and when it has unwound; a cancel
+    interrupts ``fn`` alone, never what is told. (One queue actor, messages put in order: a task's end is
+    never read before its start.)"""
+    return cancellable_call(lambda: fn(*args), before=lambda: lifecycle.put((STARTED, token)),
+                            after=lambda: lifecycle.put((ENDED, token)))
 
 
 def _reporting_task(fn: Callable[[T], R], task: T, index: int, progress: Any) -> R:

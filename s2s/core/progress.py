@@ -11,6 +11,8 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+MAX_DECIMALS = 6  # a rate below a millionth per second reads as 0.000000
+
 
 class Progress:
     """Counts work done towards ``total`` (in ``unit``) and shows the rate."""
@@ -45,11 +47,14 @@ class Progress:
     def rate_text(self) -> str:
         """The rate as a person reads it: "2,048 steps/s", and below ten two significant digits ("1.5 sim-s/s",
         "0.16 epochs/s": a rounded "0 epochs/s" said nothing)."""
-        rate = max(self.rate(), 0.0)  # a retried Ray task's progress taken back can dip it below zero
-        if rate >= 10 or rate <= 0:
+        rate = self.rate()
+        if not math.isfinite(rate) or rate <= 0:  # a retried Ray task's progress taken back can dip it below 0
+            return f"0 {self.unit}/s"
+        rounded = float(f"{rate:.2g}")
+        if rate >= 10 or rounded >= 10:
             return f"{rate:,.0f} {self.unit}/s"
-        decimals = 1 - math.floor(math.log10(rate))  # two significant digits, never an exponent
-        return f"{rate:.{decimals}f} {self.unit}/s"
+        decimals = min(1 - math.floor(math.log10(rounded)), MAX_DECIMALS)  # never an exponent
+        return f"{rounded:.{decimals}f} {self.unit}/s"
 
     @contextmanager
     def running(self) -> Iterator[Progress]:

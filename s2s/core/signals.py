@@ -15,10 +15,12 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TypeVar
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+R = TypeVar("R")
 
 
 @dataclass
@@ -80,7 +82,8 @@ def held_interrupts() -> Iterator[None]:
         yield
         return
     arrived: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, _frame: arrived.append(signum)) for sig in STOP_SIGNALS}
+    previous = {sig: signal.signal(sig, lambda signum, _frame: arrived.append(signum)) for sig in STOP_SIGNALS
+                if signal.getsignal(sig) is not None}  # one installed outside Python could not be put back
     try:
         yield
     finally:
@@ -90,20 +93,40 @@ def held_interrupts() -> Iterator[None]:
             _deliver(signum, previous[signum])
 
 
-@contextlib.contextmanager
-def cancellable() -> Iterator[None]:
-    """SIGINT raises ``KeyboardInterrupt`` within the block even where Python does not handle it (a command
-    started in the background by a non-interactive shell inherits it ignored, and so does every process it
-    starts): a Ray worker learns of its task's cancel by SIGINT alone, and an ignored one left the cancelled
-    task running until killed."""
-    previous = signal.getsignal(signal.SIGINT)
-    if threading.current_thread() is not threading.main_thread() or callable(previous):
-        yield
-        return
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Callable[[], None]) -> R:
+    """``fn()``, which SIGINT interrupts (``KeyboardInterrupt``) however the process inherited SIGINT, between
+    ``before()`` and ``after()``, which one SIGINT never cuts: a cancel during ``before()`` stops the call
+    before ``fn`` starts; one during ``after()`` is too late to matter and dropped.
+
+    A Ray worker learns of its task's cancel by SIGINT alone (``_thread.interrupt_main``, which does nothing
+    where Python has no handler): a command started in the background by a non-interactive shell inherits
+    SIGINT ignored, and so do the local Ray workers it starts, so a cancelled task ran on until killed."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        before()  # no handler can be installed here (or put back: one installed outside Python)
+        try:
+            return fn()
+        finally:
+            after()
+    armed, arrived = [False], [False]
+
+    def handle(_signum: int, _frame: object) -> None:
+        if armed[0]:
+            raise KeyboardInterrupt
+        arrived[0] = True
+
+    previous = signal.signal(signal.SIGINT, handle)
     try:
-        yield
+        before()
+        if arrived[0]:
+            raise KeyboardInterrupt
+        armed[0] = True
+        try:
+            return fn()
+        finally:
+            armed[0] = False  # a cancel landing just before this store is caught by the outer finally
     finally:
+        armed[0] = False
+        after()
         signal.signal(signal.SIGINT, previous)
 
 

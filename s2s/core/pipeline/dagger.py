@@ -53,9 +53,10 @@ class DaggerConfig(Config):
     workers: int = option(2, "Collect worker processes.", ge=1, le=64)
     distill_epochs: int = option(10, "Epochs of each warm-started distillation (no time limit: a busy machine "
                                      "fits the same model; early stopping as the starting model's recipe).", ge=1)
-    policy_weight: float = option(0.0, "Share of each re-distillation epoch drawn from the policy's data (all "
-                                       "rounds so far together; distill mix_weights); 0 = by its size beside "
-                                       "the driver's data.", ge=0, lt=1)
+    policy_weight: float = option(0.0, "Share of each re-distillation epoch drawn from the rounds' "
+                                       "collections (all so far together, each equally, their scripted share "
+                                       "included; distill mix_weights); 0 = each dataset by its size.",
+                                  ge=0, lt=1)
     train_steps: int = option(600_000, "PPO env steps of each round's training (from the previous policy).",
                               ge=1)
     lr: float = option(3e-4, "PPO learning rate of each round's training (a fine-tuning rate).", gt=0)
