@@ -39,7 +39,7 @@ def test_a_node_lost_mid_slice_is_retried_on_another_and_the_dataset_published_o
         writers = wait_for(lambda: len(held := _writers(registry)) == 2 and held, timeout_s=STARTUP_S)
         log, pid = next((path, pid) for path, pid in writers.items() if _parent_pid(pid) == _raylet_pid(doomed))
         cluster.remove_node(doomed, allow_graceful=False)  # its raylet and workers killed, as a machine lost
-        wait_for(lambda: not Path(f"/proc/{pid}").exists(), timeout_s=30)
+        wait_for(lambda: _exited(pid), timeout_s=30)
         removed.append(log.exists())  # its writer gone, its log unfinished: the slice must be driven again
 
     remover = Beside(lose_a_node_once_both_slices_write)
@@ -78,6 +78,14 @@ def _writers(registry: Registry) -> dict[Path, int]:
     """Each log being written in the registry's run folders, and the PID of the process writing it."""
     held = {path: holder_of(path) for path in (registry.root / "runs").glob("*/raw/*.mcap.partial")}
     return {path: pid for path, pid in held.items() if pid}
+
+
+def _exited(pid: int) -> bool:
+    """Whether ``pid`` has exited (gone, or a zombie not yet reaped)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
 
 
 def _parent_pid(pid: int) -> int | None:

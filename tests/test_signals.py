@@ -74,16 +74,28 @@ def test_a_cancel_interrupts_the_call_however_sigint_was_inherited(inherited) ->
         signal.signal(signal.SIGINT, previous)
 
 
-def test_a_cancel_while_the_start_is_told_stops_the_call_before_it_runs() -> None:
+def test_a_cancel_while_the_start_is_told_stops_the_call_before_it_runs(python_default_sigint) -> None:
     told: list[str] = []
     with pytest.raises(KeyboardInterrupt):
         cancellable_call(lambda: told.append("ran"), before=lambda: (_cancel(), told.append("start")),
                          after=lambda: told.append("end"))
-    assert told == ["start", "end"]
+    assert told == ["start", "end"] and signal.getsignal(signal.SIGINT) == signal.default_int_handler
 
 
-def test_a_cancel_while_the_end_is_told_cuts_nothing() -> None:
+def test_a_cancel_while_the_end_is_told_cuts_nothing(python_default_sigint) -> None:
     told: list[str] = []
-    result = cancellable_call(lambda: 42, before=lambda: told.append("start"),
-                              after=lambda: (_cancel(), told.append("end")))
+    try:
+        result = cancellable_call(lambda: 42, before=lambda: told.append("start"),
+                                  after=lambda: (_cancel(), told.append("end")))
+    except KeyboardInterrupt:
+        pytest.fail("a cancel while the end was told interrupted the call")
     assert result == 42 and told == ["start", "end"]
+    assert signal.getsignal(signal.SIGINT) == signal.default_int_handler
+
+
+def test_the_handler_is_put_back_when_the_end_fails(python_default_sigint) -> None:
+    def fail() -> None:
+        raise RuntimeError("the queue is gone")
+    with pytest.raises(RuntimeError, match="the queue is gone"):
+        cancellable_call(lambda: 42, before=lambda: None, after=fail)
+    assert signal.getsignal(signal.SIGINT) == signal.default_int_handler

@@ -51,7 +51,7 @@ class Progress:
         if not math.isfinite(rate) or rate <= 0:  # a retried Ray task's progress taken back can dip it below 0
             return f"0 {self.unit}/s"
         rounded = float(f"{rate:.2g}")
-        if rate >= 10 or rounded >= 10:
+        if rounded >= 10:
             return f"{rate:,.0f} {self.unit}/s"
         decimals = min(1 - math.floor(math.log10(rounded)), MAX_DECIMALS)  # never an exponent
         return f"{rounded:.{decimals}f} {self.unit}/s"

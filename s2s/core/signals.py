@@ -102,8 +102,8 @@ def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Cal
     where Python has no handler): a command started in the background by a non-interactive shell inherits
     SIGINT ignored, and so do the local Ray workers it starts, so a cancelled task ran on until killed."""
     if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
-        before()  # no handler can be installed here (or put back: one installed outside Python)
-        try:
+        try:  # no handler can be installed here (or put back: one installed outside Python)
+            before()
             return fn()
         finally:
             after()
@@ -123,11 +123,13 @@ def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Cal
         try:
             return fn()
         finally:
-            armed[0] = False  # a cancel landing just before this store is caught by the outer finally
+            armed[0] = False  # a cancel landing just before this store still ends the call, after() done
     finally:
         armed[0] = False
-        after()
-        signal.signal(signal.SIGINT, previous)
+        try:
+            after()
+        finally:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _deliver(signum: int, handler: object) -> None:
