@@ -1,11 +1,12 @@
 """Mid-corner ice: the PyBullet car's answer to grip lost in a steady turn, beside each dynamics model's.
 
 At each speed the car drives straight for 2 s on asphalt, holds a steering step for 1 s (a steady turn), then
-the ground under it turns to ice (μ 0.15) for 3 s while the command is held. Every model is rolled out open
-loop from the turn's history under the same commands, its surface label switching to ice at the same step. The
-table gives the largest sideslip velocity |vy| on the ice (a spinning car slides sideways at several m/s)
-and how far the end point lies from the same run without ice (how far the ice carries the car off its line).
-A model that slides less than the car teaches its policies that a turn on ice can be held.
+the ground under it turns to ice (the car's, μ 0.3 by default) for 3 s while the command is held. Every model
+is rolled out open loop from the turn's history under the same commands, its surface label switching to ice
+at the same step. The table gives the largest sideslip velocity |vy| on the ice (a spinning car slides
+sideways at several m/s) and how far the end point lies from the same run without ice (how far the ice
+carries the car off its line). A model that slides less than the car teaches its policies that a turn on ice
+can be held; one that slides more, that the slightest steering on ice spins the car.
 
     python scripts/ice_switch.py --registry /tmp/dev/registry dyn-ddm-re-c
 """
