@@ -13,6 +13,7 @@ from s2s.core.dynamics.base import ModelSpec
 from s2s.core.dynamics.families import NAMES as FAMILIES
 from s2s.core.dynamics.models import ModelError, load_model, make_model, save_model
 from s2s.core.dynamics.windows import Steps, Windows, split_episodes
+from s2s.core.errors import ConfigError
 from s2s.core.registry import Registry
 from s2s.core.stages.collect import CollectConfig
 from s2s.core.stages.collect import run as collect
@@ -200,6 +201,26 @@ def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> N
     assert first.metrics["ade10_m"] == second.metrics["ade10_m"] and first.metrics["epochs"] == 2
 
 
+def test_a_residual_built_on_a_trained_ddm_keeps_it_fixed(small_registry: Registry) -> None:
+    """``base``: the DDM under the residual is the given model, weight for weight after training, and a
+    parent of the result; a base that is no ddm, or a warm start not built on the base, is one line."""
+    brief = dict(PHYSICS_BRIEF, epochs=1, windows_per_epoch=1024, max_minutes=0)
+    ddm = distill(DistillConfig(model="ddm", name="dyn-fixed-base", **brief), small_registry, show_progress=False)
+    built = distill(DistillConfig(model="ddm-re-c", name="dyn-on-base", base=ddm.ref, **brief), small_registry,
+                    show_progress=False)
+    fixed, trained = load_model(ddm.root), load_model(built.root)
+    assert all(torch.equal(v, trained.base.state_dict()[k]) for k, v in fixed.state_dict().items())
+    assert not torch.equal(trained.out.weight, torch.zeros_like(trained.out.weight))  # the residual trained
+    assert any(p.startswith("dyn-fixed-base@") for p in built.parents)
+    with pytest.raises(ConfigError, match="the base must be a ddm"):
+        distill(DistillConfig(model="ddm-re-c", name="dyn-bad-base", base=built.ref, **brief), small_registry,
+                show_progress=False)
+    loose = distill(DistillConfig(model="ddm-re-c", name="dyn-loose", **brief), small_registry, show_progress=False)
+    with pytest.raises(ConfigError, match="not built on it"):
+        distill(DistillConfig(model="ddm-re-c", name="dyn-bad-init", base=ddm.ref, init=loose.ref, **brief),
+                small_registry, show_progress=False)
+
+
 def test_a_mirror_image_flips_exactly_the_lateral_components() -> None:
     from s2s.core.dynamics.training import mirrored
 
@@ -251,6 +272,7 @@ def test_models_run_on_cuda_when_there_is_one(family: str) -> None:
     (("distill", "--subset", "ice"), 2, "DistillConfig.subset = 'ice'"),
     (("distill", "--dataset", "nosuch"), 1, "no artifact named 'nosuch'"),
     (("distill", "--device", "tpu"), 2, "device 'tpu'"),
+    (("distill", "--model", "trans-c", "--base", "dyn-ddm"), 2, "trans-c has no base under a residual"),
     (("distill",), 1, "holds no dataset"),
 ])
 def test_bad_distill_input_is_one_line(cli, registry, args, code, message) -> None:

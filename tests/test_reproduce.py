@@ -34,6 +34,13 @@ def test_every_profile_plans_each_input_before_its_use() -> None:
             seen.add(step.id)
 
 
+def test_the_residual_family_is_distilled_on_the_profiles_own_base_model() -> None:
+    for profile in PROFILES:
+        distills = {s.settings["model"]: s.settings for s in plan(profile) if s.stage == "distill"}
+        assert distills["ddm-re-c"]["base"] == "@distill/ddm", profile
+        assert all("base" not in settings for model, settings in distills.items() if model != "ddm-re-c")
+
+
 def test_seeds_train_every_policy_once_per_seed_and_keep_the_first_seeds_steps() -> None:
     one, three = plan("default", seed=4), plan("default", seed=4, seeds=3)
     assert [s.id for s in one] == [s.id for s in three if not s.id.endswith(("/seed5", "/seed6"))]

@@ -74,12 +74,14 @@ def distill(
     subset: Annotated[Optional[str], typer.Option("--subset", help="asphalt, all or auto.")] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name (default dyn-<model>).")] = None,
     init: Annotated[Optional[str], typer.Option("--init", help="Dynamics ref to start from (warm start).")] = None,
+    base: Annotated[Optional[str], typer.Option(
+        "--base", help="ddm-re-c: a trained ddm ref to build the residual on, kept fixed.")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Train a learned dynamics model on a dataset and evaluate it open loop."""
     first, more = (dataset[0], tuple(dataset[1:])) if dataset else (None, None)
     run_stage(ctx, "distill", {"model": model, "dataset": first, "more_datasets": more or None, "subset": subset,
-                               "name": name, "init": init},
+                               "name": name, "init": init, "base": base},
                lambda v: (f"published {v.ref}: SSDE {v.metrics['ssde_m']:.3f} m, ADE@10 {v.metrics['ade10_m']:.3f} m,"
                           f" FDE@10 {v.metrics['fde10_m']:.3f} m (constant velocity: {v.metrics['cv_ade10_m']:.3f} "
                           f"/ {v.metrics['cv_fde10_m']:.3f} m)"), options=options)

@@ -14,11 +14,13 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class Family:
     """``name``: what ``--model`` takes and the artifact's ``family`` metadata; ``label``: the paper's name
-    in tables; ``conditional``: takes the surface label σ, so it is distilled from the mixed dataset."""
+    in tables; ``conditional``: takes the surface label σ, so it is distilled from the mixed dataset;
+    ``base``: the family under its residual, if it is one (distill's ``base`` is a trained model of it)."""
 
     name: str
     label: str
     conditional: bool = False
+    base: str = ""
 
 
 FAMILIES: dict[str, Family] = {f.name: f for f in (
@@ -26,7 +28,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("ddm", "DDM"),
     Family("trans", "Trans"),
     Family("trans-c", "Trans C", conditional=True),
-    Family("ddm-re-c", "DDM + Re-C", conditional=True),
+    Family("ddm-re-c", "DDM + Re-C", conditional=True, base="ddm"),
 )}
 NAMES = tuple(FAMILIES)
 PLAIN = tuple(name for name, f in FAMILIES.items() if not f.conditional)  # distilled from asphalt only

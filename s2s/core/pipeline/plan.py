@@ -5,7 +5,7 @@ stage runs that make all of them, in an order where each step's inputs come from
 
     scenes      train, mini-val, turning
     collect     asphalt, mixed (PyBullet datasets)
-    distill     bicycle, ddm, trans on asphalt; trans-c, ddm-re-c on mixed
+    distill     bicycle, ddm, trans on asphalt; trans-c, ddm-re-c on mixed (ddm-re-c's residual on the ddm)
     train       bicycle / ddm / trans × full / speed on asphalt;
                 trans-c, ddm-re-c × asphalt / mixed schedules; those two on mixed with the oracle label
     evaluate    mini-val for the full-observation asphalt policies; turning (ice from 3 s) for the
@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from s2s.core.config import NO_TIME_LIMIT
-from s2s.core.dynamics.families import CONDITIONAL, PLAIN
+from s2s.core.dynamics.families import CONDITIONAL, FAMILIES, PLAIN
 from s2s.core.policy.naming import PREFIX, policy_name
 from s2s.core.transfer.expert import EXPERTS
 
@@ -97,7 +97,9 @@ def plan(profile: str, seed: int = 0, seeds: int = 1) -> list[Step]:
         steps.append(Step(f"collect/{surface}", "collect", {"surfaces": [surface], "seed": seed, **scale.collect}))
     for family in (*PLAIN, *CONDITIONAL):
         data = "@collect/mixed" if family in CONDITIONAL else "@collect/asphalt"
+        base = FAMILIES[family].base  # a residual family is built on the profile's model of its base
         steps.append(Step(f"distill/{family}", "distill", {"model": family, "dataset": data, "seed": seed,
+                                                           **({"base": f"@distill/{base}"} if base else {}),
                                                            **scale.distill}))
     policies = [(f, "asphalt", obs, False) for f in PLAIN for obs in ("full", "speed")]
     policies += [(f, schedule, "full", False) for f in CONDITIONAL for schedule in ("asphalt", "mixed")]

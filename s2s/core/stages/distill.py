@@ -60,6 +60,9 @@ class DistillConfig(Config):
                                                 "in the order given (`dataset` first), e.g. [1, 3]: a quarter "
                                                 "from the first; epochs are then drawn with replacement. Empty: "
                                                 "every window once per epoch (each dataset by its size).")
+    base: str = option("", "ddm-re-c only: a trained `ddm` model (ref) to build the residual on, kept fixed, so the "
+                           "residual learns only what that model leaves (DyTR's formulation). Empty: base and "
+                           "residual are trained together from scratch.")
     init: str = option("", "Dynamics ref to start from (a warm start): the same model — family, horizon, dt, "
                            "sizes and car; its normalisation is kept.")
     subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
@@ -99,6 +102,9 @@ class DistillConfig(Config):
         if self.mix_weights and len(self.mix_weights) != datasets:
             raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: {len(self.mix_weights)} "
                               f"weights for {datasets} datasets (one per --dataset, in order)")
+        if self.base and not FAMILIES[self.model].base:
+            raise ConfigError(f"DistillConfig.base: {self.model} has no base under a residual; only "
+                              f"{', '.join(n for n, f in FAMILIES.items() if f.base)}")
         if any(not w > 0 for w in self.mix_weights) or not math.isfinite(sum(self.mix_weights)):
             raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: every weight must be > 0 "
                               "and their sum finite")
@@ -122,6 +128,7 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     device = resolve_device(cfg.device)
     # 1. The datasets, as windows split by episode (each source on its own).
     init = registry.get(cfg.init, kind="dynamics") if cfg.init else None
+    base = registry.get(cfg.base, kind="dynamics") if cfg.base else None
     dataset = registry.input(cfg.dataset, "dataset", "dataset; run `s2s collect` first or pass --dataset")
     datasets = [dataset, *(registry.get(ref, kind="dataset") for ref in cfg.more_datasets)]
     dt = _common_control_period(datasets)
@@ -138,6 +145,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     spec = ModelSpec(cfg.model, cfg.horizon, dt, cfg.d_model, cfg.layers, cfg.heads, cfg.hidden,
                      _vehicle_constants(dataset))
     model = _warm_start(init, spec) if init else _fresh_model(spec, windows, train)
+    if base:
+        _fixed_base(model, base, FAMILIES[cfg.model].base, warm=init is not None)
     model.to(device)
     source = sources.source_of(train.steps.episode[train.ends])  # [len(train)] each window's dataset index
     counts = np.bincount(source, minlength=len(datasets))  # [datasets] training windows of each
@@ -162,7 +171,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                    train_minutes=round(result.wall_s / 60, 2))
     # 4. Publish weights, spec and curve.
     with registry.publish(cfg.artifact_name, "dynamics", config=cfg.to_dict(),
-                          parents=[*datasets, *([init] if init else [])], metrics=metrics) as out:
+                          parents=[*datasets, *([init] if init else []), *([base] if base else [])],
+                          metrics=metrics) as out:
         save_model(model.cpu(), out.path)
         (out.path / DYNAMICS.training).write_text(strict_json.dumps({
             "curve": result.curve, "stopped": result.stopped, "best_epoch": result.best_epoch,
@@ -238,6 +248,24 @@ def _warm_start(init: Version, spec: ModelSpec) -> DynamicsModel:
             detail = "" if label == "vehicle" else f" ({theirs[label]!r}; this distillation's {ours[label]!r})"
             raise ConfigError(f"init = {init.ref}: its {label} is not this distillation's{detail}")
     return model.train()
+
+
+def _fixed_base(model: DynamicsModel, base: Version, family: str, warm: bool) -> None:
+    """Make ``base`` (a trained model of ``family``) the residual model's base and keep it out of training.
+    With a warm start (``warm``) the starting model's base must already be that model."""
+    fitted = load_model(base.root)
+    if fitted.spec.family != family:
+        raise ConfigError(f"base = {base.ref}: a {fitted.spec.family} model; the base must be a {family}")
+    for label in ("horizon", "dt", "hidden", "vehicle"):
+        if getattr(fitted.spec, label) != getattr(model.spec, label):
+            raise ConfigError(f"base = {base.ref}: its {label} is not this distillation's")
+    if warm:
+        ours = model.base.state_dict()
+        if any(not torch.equal(ours[k].cpu(), v) for k, v in fitted.state_dict().items()):
+            raise ConfigError(f"base = {base.ref}: the starting model (init) is not built on it")
+    else:
+        model.base.load_state_dict(fitted.state_dict())
+    model.base.requires_grad_(False)
 
 
 def _subset_mask(windows: Windows, subset: str) -> np.ndarray:
