@@ -5,8 +5,10 @@ the ground under it turns to ice (the car's, μ 0.3 by default) for 3 s while th
 is rolled out open loop from the turn's history under the same commands, its surface label switching to ice
 at the same step. The table gives the largest sideslip velocity |vy| on the ice (a spinning car slides
 sideways at several m/s) and how far the end point lies from the same run without ice (how far the ice
-carries the car off its line). A model that slides less than the car teaches its policies that a turn on ice
-can be held; one that slides more, that the slightest steering on ice spins the car.
+carries the car off its line), and the largest sideslip of the same run without ice. A model that slides
+less than the car teaches its policies that a turn on ice can be held; one that slides more, that the
+slightest steering on ice spins the car. A residual model's base is rolled out alone too (``REF base``):
+a base that spins without ice is no model of the car by itself (docs/distill.md, ``--base``).
 
     python scripts/ice_switch.py --registry /tmp/dev/registry dyn-ddm-re-c
 """
@@ -16,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from s2s.core import conventions as cv
+from s2s.core.dynamics.base import DynamicsModel
+from s2s.core.dynamics.transformer import ResidualDynamics
 from s2s.core.sim.pybullet_car import PyBulletCar
 from s2s.core.sim.surface import SurfaceMap
 
@@ -53,22 +57,34 @@ def _row(s) -> list[float]:  # noqa: ANN001
 
 
 def main() -> None:
-    models = models_from_args(__doc__)
-    print("| speed (m/s) | δ | who | max \\|vy\\| on ice (m/s) | off its line after 3 s (m) |")
-    print("|---|---|---|---|---|")
+    models = with_bases(models_from_args(__doc__))
+    print("| speed (m/s) | δ | who | max \\|vy\\| on ice (m/s) | off its line after 3 s (m) "
+          "| max \\|vy\\| without ice (m/s) |")
+    print("|---|---|---|---|---|---|")
     for speed in SPEEDS:
         for step in STEPS:
             dry, dry_actions, dry_surface = car_run(speed, step, ice=False)
             wet, wet_actions, wet_surface = car_run(speed, step, ice=True)
             start = int(np.argmax(wet_surface == cv.ICE))
-            slide = np.abs(wet[start:, cv.VY]).max()
-            print(f"| {speed:.0f} | {step} | car | {slide:.2f} | "
-                  f"{np.linalg.norm(wet[-1, cv.POSITION] - dry[-1, cv.POSITION]):.1f} |")
+            print(f"| {speed:.0f} | {step} | car | {np.abs(wet[start:, cv.VY]).max():.2f} | "
+                  f"{np.linalg.norm(wet[-1, cv.POSITION] - dry[-1, cv.POSITION]):.1f} | "
+                  f"{np.abs(dry[start:, cv.VY]).max():.2f} |")
             for ref, model in models.items():
                 on_ice = model_states(model, wet, wet_actions, start, wet_surface)
                 on_asphalt = model_states(model, dry, dry_actions, start, dry_surface)
                 off = np.linalg.norm(on_ice[-1, cv.POSITION] - on_asphalt[-1, cv.POSITION])
-                print(f"| {speed:.0f} | {step} | {ref} | {np.abs(on_ice[:, cv.VY]).max():.2f} | {off:.1f} |")
+                print(f"| {speed:.0f} | {step} | {ref} | {np.abs(on_ice[:, cv.VY]).max():.2f} | {off:.1f} | "
+                      f"{np.abs(on_asphalt[:, cv.VY]).max():.2f} |")
+
+
+def with_bases(models: dict[str, DynamicsModel]) -> dict[str, DynamicsModel]:
+    """``models``, each residual model followed by its base alone (``REF base``)."""
+    out: dict[str, DynamicsModel] = {}
+    for ref, model in models.items():
+        out[ref] = model
+        if isinstance(model, ResidualDynamics):
+            out[f"{ref} base"] = model.base
+    return out
 
 
 if __name__ == "__main__":
