@@ -7,8 +7,9 @@ at the same step. The table gives the largest sideslip velocity |vy| on the ice 
 sideways at several m/s) and how far the end point lies from the same run without ice (how far the ice
 carries the car off its line), and the largest sideslip of the same run without ice. A model that slides
 less than the car teaches its policies that a turn on ice can be held; one that slides more, that the
-slightest steering on ice spins the car. A residual model's base is rolled out alone too (``REF base``):
-a base that spins without ice is no model of the car by itself (docs/distill.md, ``--base``).
+slightest steering on ice spins the car. A residual model's base is rolled out alone too (``REF base``;
+it takes no surface label, so its runs with and without ice are the same and it stays 0 m off its line): a
+base that spins without ice is no model of the car by itself (docs/distill.md, ``--base``).
 
     python scripts/ice_switch.py --registry /tmp/dev/registry dyn-ddm-re-c
 """

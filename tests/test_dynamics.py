@@ -9,12 +9,14 @@ import pytest
 import torch
 
 from s2s.core import conventions as cv
+from s2s.core.artifacts import DynamicsMeta
 from s2s.core.dynamics.base import ModelSpec
 from s2s.core.dynamics.families import NAMES as FAMILIES
 from s2s.core.dynamics.models import ModelError, load_model, make_model, save_model
 from s2s.core.dynamics.windows import Steps, Windows, split_episodes
 from s2s.core.errors import ConfigError
 from s2s.core.registry import Registry
+from s2s.core.registry.refs import digest_ref
 from s2s.core.stages.collect import CollectConfig
 from s2s.core.stages.collect import run as collect
 from s2s.core.stages.distill import DistillConfig
@@ -202,23 +204,30 @@ def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> N
 
 
 def test_a_residual_built_on_a_trained_ddm_keeps_it_fixed(small_registry: Registry) -> None:
-    """``base``: the DDM under the residual is the given model, weight for weight after training, and a
-    parent of the result; a base that is no ddm, or a warm start not built on the base, is one line."""
+    """``base``: the DDM under the residual is the given model, weight for weight after training — and after
+    a warm start on the same base — recorded as a parent and in the metadata; a base that is no ddm or does
+    not fit, a warm start not built on the base, or one built on a base without it, is one line."""
     brief = dict(PHYSICS_BRIEF, epochs=1, windows_per_epoch=1024, max_minutes=0)
-    ddm = distill(DistillConfig(model="ddm", name="dyn-fixed-base", **brief), small_registry, show_progress=False)
-    built = distill(DistillConfig(model="ddm-re-c", name="dyn-on-base", base=ddm.ref, **brief), small_registry,
-                    show_progress=False)
-    fixed, trained = load_model(ddm.root), load_model(built.root)
-    assert all(torch.equal(v, trained.base.state_dict()[k]) for k, v in fixed.state_dict().items())
-    assert not torch.equal(trained.out.weight, torch.zeros_like(trained.out.weight))  # the residual trained
-    assert any(p.startswith("dyn-fixed-base@") for p in built.parents)
-    with pytest.raises(ConfigError, match="the base must be a ddm"):
-        distill(DistillConfig(model="ddm-re-c", name="dyn-bad-base", base=built.ref, **brief), small_registry,
-                show_progress=False)
-    loose = distill(DistillConfig(model="ddm-re-c", name="dyn-loose", **brief), small_registry, show_progress=False)
-    with pytest.raises(ConfigError, match="not built on it"):
-        distill(DistillConfig(model="ddm-re-c", name="dyn-bad-init", base=ddm.ref, init=loose.ref, **brief),
-                small_registry, show_progress=False)
+    run = lambda **cfg: distill(DistillConfig(**brief, **cfg), small_registry, show_progress=False)  # noqa: E731
+    ddm = run(model="ddm", name="dyn-fixed-base")
+    built = run(model="ddm-re-c", name="dyn-on-base", base=ddm.ref)
+    again = run(model="ddm-re-c", name="dyn-on-base-again", base=ddm.ref, init=built.ref)
+    fixed = load_model(ddm.root).state_dict()
+    for version in (built, again):
+        trained = load_model(version.root)
+        assert all(torch.equal(v, trained.base.state_dict()[k]) for k, v in fixed.items())
+        assert DynamicsMeta.of(version).base == digest_ref(ddm.name, ddm.digest)
+        assert digest_ref(ddm.name, ddm.digest) in version.parents
+    assert not torch.equal(load_model(built.root).out.weight, load_model(again.root).out.weight)  # it trained
+    loose = run(model="ddm-re-c", name="dyn-loose")
+    narrow = run(model="ddm", name="dyn-narrow-base", hidden=16)
+    for cfg, message in ((dict(base=built.ref), "the base must be a ddm"),
+                         (dict(base=narrow.ref), "its hidden is 16, this distillation's 64"),
+                         (dict(base=ddm.ref, init=loose.ref), "is not built on it"),
+                         (dict(init=built.ref), "pass it as --base")):
+        with pytest.raises(ConfigError, match=message):
+            run(model="ddm-re-c", name="dyn-refused", **cfg)
+    assert not small_registry.list(name="dyn-refused")
 
 
 def test_a_mirror_image_flips_exactly_the_lateral_components() -> None:

@@ -9,7 +9,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from s2s.cli.common import StageOptions, console, emit, print_config, resolve_config, stage_command, stage_state
-from s2s.core.dynamics.families import NAMES as FAMILY_NAMES
+from s2s.core.dynamics.families import NAMES as FAMILY_NAMES, RESIDUAL
 from s2s.core.parallel import LOCAL
 from s2s.core.report.tables import BY_KEY as TABLE_KEYS
 from s2s.core.registry import Version
@@ -75,7 +75,8 @@ def distill(
     name: Annotated[Optional[str], typer.Option("--name", help="Artifact name (default dyn-<model>).")] = None,
     init: Annotated[Optional[str], typer.Option("--init", help="Dynamics ref to start from (warm start).")] = None,
     base: Annotated[Optional[str], typer.Option(
-        "--base", help="ddm-re-c: a trained ddm ref to build the residual on, kept fixed.")] = None,
+        "--base", help=f"{', '.join(RESIDUAL)}: a trained model of its base family to build the residual on, "
+                       "kept fixed.")] = None,
     options: StageOptions = StageOptions(),
 ) -> None:
     """Train a learned dynamics model on a dataset and evaluate it open loop."""

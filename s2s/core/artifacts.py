@@ -152,6 +152,7 @@ class DynamicsMeta(Metadata):
     dt: float
     dataset: str = ""  # the ref it was distilled from
     subset: str = ""  # which of its samples: "asphalt" or "all"
+    base: str = ""  # the fixed base under its residual (distill --base), a digest ref; "" = none
 
 
 @dataclass(frozen=True)

@@ -33,3 +33,4 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
 NAMES = tuple(FAMILIES)
 PLAIN = tuple(name for name, f in FAMILIES.items() if not f.conditional)  # distilled from asphalt only
 CONDITIONAL = tuple(name for name, f in FAMILIES.items() if f.conditional)
+RESIDUAL = tuple(name for name, f in FAMILIES.items() if f.base)  # built on a model of another family

@@ -11,7 +11,7 @@ import torch
 from s2s.core.artifacts import DYNAMICS
 from s2s.core import strict_json
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec
-from s2s.core.dynamics.families import NAMES
+from s2s.core.dynamics.families import FAMILIES, NAMES
 from s2s.core.dynamics.physics import DeepDynamics, KinematicBicycle
 from s2s.core.dynamics.transformer import ResidualDynamics, TransformerDynamics
 from s2s.core.errors import S2SError
@@ -26,6 +26,9 @@ BUILDERS: dict[str, Callable[[ModelSpec], DynamicsModel]] = {
 }
 if tuple(BUILDERS) != NAMES:
     raise ImportError(f"dynamics builders {tuple(BUILDERS)} do not match the families {NAMES}")
+# A residual family's base is the module its base family builds (distill --base loads one into the other).
+if any(getattr(BUILDERS[n], "BASE", None) is not BUILDERS[f.base] for n, f in FAMILIES.items() if f.base):
+    raise ImportError("a residual family's base module is not the one its base family builds")
 
 
 class ModelError(S2SError):

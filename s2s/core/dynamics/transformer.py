@@ -69,10 +69,11 @@ class ResidualDynamics(DynamicsModel):
     """
 
     conditional = True
+    BASE = DeepDynamics  # the module of its base family (families.FAMILIES["ddm-re-c"].base)
 
     def __init__(self, spec: ModelSpec):
         super().__init__(spec)
-        self.base = DeepDynamics(spec)
+        self.base = self.BASE(spec)
         self.body = HistoryEncoder(spec, query_features=len(cv.DELTA) + len(cv.ACTION), conditional=True)
         self.out = nn.Linear(spec.d_model, len(cv.DELTA))
         nn.init.zeros_(self.out.weight)

@@ -37,8 +37,8 @@ from s2s.core.registry.refs import digest_ref
 from s2s.core.runtime import check_device
 
 # Fields of the starting artifacts' configs a round does not inherit: its own names, inputs and run settings.
-_NOT_INHERITED = {"name", "init", "dataset", "more_datasets", "mix_weights", "dynamics", "scenes", "device",
-                  "threads", "evaluate", "steps", "max_minutes"}
+_NOT_INHERITED = {"name", "init", "base", "dataset", "more_datasets", "mix_weights", "dynamics", "scenes",
+                  "device", "threads", "evaluate", "steps", "max_minutes"}
 
 
 @dataclass(frozen=True)
@@ -82,6 +82,7 @@ class Start:
     dynamics: Version
     datasets: list[Version]
     scenes: Version
+    base: Version | None = None  # the fixed base the model was built on (distill --base), kept in every round
 
 
 def run(cfg: DaggerConfig, registry: Registry, show_progress: bool = True, log=print) -> list[Outcome]:  # noqa: ANN001
@@ -100,7 +101,7 @@ def starting_point(registry: Registry, ref: str) -> Start:
     scenes = next((v for v in _parents(registry, policy) if v.kind == "scenes"), None)
     if scenes is None:
         raise ConfigError(f"policy {policy.ref}: its training scenes are not in this registry (no scenes parent)")
-    return Start(policy, dynamics, _datasets_of(registry, dynamics), scenes)
+    return Start(policy, dynamics, _datasets_of(registry, dynamics), scenes, _base_of(registry, dynamics))
 
 
 def plan(cfg: DaggerConfig, start: Start) -> list[Step]:
@@ -136,7 +137,8 @@ def _distill(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, An
     first, *more = start.datasets
     return {**_inherited(start.dynamics), "dataset": _pinned(first),
             "more_datasets": [*map(_pinned, more), *(f"@dagger/r{k}/collect" for k in range(1, r + 1))],
-            "init": init, "epochs": cfg.distill_epochs, "max_minutes": NO_TIME_LIMIT,
+            "init": init, "base": _pinned(start.base) if start.base else "",
+            "epochs": cfg.distill_epochs, "max_minutes": NO_TIME_LIMIT,
             **_mix_weights(cfg.policy_weight, len(start.datasets), r), "name": f"{start.policy.name}-dyn-r{r}"}
 
 
@@ -183,6 +185,18 @@ def _datasets_of(registry: Registry, dynamics: Version) -> list[Version]:
                               "this registry; re-distillation needs the data it was distilled from")
         found.append(match[0])
     return found
+
+
+def _base_of(registry: Registry, dynamics: Version) -> Version | None:
+    """The fixed base ``dynamics`` was built on, among its parents; None if it has none."""
+    recorded = DynamicsMeta.of(dynamics).base
+    if not recorded:
+        return None
+    match = [v for v in _parents(registry, dynamics) if digest_ref(v.name, v.digest) == recorded]
+    if not match:
+        raise ConfigError(f"dynamics {dynamics.ref}: its base {recorded} is not among its parents in this "
+                          "registry; re-distillation keeps the base it was built on")
+    return match[0]
 
 
 def _listed_datasets(dynamics: Version) -> list[dict[str, str]]:

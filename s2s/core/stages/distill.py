@@ -31,7 +31,7 @@ from s2s.core.config import Config, option
 from s2s.core.data.dataset import read_parquet
 from s2s.core.dynamics.base import DynamicsModel, ModelSpec, VehicleConstants
 from s2s.core.dynamics.evaluation import held_out_errors, model_predictor, straight_line_drift
-from s2s.core.dynamics.families import FAMILIES, NAMES
+from s2s.core.dynamics.families import FAMILIES, NAMES, RESIDUAL
 from s2s.core.dynamics.models import load_model, make_model, save_model
 from s2s.core.dynamics.sources import combine
 from s2s.core.dynamics.training import FitSettings, fit
@@ -39,6 +39,7 @@ from s2s.core.dynamics.windows import Windows
 from s2s.core.errors import ConfigError, S2SError
 from s2s.core.progress import Progress
 from s2s.core.registry import Registry, Version
+from s2s.core.registry.refs import digest_ref
 from s2s.core.runtime import check_device, resolve_device, seed_everything
 
 # Bumped when a family's structure changes (2: the bicycle's road-wheel actuator): `s2s reproduce` distils
@@ -60,9 +61,10 @@ class DistillConfig(Config):
                                                 "in the order given (`dataset` first), e.g. [1, 3]: a quarter "
                                                 "from the first; epochs are then drawn with replacement. Empty: "
                                                 "every window once per epoch (each dataset by its size).")
-    base: str = option("", "ddm-re-c only: a trained `ddm` model (ref) to build the residual on, kept fixed, so the "
-                           "residual learns only what that model leaves (DyTR's formulation). Empty: base and "
-                           "residual are trained together from scratch.")
+    base: str = option("", f"{', '.join(RESIDUAL)} only: a trained model of its base family "
+                           f"({', '.join(sorted({FAMILIES[n].base for n in RESIDUAL}))}; ref) to build the residual "
+                           "on, kept fixed, so the residual learns only what that model leaves (DyTR's formulation). "
+                           "Empty: base and residual are trained together from scratch.")
     init: str = option("", "Dynamics ref to start from (a warm start): the same model — family, horizon, dt, "
                            "sizes and car; its normalisation is kept.")
     subset: str = option("auto", "Training windows: asphalt (all steps on asphalt), all, or auto (asphalt for "
@@ -104,7 +106,7 @@ class DistillConfig(Config):
                               f"weights for {datasets} datasets (one per --dataset, in order)")
         if self.base and not FAMILIES[self.model].base:
             raise ConfigError(f"DistillConfig.base: {self.model} has no base under a residual; only "
-                              f"{', '.join(n for n, f in FAMILIES.items() if f.base)}")
+                              f"{', '.join(RESIDUAL)}")
         if any(not w > 0 for w in self.mix_weights) or not math.isfinite(sum(self.mix_weights)):
             raise ConfigError(f"DistillConfig.mix_weights = {list(self.mix_weights)}: every weight must be > 0 "
                               "and their sum finite")
@@ -146,7 +148,10 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                      _vehicle_constants(dataset))
     model = _warm_start(init, spec) if init else _fresh_model(spec, windows, train)
     if base:
-        _fixed_base(model, base, FAMILIES[cfg.model].base, warm=init is not None)
+        _fixed_base(model, base, dataset, init, registry)
+    elif init and DynamicsMeta.of(init).base:
+        raise ConfigError(f"init = {init.ref}: built on the fixed base {DynamicsMeta.of(init).base}; pass it as "
+                          "--base to keep it fixed")
     model.to(device)
     source = sources.source_of(train.steps.episode[train.ends])  # [len(train)] each window's dataset index
     counts = np.bincount(source, minlength=len(datasets))  # [datasets] training windows of each
@@ -187,7 +192,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
         (out.path / DYNAMICS.open_loop).write_text(strict_json.dumps(by_step))
         out.metadata.update(asdict(DynamicsMeta(family=cfg.model, conditional=model.conditional,
                                                 horizon=cfg.horizon, dt=dt, dataset=dataset.ref,
-                                                subset=cfg.training_subset)))
+                                                subset=cfg.training_subset,
+                                                base=digest_ref(base.name, base.digest) if base else "")))
     assert out.version is not None
     return out.version
 
@@ -219,14 +225,19 @@ def _common_control_period(datasets: list[Version]) -> float:
     for k, other in enumerate(datasets[1:], 1):
         if other.digest in {d.digest for d in datasets[:k]}:
             raise ConfigError(f"dataset {other.ref}: given twice; its episodes would be on both sides of the split")
-        if DatasetMeta.of(other).control_hz != DatasetMeta.of(first).control_hz:
-            raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded at {DatasetMeta.of(first).control_hz} "
-                              f"and {DatasetMeta.of(other).control_hz} Hz; one model learns one control rate")
-        for key, what in (("vehicle", "vehicles"), ("surface_types", "tyre-road coefficients")):
-            if other.config.get(key) != first.config.get(key):
-                raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded with different {what}; one "
-                                  "model learns one car")
+        _same_car(first, other)
     return 1.0 / DatasetMeta.of(first).control_hz
+
+
+def _same_car(first: Version, other: Version) -> None:
+    """Refuse two datasets recorded at different rates, or with different cars or tyre-road coefficients."""
+    if DatasetMeta.of(other).control_hz != DatasetMeta.of(first).control_hz:
+        raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded at {DatasetMeta.of(first).control_hz} "
+                          f"and {DatasetMeta.of(other).control_hz} Hz; one model learns one control rate")
+    for key, what in (("vehicle", "vehicles"), ("surface_types", "tyre-road coefficients")):
+        if other.config.get(key) != first.config.get(key):
+            raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded with different {what}; one "
+                              "model learns one car")
 
 
 def _fresh_model(spec: ModelSpec, windows: Windows, train: Windows) -> DynamicsModel:
@@ -250,22 +261,37 @@ def _warm_start(init: Version, spec: ModelSpec) -> DynamicsModel:
     return model.train()
 
 
-def _fixed_base(model: DynamicsModel, base: Version, family: str, warm: bool) -> None:
-    """Make ``base`` (a trained model of ``family``) the residual model's base and keep it out of training.
-    With a warm start (``warm``) the starting model's base must already be that model."""
+def _fixed_base(model: DynamicsModel, base: Version, dataset: Version, init: Version | None,
+                registry: Registry) -> None:
+    """Make ``base`` (a trained model of the family under ``model``'s residual) that residual's base and keep
+    it out of training. It must have learnt the car of ``dataset`` at the same rate, history and width; with a
+    warm start the starting model ``init`` must be built on it already."""
     fitted = load_model(base.root)
+    family = FAMILIES[model.spec.family].base
     if fitted.spec.family != family:
         raise ConfigError(f"base = {base.ref}: a {fitted.spec.family} model; the base must be a {family}")
-    for label in ("horizon", "dt", "hidden", "vehicle"):
-        if getattr(fitted.spec, label) != getattr(model.spec, label):
-            raise ConfigError(f"base = {base.ref}: its {label} is not this distillation's")
-    if warm:
-        ours = model.base.state_dict()
-        if any(not torch.equal(ours[k].cpu(), v) for k, v in fitted.state_dict().items()):
-            raise ConfigError(f"base = {base.ref}: the starting model (init) is not built on it")
-    else:
+    _same_car(dataset, _first_dataset(base, registry))
+    for label in ("horizon", "dt", "hidden"):
+        theirs, ours = getattr(fitted.spec, label), getattr(model.spec, label)
+        if theirs != ours:
+            raise ConfigError(f"base = {base.ref}: its {label} is {theirs!r}, this distillation's {ours!r}")
+    if init is None:
         model.base.load_state_dict(fitted.state_dict())
+    elif DynamicsMeta.of(init).base != digest_ref(base.name, base.digest):
+        raise ConfigError(f"base = {base.ref}: the starting model {init.ref} (init) is not built on it")
     model.base.requires_grad_(False)
+
+
+def _first_dataset(dynamics: Version, registry: Registry) -> Version:
+    """The dataset a dynamics artifact's metrics were measured on: its first parent (one line if it is gone)."""
+    try:
+        first = registry.resolve(dynamics.parents[0])
+    except (IndexError, S2SError):
+        first = None
+    if first is None or first.kind != "dataset":
+        raise ConfigError(f"dynamics {dynamics.ref}: the dataset it was distilled on is not in this registry, so "
+                          "the car it learnt cannot be checked")
+    return first
 
 
 def _subset_mask(windows: Windows, subset: str) -> np.ndarray:
