@@ -9,10 +9,10 @@ from dataclasses import asdict
 import pytest
 
 from s2s.core import conventions as cv
-from s2s.core.artifacts import DeploymentMeta, RoundMeta
+from s2s.core.artifacts import DeploymentMeta, DynamicsMeta, RoundMeta
 from s2s.core.errors import S2SError
 from s2s.core.pipeline import stages as stage_table
-from s2s.core.pipeline.dagger import DaggerConfig, _base_of, plan, starting_point
+from s2s.core.pipeline.dagger import DaggerConfig, plan, starting_point
 from s2s.core.registry import Registry
 from s2s.core.registry.refs import digest_ref
 from s2s.core.report.build import MISSING, build
@@ -107,19 +107,20 @@ def test_the_studys_table_skips_a_rounds_deployment_and_the_rounds_table_takes_i
 
 
 def test_a_model_on_a_fixed_base_keeps_that_base_in_every_round(start: Registry) -> None:
-    """A model built on a fixed base (distill --base) is re-distilled on that base, pinned by digest; a model
-    without one stays without."""
+    """A policy's model built on a fixed base (distill --base) is re-distilled on that base, pinned by digest;
+    a model without one stays without."""
     cli = Cli(start.root)
-    for args in (("distill", "--model", "ddm", *TINY_DISTILL, "--name", "b0"),
-                 ("distill", "--model", "ddm-re-c", *TINY_DISTILL, "--base", "b0", "--name", "d1")):
+    data = DynamicsMeta.of(start.get("d0")).dataset  # the round-0 data, whatever the tests before added
+    for args in (("distill", "--model", "ddm", *TINY_DISTILL, "--dataset", data, "--name", "b0"),
+                 ("distill", "--model", "ddm-re-c", *TINY_DISTILL, "--dataset", data, "--base", "b0", "--name", "d1"),
+                 ("train", "--dynamics", "d1", "--surface-schedule", "mixed", *TINY_TRAIN, "--name", "p1")):
         result = cli(*args)
         assert result.exit_code == 0, f"{args}: {result.stderr}"
-    first, b0, d1 = starting_point(start, "p0"), start.get("b0"), start.get("d1")
-    on_base = dataclasses.replace(first, dynamics=d1, base=_base_of(start, d1))
-    rounds = lambda begin: [s.settings for s in plan(DaggerConfig(policy="p0", rounds=2), begin)  # noqa: E731
-                            if s.stage == "distill"]
-    assert [r["base"] for r in rounds(on_base)] == [digest_ref(b0.name, b0.digest)] * 2
-    assert first.base is None and [r["base"] for r in rounds(first)] == ["", ""]
+    b0 = start.get("b0")
+    rounds = lambda policy: [s.settings for s in plan(DaggerConfig(policy=policy, rounds=2),  # noqa: E731
+                                                      starting_point(start, policy)) if s.stage == "distill"]
+    assert [r["base"] for r in rounds("p1")] == [digest_ref(b0.name, b0.digest)] * 2
+    assert [r["base"] for r in rounds("p0")] == ["", ""]
 
 
 def test_policy_weight_gives_the_policys_data_its_share_of_each_redistillation(start: Registry) -> None:

@@ -17,6 +17,7 @@ from s2s.core.dynamics.windows import Steps, Windows, split_episodes
 from s2s.core.errors import ConfigError
 from s2s.core.registry import Registry
 from s2s.core.registry.refs import digest_ref
+from s2s.core.sim.vehicle import VehicleParams
 from s2s.core.stages.collect import CollectConfig
 from s2s.core.stages.collect import run as collect
 from s2s.core.stages.distill import DistillConfig
@@ -193,6 +194,9 @@ def test_briefly_trained_models_beat_constant_velocity(small_registry: Registry,
         assert m["drift_3s_m"] == pytest.approx(0.0, abs=1e-3)
 
 
+BASE_BRIEF = dict(PHYSICS_BRIEF, epochs=1, windows_per_epoch=1024, max_minutes=0, dataset="pybullet-mixed")
+
+
 def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> None:
     """A rerun of a recipe gives the same model, bit for bit: what a step key promises. (Without a wall-clock
     limit, as the default and paper profiles distil; with one a busier machine may stop at another epoch.)"""
@@ -205,10 +209,9 @@ def test_the_same_recipe_distils_the_same_weights(small_registry: Registry) -> N
 
 def test_a_residual_built_on_a_trained_ddm_keeps_it_fixed(small_registry: Registry) -> None:
     """``base``: the DDM under the residual is the given model, weight for weight after training — and after
-    a warm start on the same base — recorded as a parent and in the metadata; a base that is no ddm or does
-    not fit, a warm start not built on the base, or one built on a base without it, is one line."""
-    brief = dict(PHYSICS_BRIEF, epochs=1, windows_per_epoch=1024, max_minutes=0)
-    run = lambda **cfg: distill(DistillConfig(**brief, **cfg), small_registry, show_progress=False)  # noqa: E731
+    a warm start on the same base — recorded as a parent and in the metadata, while the residual trains; a
+    base that was itself warm-started serves as well."""
+    run = lambda **cfg: distill(DistillConfig(**{**BASE_BRIEF, **cfg}), small_registry, show_progress=False)  # noqa: E731
     ddm = run(model="ddm", name="dyn-fixed-base")
     built = run(model="ddm-re-c", name="dyn-on-base", base=ddm.ref)
     again = run(model="ddm-re-c", name="dyn-on-base-again", base=ddm.ref, init=built.ref)
@@ -218,13 +221,28 @@ def test_a_residual_built_on_a_trained_ddm_keeps_it_fixed(small_registry: Regist
         assert all(torch.equal(v, trained.base.state_dict()[k]) for k, v in fixed.items())
         assert DynamicsMeta.of(version).base == digest_ref(ddm.name, ddm.digest)
         assert digest_ref(ddm.name, ddm.digest) in version.parents
-    assert not torch.equal(load_model(built.root).out.weight, load_model(again.root).out.weight)  # it trained
-    loose = run(model="ddm-re-c", name="dyn-loose")
+    residual = load_model(built.root).out.weight
+    assert residual.abs().sum() > 0 and not torch.equal(residual, load_model(again.root).out.weight)
+    warm_base = run(model="ddm", name="dyn-warm-base", init=ddm.ref)  # a parent that sorts before its dataset
+    assert DynamicsMeta.of(run(model="ddm-re-c", name="dyn-on-warm-base", base=warm_base.ref)).base
+
+
+def test_a_base_that_does_not_fit_is_one_line(small_registry: Registry) -> None:
+    """A base that is no ddm, has another width, learnt another car, or a warm start not built on the base
+    (or built on one, without it): one line each, nothing published."""
+    run = lambda **cfg: distill(DistillConfig(**{**BASE_BRIEF, **cfg}), small_registry, show_progress=False)  # noqa: E731
+    ddm = run(model="ddm", name="dyn-base")
+    on_base, loose = run(model="ddm-re-c", name="dyn-based", base=ddm.ref), run(model="ddm-re-c", name="dyn-loose")
     narrow = run(model="ddm", name="dyn-narrow-base", hidden=16)
-    for cfg, message in ((dict(base=built.ref), "the base must be a ddm"),
-                         (dict(base=narrow.ref), "its hidden is 16, this distillation's 64"),
-                         (dict(base=ddm.ref, init=loose.ref), "is not built on it"),
-                         (dict(init=built.ref), "pass it as --base")):
+    other_car = collect(CollectConfig(surfaces=("asphalt",), duration="6m", workers=1, seed=5, raw_log=False,
+                                      name="other-car", vehicle=VehicleParams(max_drive_torque_nm=2500.0)),
+                        small_registry, show_progress=False)
+    foreign = run(model="ddm", name="dyn-foreign-base", dataset=other_car.ref, windows_per_epoch=256)
+    for cfg, message in ((dict(base=on_base.ref), "the base must be a ddm"),
+                         (dict(base=narrow.ref), f"its hidden is 16, this distillation's {DistillConfig().hidden}"),
+                         (dict(base=foreign.ref), "recorded with different vehicles"),
+                         (dict(base=ddm.ref, init=loose.ref), "is not built on it but on no fixed base"),
+                         (dict(init=on_base.ref), "pass it as --base")):
         with pytest.raises(ConfigError, match=message):
             run(model="ddm-re-c", name="dyn-refused", **cfg)
     assert not small_registry.list(name="dyn-refused")

@@ -144,7 +144,8 @@ class DatasetMeta(Metadata):
 @dataclass(frozen=True)
 class DynamicsMeta(Metadata):
     """What ``s2s distill`` records of a model: its family (``dynamics.families``), whether it takes the
-    surface label, its history length (steps) and step (s), and the dataset it was distilled from."""
+    surface label, its history length (steps) and step (s), the dataset it was distilled from, and the fixed
+    base under its residual, if any (``s2s dagger`` keeps it in every round)."""
 
     family: str
     conditional: bool

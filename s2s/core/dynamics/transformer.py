@@ -69,7 +69,7 @@ class ResidualDynamics(DynamicsModel):
     """
 
     conditional = True
-    BASE = DeepDynamics  # the module of its base family (families.FAMILIES["ddm-re-c"].base)
+    BASE = DeepDynamics  # the module of its base family (families: Family.base; models checks they agree)
 
     def __init__(self, spec: ModelSpec):
         super().__init__(spec)

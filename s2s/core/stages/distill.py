@@ -229,15 +229,24 @@ def _common_control_period(datasets: list[Version]) -> float:
     return 1.0 / DatasetMeta.of(first).control_hz
 
 
-def _same_car(first: Version, other: Version) -> None:
-    """Refuse two datasets recorded at different rates, or with different cars or tyre-road coefficients."""
-    if DatasetMeta.of(other).control_hz != DatasetMeta.of(first).control_hz:
-        raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded at {DatasetMeta.of(first).control_hz} "
-                          f"and {DatasetMeta.of(other).control_hz} Hz; one model learns one control rate")
+def _same_car(first: Version, other: Version, pair: str = "") -> None:
+    """Refuse two datasets recorded at different rates, or with different cars or tyre-road coefficients;
+    ``pair`` names them in the message (default: ``datasets A and B``)."""
+    pair = pair or f"datasets {first.ref} and {other.ref}"
+    rates = DatasetMeta.of(first).control_hz, DatasetMeta.of(other).control_hz
+    if rates[0] != rates[1]:
+        raise ConfigError(f"{pair}: recorded at {rates[0]} and {rates[1]} Hz; one model learns one control rate")
     for key, what in (("vehicle", "vehicles"), ("surface_types", "tyre-road coefficients")):
-        if other.config.get(key) != first.config.get(key):
-            raise ConfigError(f"datasets {first.ref} and {other.ref}: recorded with different {what}; one "
-                              "model learns one car")
+        ours, theirs = first.config.get(key), other.config.get(key)
+        if ours != theirs:
+            raise ConfigError(f"{pair}: recorded with different {what} ({_shown(ours)} against {_shown(theirs)}); "
+                              "one model learns one car")
+
+
+def _shown(value: object) -> str:
+    """A config value in a one-line message, cut short (someone else's dataset may hold anything)."""
+    text = strict_json.dumps(value, sort_keys=True) if value is not None else "none"
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _fresh_model(spec: ModelSpec, windows: Windows, train: Windows) -> DynamicsModel:
@@ -270,28 +279,32 @@ def _fixed_base(model: DynamicsModel, base: Version, dataset: Version, init: Ver
     family = FAMILIES[model.spec.family].base
     if fitted.spec.family != family:
         raise ConfigError(f"base = {base.ref}: a {fitted.spec.family} model; the base must be a {family}")
-    _same_car(dataset, _first_dataset(base, registry))
+    theirs = _a_dataset_of(base, registry)
+    _same_car(dataset, theirs, f"base = {base.ref}: this distillation's dataset {dataset.ref} and its {theirs.ref}")
     for label in ("horizon", "dt", "hidden"):
         theirs, ours = getattr(fitted.spec, label), getattr(model.spec, label)
         if theirs != ours:
             raise ConfigError(f"base = {base.ref}: its {label} is {theirs!r}, this distillation's {ours!r}")
     if init is None:
         model.base.load_state_dict(fitted.state_dict())
-    elif DynamicsMeta.of(init).base != digest_ref(base.name, base.digest):
-        raise ConfigError(f"base = {base.ref}: the starting model {init.ref} (init) is not built on it")
+    elif (recorded := DynamicsMeta.of(init).base) != digest_ref(base.name, base.digest):
+        raise ConfigError(f"base = {base.ref}: the starting model {init.ref} (init) is not built on it but on "
+                          f"{recorded or 'no fixed base'}")
     model.base.requires_grad_(False)
 
 
-def _first_dataset(dynamics: Version, registry: Registry) -> Version:
-    """The dataset a dynamics artifact's metrics were measured on: its first parent (one line if it is gone)."""
-    try:
-        first = registry.resolve(dynamics.parents[0])
-    except (IndexError, S2SError):
-        first = None
-    if first is None or first.kind != "dataset":
-        raise ConfigError(f"dynamics {dynamics.ref}: the dataset it was distilled on is not in this registry, so "
-                          "the car it learnt cannot be checked")
-    return first
+def _a_dataset_of(dynamics: Version, registry: Registry) -> Version:
+    """One of the datasets a dynamics artifact was distilled on (they share one car), among its parents; one
+    line if none is in the registry."""
+    for ref in dynamics.parents:
+        try:
+            parent = registry.resolve(ref)
+        except S2SError:
+            continue
+        if parent.kind == "dataset":
+            return parent
+    raise ConfigError(f"dynamics {dynamics.ref}: no dataset it was distilled on is in this registry, so the car "
+                      "it learnt cannot be checked")
 
 
 def _subset_mask(windows: Windows, subset: str) -> np.ndarray:
