@@ -105,9 +105,14 @@ def test_a_retried_step_returns_what_its_dead_attempt_published_instead_of_runni
 def test_the_plan_is_a_graph_whose_levels_give_its_critical_path_and_width() -> None:
     steps = plan("default", seeds=3)
     graph = levels(steps + [Step("report", "report", {"table": "all"})])
-    assert [level[0].stage for level in graph] == ["scenes", "distill", "train", "evaluate", "report"]
-    assert {step.stage for step in graph[0]} == {"scenes", "collect"} and len(graph[-1]) == 1
-    assert len(graph[2]) == 36 and sum(map(len, graph)) == len(steps) + 1  # 12 policies × 3 seeds side by side
+    assert [{step.stage for step in level} for level in graph] == [
+        {"scenes", "collect"}, {"distill", "deploy"}, {"distill", "train"},  # the experts deploy at once
+        {"train", "evaluate", "deploy", "efficiency"}, {"evaluate", "deploy"}, {"report"}]
+    # ddm-re-c waits for the ddm it is built on, its 3 policies × 3 seeds for it; every other policy trains
+    # as soon as its own model is made
+    assert [s.id for s in graph[2] if s.stage == "distill"] == ["distill/ddm-re-c"]
+    assert sum(s.stage == "train" for s in graph[2]) == 27 and sum(s.stage == "train" for s in graph[3]) == 9
+    assert sum(map(len, graph)) == len(steps) + 1
 
 
 def test_a_ray_address_where_nothing_answers_is_one_line_at_once() -> None:
