@@ -279,8 +279,8 @@ def _fixed_base(model: DynamicsModel, base: Version, dataset: Version, init: Ver
     family = FAMILIES[model.spec.family].base
     if fitted.spec.family != family:
         raise ConfigError(f"base = {base.ref}: a {fitted.spec.family} model; the base must be a {family}")
-    theirs = _a_dataset_of(base, registry)
-    _same_car(dataset, theirs, f"base = {base.ref}: this distillation's dataset {dataset.ref} and its {theirs.ref}")
+    its_data = _a_dataset_of(base, registry)
+    _same_car(dataset, its_data, f"base = {base.ref}: this distillation's dataset {dataset.ref} and its {its_data.ref}")
     for label in ("horizon", "dt", "hidden"):
         theirs, ours = getattr(fitted.spec, label), getattr(model.spec, label)
         if theirs != ours:
