@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -19,6 +24,9 @@ from s2s.core.stages.collect import CollectConfig
 from s2s.core.stages.deploy import DeployConfig
 from s2s.core.stages.scenes import ScenesConfig
 from s2s.core.stages.train import TrainConfig
+from tests.conftest import REPO
+from tests.helpers.models import publish_model
+from tests.processes import STARTUP_S, started_in_the_background, wait_for
 
 SCENES = [Step("scenes/a", "scenes", {"set": "train", "count": 6, "seed": 0}),
           Step("scenes/b", "scenes", {"set": "train", "count": 6, "seed": 1, "name": "scenes-b"})]
@@ -81,6 +89,88 @@ def test_a_step_that_needs_the_machine_runs_alone() -> None:
         pool.running[object()] = (Step("deploy/x", "deploy"), 0.0)  # type: ignore[index]
         assert pool.busy(alone=False)
         pool.running.clear()
+
+
+# A quick step beside a long one (and a step that reads the long one), in a parent that takes SIGTERM as
+# the CLI does.
+QUICK_AND_LONG = textwrap.dedent("""
+    import sys
+    from pathlib import Path
+    from s2s.core.pipeline.plan import Step
+    from s2s.core.pipeline.reproduce import Runner, run_steps
+    from s2s.core.registry import Registry
+    from s2s.core.signals import terminate_as_interrupt
+    if __name__ == "__main__":
+        terminate_as_interrupt()
+        steps = [Step("scenes/quick", "scenes", {"set": "train", "count": 4, "seed": 0}),
+                 Step("train/long", "train", {"dynamics": "dyn-bicycle", "steps": 10**9, "env.worlds": 8,
+                                              "ppo.minibatch": 256, "train_scenes": 8, "evaluate": False}),
+                 Step("evaluate/long", "evaluate", {"policy": "@train/long", "scenes": "@scenes/quick"})]
+        run_steps(steps, Registry(Path(sys.argv[1])), Runner("test", jobs=2, show_progress=False))
+""")
+
+
+def test_sigterm_to_a_background_run_stops_it_after_a_step_beside_the_running_one_has_ended(tmp_path) -> None:
+    """Once a step has ended, the pool starts an idle process in its place; `kill PID` to a run started in
+    the background (SIGINT ignored) must still stop the running step and leave no process behind — it
+    used to hang for ever, waiting on that idle one."""
+    root = tmp_path / "reg"
+    publish_model(Registry(root), "bicycle")
+    proc = subprocess.Popen([sys.executable, "-c", QUICK_AND_LONG, str(root)], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=started_in_the_background)
+    try:
+        wait_for(lambda: Registry(root).list("scenes") and any((root / "runs").glob("train-*")), STARTUP_S)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=120)
+        # multiprocessing's resource tracker leaves once the parent has gone; nothing else may stay
+        group_gone = _group_gone(proc.pid, timeout_s=30)
+    finally:
+        proc.kill()
+        subprocess.run(["pkill", "-KILL", "-g", str(proc.pid)], check=False)
+    assert proc.returncode != 0 and "KeyboardInterrupt" in stderr, stderr[-2000:]
+    assert "Exception in thread" not in stderr, stderr[-2000:]
+    assert group_gone, "processes left in the run's group"
+    assert Registry(root).list("policy") == []
+
+
+def test_a_step_whose_process_is_killed_fails_its_dependents_and_the_run_says_which(tmp_path) -> None:
+    root = tmp_path / "reg"
+    publish_model(Registry(root), "bicycle")
+    proc = subprocess.Popen([sys.executable, "-c", QUICK_AND_LONG, str(root)], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        # once the quick step's process has gone, the one step left running is the long one
+        wait_for(lambda: Registry(root).list("scenes") and any((root / "runs").glob("train-*"))
+                 and len(_step_groups(proc.pid)) == 1, STARTUP_S)
+        os.killpg(_step_groups(proc.pid)[0], signal.SIGKILL)  # as the kernel's OOM killer would, the step alone
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode != 0 and "the process of step train/long died (exit code -9" in err, err[-2000:]
+    assert "evaluate/long: not run (train/long failed)" in out and "published scenes-train:v1" in out
+    assert Registry(root).list("policy") == [] and Registry(root).list("evaluation") == []
+
+
+def _step_groups(parent: int) -> list[int]:
+    """The process groups of the steps running under ``parent`` (each step leads a group of its own)."""
+    children = subprocess.run(["pgrep", "-P", str(parent)], capture_output=True, text=True).stdout.split()
+    return [int(pid) for pid in children if _group_of(int(pid)) == int(pid)]
+
+
+def _group_of(pid: int) -> int | None:
+    try:
+        return os.getpgid(pid)
+    except ProcessLookupError:  # it ended meanwhile
+        return None
+
+
+def _group_gone(group: int, timeout_s: float) -> bool:
+    try:
+        return wait_for(lambda: subprocess.run(["pgrep", "-g", str(group)], capture_output=True).returncode == 1,
+                        timeout_s)
+    except AssertionError:
+        return False
 
 
 def test_a_retried_step_returns_what_its_dead_attempt_published_instead_of_running_again(tmp_path,

@@ -5,8 +5,8 @@ The machine is shared out: each step gets ``cores // N`` torch threads and its r
 by N, and the parent's heap mode (``--heap``). Stages whose timings are results or that drive workers of
 their own (``Stage.alone``: collect, deploy, efficiency, report) run with the whole machine and nothing
 beside them; once one is ready, no later step starts before it (plan order). A step that fails fails its
-dependents, which are not run; every other step still runs, and the first failure is raised at the end. A
-step whose process dies (killed, out of memory) stops the run: rerun to resume. An interrupt stops every
+dependents, which are not run; every other step still runs, and the first failure is raised at the end —
+a step whose process dies (killed, out of memory) included: rerun to resume. An interrupt stops every
 running step and the workers it started (each step runs in a process group of its own; each finishes the
 file it is writing, a PPO run keeps its checkpoint) and is raised.
 
@@ -17,13 +17,9 @@ one-at-a-time runner does.
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing as mp
 import os
 import signal
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,10 +28,10 @@ import torch
 
 from s2s.core import heap
 from s2s.core.config import Config
-from s2s.core.errors import S2SError
 from s2s.core.parallel import GRACE_S
 from s2s.core.pipeline.plan import Step
 from s2s.core.pipeline.stages import STAGES
+from s2s.core.pipeline.step_process import StepProcess, ready, signal_step
 from s2s.core.registry import Registry
 from s2s.core.registry.refs import digest_ref
 from s2s.core.signals import terminate_as_interrupt
@@ -151,12 +147,7 @@ class Slots:
 
 
 class Pool(Slots):
-    """Up to ``jobs`` child processes, one step each (``max_tasks_per_child=1``: a step's memory is the
-    kernel's again when it ends)."""
-
-    def __init__(self, jobs: int):
-        super().__init__(jobs)
-        self.pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
+    """Up to ``jobs`` steps, each in a spawned process of its own (:class:`StepProcess`)."""
 
     def __enter__(self) -> Pool:
         return self
@@ -164,34 +155,33 @@ class Pool(Slots):
     def __exit__(self, kind: type | None, *_: object) -> None:
         if kind is not None and self.running:  # an interrupt, or the parent failed: stop the steps in flight
             self._interrupt()
-        self.pool.shutdown(wait=kind is None, cancel_futures=True)
 
     def _interrupt(self) -> None:
         """SIGTERM to each step's process group (the step and its workers), as long a grace as a step gives
         its own workers and as much again, then SIGKILL to whatever is left of those groups."""
-        groups = [child.pid for child in mp.active_children()]
-        for group in groups:
-            _signal_group(group, signal.SIGTERM)
-        wait(list(self.running), timeout=STEP_GRACE_S)
-        for group in groups:
-            _signal_group(group, signal.SIGKILL)
+        steps = list(self.running)
+        for step in steps:
+            signal_step(step.pid, signal.SIGTERM)
+        deadline = time.monotonic() + STEP_GRACE_S
+        left = steps
+        while left and (remaining := deadline - time.monotonic()) > 0:
+            for answered in ready(left, remaining):
+                answered.collect()
+                left.remove(answered)
+        for step in steps:
+            signal_step(step.pid, signal.SIGKILL)
+        for step in left:
+            step.collect()
 
     def submit(self, step: Step, task: ChildStep) -> None:
-        self.running[self.pool.submit(run_child, task)] = (step, time.perf_counter())
+        self.running[StepProcess(run_child, task, step.id)] = (step, time.perf_counter())
 
-    def finished(self) -> list[tuple[Step, float, Future]]:
-        """Wait for at least one running step; return those done with their seconds and futures."""
-        done, _ = wait(list(self.running), return_when=FIRST_COMPLETED)
+    def finished(self) -> list[tuple[Step, float, StepProcess]]:
+        """Wait for at least one running step; return those done with their seconds and processes (whose
+        ``result()`` gives the digest ref published, or raises the step's failure)."""
         out = []
-        for future in done:
-            step, began = self.running.pop(future)
-            if isinstance(future.exception(), BrokenProcessPool):
-                raise S2SError(f"reproduce: the process of step {step.id} died (killed, or out of memory), "
-                                    "and the steps beside it with it; rerun the same command to resume")
-            out.append((step, time.perf_counter() - began, future))
+        for process in ready(list(self.running)):
+            process.collect()
+            step, began = self.running.pop(process)
+            out.append((step, time.perf_counter() - began, process))
         return out
-
-
-def _signal_group(group: int, signum: int) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(group, signum)
