@@ -92,7 +92,7 @@ def test_a_step_that_needs_the_machine_runs_alone() -> None:
 
 
 # A quick step beside a long one (and a step that reads the long one), in a parent that takes SIGTERM as
-# the CLI does.
+# the CLI does. The PPO run writes a checkpoint every 10 iterations of 8 rows: seconds apart.
 QUICK_AND_LONG = textwrap.dedent("""
     import sys
     from pathlib import Path
@@ -111,26 +111,29 @@ QUICK_AND_LONG = textwrap.dedent("""
 
 
 def test_sigterm_to_a_background_run_stops_it_after_a_step_beside_the_running_one_has_ended(tmp_path) -> None:
-    """Once a step has ended, the pool starts an idle process in its place; `kill PID` to a run started in
-    the background (SIGINT ignored) must still stop the running step and leave no process behind — it
-    used to hang for ever, waiting on that idle one."""
+    """`kill PID` to a run started in the background (SIGINT ignored), once a step beside the running one
+    has ended: the running PPO step stops at a checkpoint and the run exits with nothing left behind. With
+    a process pool it hung for ever on the idle worker that replaced the ended step's."""
     root = tmp_path / "reg"
     publish_model(Registry(root), "bicycle")
     proc = subprocess.Popen([sys.executable, "-c", QUICK_AND_LONG, str(root)], cwd=REPO, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
                             preexec_fn=started_in_the_background)
     try:
-        wait_for(lambda: Registry(root).list("scenes") and any((root / "runs").glob("train-*")), STARTUP_S)
+        checkpoint = wait_for(lambda: Registry(root).list("scenes") and
+                              next((root / "runs").glob("train-*/checkpoint.pt"), None), STARTUP_S)  # in PPO
+        written = checkpoint.stat().st_mtime_ns
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=120)
-        # multiprocessing's resource tracker leaves once the parent has gone; nothing else may stay
-        group_gone = _group_gone(proc.pid, timeout_s=30)
+        # every process of the run's session — steps lead groups of their own, not sessions — must go (the
+        # resource tracker leaves last, once no process holds its pipe)
+        session_gone = _session_gone(proc.pid, timeout_s=30)
     finally:
-        proc.kill()
-        subprocess.run(["pkill", "-KILL", "-g", str(proc.pid)], check=False)
-    assert proc.returncode != 0 and "KeyboardInterrupt" in stderr, stderr[-2000:]
+        _kill_session(proc)
+    assert proc.returncode != 0 and stderr.strip().splitlines()[-1] == "KeyboardInterrupt", stderr[-2000:]
     assert "Exception in thread" not in stderr, stderr[-2000:]
-    assert group_gone, "processes left in the run's group"
+    assert session_gone, "processes of the run left behind"
+    assert checkpoint.stat().st_mtime_ns > written, "the PPO step did not stop at a checkpoint of its own"
     assert Registry(root).list("policy") == []
 
 
@@ -142,18 +145,19 @@ def test_a_step_whose_process_is_killed_fails_its_dependents_and_the_run_says_wh
     try:
         # once the quick step's process has gone, the one step left running is the long one
         wait_for(lambda: Registry(root).list("scenes") and any((root / "runs").glob("train-*"))
-                 and len(_step_groups(proc.pid)) == 1, STARTUP_S)
-        os.killpg(_step_groups(proc.pid)[0], signal.SIGKILL)  # as the kernel's OOM killer would, the step alone
+                 and len(_step_leaders(proc.pid)) == 1, STARTUP_S)
+        os.kill(_step_leaders(proc.pid)[0], signal.SIGKILL)  # as the kernel's OOM killer would: one process
         out, err = proc.communicate(timeout=120)
     finally:
-        proc.kill()
-    assert proc.returncode != 0 and "the process of step train/long died (exit code -9" in err, err[-2000:]
+        _kill_session(proc)
+    assert proc.returncode != 0, err[-2000:]
+    assert "the process of step train/long ended without an answer (killed by signal 9" in err, err[-2000:]
     assert "evaluate/long: not run (train/long failed)" in out and "published scenes-train:v1" in out
     assert Registry(root).list("policy") == [] and Registry(root).list("evaluation") == []
 
 
-def _step_groups(parent: int) -> list[int]:
-    """The process groups of the steps running under ``parent`` (each step leads a group of its own)."""
+def _step_leaders(parent: int) -> list[int]:
+    """The steps' processes under ``parent`` (each step leads a process group of its own)."""
     children = subprocess.run(["pgrep", "-P", str(parent)], capture_output=True, text=True).stdout.split()
     return [int(pid) for pid in children if _group_of(int(pid)) == int(pid)]
 
@@ -165,12 +169,20 @@ def _group_of(pid: int) -> int | None:
         return None
 
 
-def _group_gone(group: int, timeout_s: float) -> bool:
+def _session_gone(session: int, timeout_s: float) -> bool:
     try:
-        return wait_for(lambda: subprocess.run(["pgrep", "-g", str(group)], capture_output=True).returncode == 1,
+        return wait_for(lambda: subprocess.run(["pgrep", "-s", str(session)], capture_output=True).returncode == 1,
                         timeout_s)
     except AssertionError:
         return False
+
+
+def _kill_session(proc: subprocess.Popen) -> None:
+    """Whatever of a test's run is left, steps in groups of their own included (a failed test must not
+    leave a PPO run going)."""
+    proc.kill()
+    subprocess.run(["pkill", "-KILL", "-s", str(proc.pid)], check=False)
+    proc.communicate()
 
 
 def test_a_retried_step_returns_what_its_dead_attempt_published_instead_of_running_again(tmp_path,

@@ -31,10 +31,10 @@ from s2s.core.config import Config
 from s2s.core.parallel import GRACE_S
 from s2s.core.pipeline.plan import Step
 from s2s.core.pipeline.stages import STAGES
-from s2s.core.pipeline.step_process import StepProcess, ready, signal_step
+from s2s.core.pipeline.step_process import StepProcess, ready
 from s2s.core.registry import Registry
 from s2s.core.registry.refs import digest_ref
-from s2s.core.signals import terminate_as_interrupt
+from s2s.core.signals import held_interrupts, terminate_as_interrupt
 
 
 STEP_KEY = "reproduce_step"  # metadata every step's artifact carries: the key a rerun finds it by
@@ -158,30 +158,36 @@ class Pool(Slots):
 
     def _interrupt(self) -> None:
         """SIGTERM to each step's process group (the step and its workers), as long a grace as a step gives
-        its own workers and as much again, then SIGKILL to whatever is left of those groups."""
+        its own workers and as much again, then SIGKILL to whatever is left of those groups — also when a
+        second signal cuts the grace short."""
         steps = list(self.running)
-        for step in steps:
-            signal_step(step.pid, signal.SIGTERM)
-        deadline = time.monotonic() + STEP_GRACE_S
-        left = steps
-        while left and (remaining := deadline - time.monotonic()) > 0:
-            for answered in ready(left, remaining):
-                answered.collect()
-                left.remove(answered)
-        for step in steps:
-            signal_step(step.pid, signal.SIGKILL)
-        for step in left:
-            step.collect()
+        try:
+            for step in steps:
+                step.signal(signal.SIGTERM)
+            deadline, left = time.monotonic() + STEP_GRACE_S, list(steps)
+            while left and (remaining := deadline - time.monotonic()) > 0:
+                for answered in ready(left, remaining):
+                    answered.read_outcome()
+                    left.remove(answered)
+        finally:
+            for step in steps:
+                step.signal(signal.SIGKILL)
+            for step in steps:
+                step.reap(GRACE_S)
 
     def submit(self, step: Step, task: ChildStep) -> None:
-        self.running[StepProcess(run_child, task, step.id)] = (step, time.perf_counter())
+        process = StepProcess(run_child, task, step.id)
+        with held_interrupts():  # started and registered together: an interrupt never misses a running step
+            process.start()
+            self.running[process] = (step, time.perf_counter())
 
     def finished(self) -> list[tuple[Step, float, StepProcess]]:
         """Wait for at least one running step; return those done with their seconds and processes (whose
         ``result()`` gives the digest ref published, or raises the step's failure)."""
         out = []
         for process in ready(list(self.running)):
-            process.collect()
+            process.read_outcome()
             step, began = self.running.pop(process)
             out.append((step, time.perf_counter() - began, process))
+            process.reap(GRACE_S)  # after its answer it only has to exit
         return out

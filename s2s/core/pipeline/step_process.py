@@ -14,81 +14,105 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
+import traceback
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from s2s.core.errors import S2SError
 
 
+class StepTraceback(Exception):
+    """The traceback of a step's failure, as its own process printed it (the cause of what it raised)."""
+
+
 class StepProcess:
-    """``fn(task)`` in a spawned process; :meth:`result` gives what it returned or raises what it raised,
-    as a future's would."""
+    """``fn(task)`` in a spawned process, once :meth:`start` ed; :meth:`result` gives what it returned or
+    raises what it raised, as a future's would."""
 
     def __init__(self, fn: Any, task: Any, label: str):
         context = mp.get_context("spawn")
-        self.reader, writer = context.Pipe(duplex=False)
+        self.reader, self._writer = context.Pipe(duplex=False)
         self.label = label
-        self.process = context.Process(target=_answer, args=(fn, task, writer), name=f"s2s step {label}")
+        self.process = context.Process(target=_answer, args=(fn, task, self._writer), name=f"s2s step {label}")
+        self._outcome: tuple[bool, Any, str] | None = None
+
+    def start(self) -> None:
         self.process.start()
-        writer.close()  # the child holds the only writing end: the reader sees its end, answered or not
-        self._outcome: tuple[bool, Any] | None = None
+        self._writer.close()  # the child holds the only writing end
 
     @property
-    def pid(self) -> int:
-        return self.process.pid
+    def read(self) -> bool:
+        """Whether its outcome (or the lack of one) has been read."""
+        return self.reader.closed
 
-    def collect(self) -> None:
-        """Read the outcome (its process has answered or ended) and reap the process."""
-        try:
-            self._outcome = self.reader.recv()
-        except EOFError:  # it ended without answering: killed, out of memory
-            self._outcome = None
+    def read_outcome(self) -> None:
+        """Read what it answered, or that it ended without answering (killed, out of memory). Call once it
+        is :func:`ready`; reading again does nothing."""
+        if self.read:
+            return
+        with contextlib.suppress(EOFError):
+            if self.reader.poll(0):  # its answer, or EOF; nothing yet: it ended without one
+                self._outcome = self.reader.recv()
         self.reader.close()
-        self.process.join(timeout=60)
-        if self.process.is_alive():  # answered, then stuck on its way out: its work is done
-            signal_step(self.pid, signal.SIGKILL)
+
+    def reap(self, timeout_s: float) -> None:
+        """Wait for the process to end; one that has not after ``timeout_s`` (stuck on its way out, or
+        interrupted and not yet stopped) is killed with its group."""
+        self.process.join(timeout_s)
+        if self.process.exitcode is None:
+            self.signal(signal.SIGKILL)
             self.process.join()
+
+    def signal(self, signum: int) -> None:
+        """``signum`` to the step's process group (the step and its workers) — or, before the step has made
+        its group, to the step's process alone (only while it has not been reaped: its PID is still its)."""
+        if self.process.pid is None:  # never started
+            return
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            try:
+                os.killpg(self.process.pid, signum)
+            except ProcessLookupError:
+                if self.process.exitcode is None:
+                    os.kill(self.process.pid, signum)
 
     def result(self) -> Any:
         if self._outcome is None:
-            raise S2SError(f"reproduce: the process of step {self.label} died (exit code {self.process.exitcode}: "
-                           "killed, or out of memory); rerun the same command to resume")
-        ok, value = self._outcome
+            code = self.process.exitcode
+            how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            raise S2SError(f"reproduce: the process of step {self.label} ended without an answer ({how}: killed, "
+                           "out of memory, or it failed while starting — see its output); rerun to resume")
+        ok, value, trace = self._outcome
         if not ok:
-            raise value
+            raise value from StepTraceback(trace)
         return value
 
 
 def ready(processes: list[StepProcess], timeout_s: float | None = None) -> list[StepProcess]:
-    """Those of ``processes`` that have answered or ended, waiting up to ``timeout_s`` (None: for ever) for
-    the first."""
-    readers = set(wait([p.reader for p in processes], timeout=timeout_s))
-    return [p for p in processes if p.reader in readers]
-
-
-def signal_step(pid: int, signum: int) -> None:
-    """``signum`` to a step's process group (the step and its workers) — or, before the step has made its
-    group, to the step's process alone."""
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        try:
-            os.killpg(pid, signum)
-        except ProcessLookupError:
-            os.kill(pid, signum)
+    """Those of ``processes`` that have answered, ended, or been read already, waiting up to ``timeout_s``
+    (None: for ever) for the first. A process's end counts on its own: a grandchild that inherited the
+    pipe would otherwise hide it."""
+    if any(p.read for p in processes):
+        return [p for p in processes if p.read]
+    handles = {p.reader: p for p in processes} | {p.process.sentinel: p for p in processes}
+    seen = wait(list(handles), timeout=timeout_s)
+    return list(dict.fromkeys(handles[h] for h in seen))
 
 
 def _answer(fn: Any, task: Any, answer: Connection) -> None:
+    os.set_inheritable(answer.fileno(), False)  # a process this step starts must not hold its pipe open
     try:
-        outcome: tuple[bool, Any] = (True, fn(task))
+        outcome: tuple[bool, Any, str] = (True, fn(task), "")
     except BaseException as err:  # noqa: BLE001 — the parent decides what a failure means
-        outcome = (False, _portable(err))
+        outcome = (False, _portable(err), "".join(traceback.format_exception(err)))
     answer.send(outcome)
     answer.close()
 
 
 def _portable(err: BaseException) -> BaseException:
-    """``err`` if it survives the trip to the parent, else an S2SError with its type and message."""
+    """``err`` if it survives the trip to the parent, else a RuntimeError with its type and message (its
+    traceback travels beside it)."""
     try:
         pickle.loads(pickle.dumps(err))
     except Exception:  # noqa: BLE001 — any exception that does not pickle or unpickle
-        return S2SError(f"{type(err).__name__}: {err}")
+        return RuntimeError(f"{type(err).__name__}: {err}")
     return err
