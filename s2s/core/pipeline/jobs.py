@@ -34,7 +34,7 @@ from s2s.core.pipeline.stages import STAGES
 from s2s.core.pipeline.step_process import StepProcess, ready
 from s2s.core.registry import Registry
 from s2s.core.registry.refs import digest_ref
-from s2s.core.signals import held_interrupts, terminate_as_interrupt
+from s2s.core.signals import held_interrupts, ignoring_interrupts, terminate_as_interrupt
 
 
 STEP_KEY = "reproduce_step"  # metadata every step's artifact carries: the key a rerun finds it by
@@ -170,10 +170,11 @@ class Pool(Slots):
                     answered.read_outcome()
                     left.remove(answered)
         finally:
-            for step in steps:
-                step.signal(signal.SIGKILL)
-            for step in steps:
-                step.reap(GRACE_S)
+            with ignoring_interrupts():  # a third signal must not leave a step unkilled
+                for step in steps:
+                    step.signal(signal.SIGKILL)
+                for step in steps:
+                    step.reap(GRACE_S)
 
     def submit(self, step: Step, task: ChildStep) -> None:
         process = StepProcess(run_child, task, step.id)
@@ -187,7 +188,7 @@ class Pool(Slots):
         out = []
         for process in ready(list(self.running)):
             process.read_outcome()
+            process.reap(GRACE_S)  # after its answer it only has to exit; still in ``running`` meanwhile
             step, began = self.running.pop(process)
             out.append((step, time.perf_counter() - began, process))
-            process.reap(GRACE_S)  # after its answer it only has to exit
         return out

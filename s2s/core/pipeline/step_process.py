@@ -10,15 +10,19 @@ never exits.
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing as mp
 import os
 import pickle
 import signal
+import time
 import traceback
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from s2s.core.errors import S2SError
+from s2s.core.errors import Interrupted, S2SError
+
+POLL_S = 1.0  # how often a step's exit status is read while waiting for it
 
 
 class StepTraceback(Exception):
@@ -33,7 +37,7 @@ class StepProcess:
         context = mp.get_context("spawn")
         self.reader, self._writer = context.Pipe(duplex=False)
         self.label = label
-        self.process = context.Process(target=_answer, args=(fn, task, self._writer), name=f"s2s step {label}")
+        self.process = context.Process(target=_answer, args=(fn, task, self._writer, label), name=f"s2s step {label}")
         self._outcome: tuple[bool, Any, str] | None = None
 
     def start(self) -> None:
@@ -50,14 +54,21 @@ class StepProcess:
         is :func:`ready`; reading again does nothing."""
         if self.read:
             return
-        with contextlib.suppress(EOFError):
+        try:
             if self.reader.poll(0):  # its answer, or EOF; nothing yet: it ended without one
                 self._outcome = self.reader.recv()
-        self.reader.close()
+        except (EOFError, OSError, pickle.UnpicklingError):  # cut off partway through its answer: none
+            self._outcome = None
+        finally:
+            self.reader.close()
 
     def reap(self, timeout_s: float) -> None:
         """Wait for the process to end; one that has not after ``timeout_s`` (stuck on its way out, or
-        interrupted and not yet stopped) is killed with its group."""
+        interrupted and not yet stopped) is killed with its group. A step that ended without an answer has
+        its group killed first: its workers would wait for it for ever (its unreaped process keeps the group
+        id from being reused)."""
+        if self.read and self._outcome is None:
+            self.signal(signal.SIGKILL)
         self.process.join(timeout_s)
         if self.process.exitcode is None:
             self.signal(signal.SIGKILL)
@@ -89,19 +100,26 @@ class StepProcess:
 
 def ready(processes: list[StepProcess], timeout_s: float | None = None) -> list[StepProcess]:
     """Those of ``processes`` that have answered, ended, or been read already, waiting up to ``timeout_s``
-    (None: for ever) for the first. A process's end counts on its own: a grandchild that inherited the
-    pipe would otherwise hide it."""
-    if any(p.read for p in processes):
-        return [p for p in processes if p.read]
-    handles = {p.reader: p for p in processes} | {p.process.sentinel: p for p in processes}
-    seen = wait(list(handles), timeout=timeout_s)
-    return list(dict.fromkeys(handles[h] for h in seen))
+    (None: for ever) for the first. Its pipe and its sentinel both stay open while a process the step
+    forked lives on, so a step's end is also read from its exit status, every ``POLL_S``."""
+    deadline = math.inf if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        done = [p for p in processes if p.read or p.process.exitcode is not None]
+        if done:
+            return done
+        handles = {p.reader: p for p in processes} | {p.process.sentinel: p for p in processes}
+        seen = wait(list(handles), timeout=max(0.0, min(POLL_S, deadline - time.monotonic())))
+        if seen:
+            return list(dict.fromkeys(handles[h] for h in seen))
+        if time.monotonic() >= deadline:
+            return []
 
 
-def _answer(fn: Any, task: Any, answer: Connection) -> None:
-    os.set_inheritable(answer.fileno(), False)  # a process this step starts must not hold its pipe open
+def _answer(fn: Any, task: Any, answer: Connection, label: str) -> None:
     try:
         outcome: tuple[bool, Any, str] = (True, fn(task), "")
+    except KeyboardInterrupt:  # this step stopped, as a PPO run or a collection says so themselves
+        outcome = (False, Interrupted(f"step {label} was interrupted"), "")
     except BaseException as err:  # noqa: BLE001 — the parent decides what a failure means
         outcome = (False, _portable(err), "".join(traceback.format_exception(err)))
     answer.send(outcome)
