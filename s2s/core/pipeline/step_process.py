@@ -65,8 +65,8 @@ class StepProcess:
     def reap(self, timeout_s: float) -> None:
         """Wait for the process to end; one that has not after ``timeout_s`` (stuck on its way out, or
         interrupted and not yet stopped) is killed with its group. A step that ended without an answer has
-        its group killed first: its workers would wait for it for ever (its unreaped process keeps the group
-        id from being reused)."""
+        its group killed first: its workers would wait for it for ever (the kernel reuses no group id while
+        a process of that group lives)."""
         if self.read and self._outcome is None:
             self.signal(signal.SIGKILL)
         self.process.join(timeout_s)
