@@ -131,3 +131,15 @@ def test_policy_weight_gives_the_policys_data_its_share_of_each_redistillation(s
     assert one["mix_weights"] == [0.5, 0.5] and two["mix_weights"] == [0.5, 0.25, 0.25]
     assert len(two["more_datasets"]) + 1 == len(two["mix_weights"])  # one weight per dataset, in order
     assert all("mix_weights" not in d for d in distills(0.0))  # by size, as before the option
+
+
+def test_a_round_fine_tunes_its_model_on_rollouts(start: Registry) -> None:
+    """Each round's distillation runs at the round's fine-tuning rate and on the round's rollout loss, whatever
+    the starting model was trained with (its other settings are inherited)."""
+    d0 = start.get("d0")
+    cfg = DaggerConfig(policy="p0", rounds=2, distill_lr=2e-4, distill_rollout=4)
+    distills = [s.settings for s in plan(cfg, starting_point(start, "p0")) if s.stage == "distill"]
+    assert d0.config["lr"] == 1e-3 and d0.config["rollout_steps"] == 1
+    assert [(d["lr"], d["rollout_steps"]) for d in distills] == [(2e-4, 4)] * 2
+    assert all(d["hidden"] == d0.config["hidden"] for d in distills)
+

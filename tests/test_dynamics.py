@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -333,6 +334,47 @@ def test_training_without_a_time_budget_runs_its_epochs_however_slow(monkeypatch
     result = training.fit(make_model(ModelSpec("bicycle", hidden=8)), windows, windows, settings,
                           torch.device("cpu"))
     assert result.stopped == "epochs" and result.epochs_run == 3
+
+
+class RepeatsItsLastDelta(torch.nn.Module):
+    """A stand-in model that predicts the delta its history ended with, on unnormalised targets."""
+
+    conditional = False
+
+    def forward(self, history, action, surface):  # noqa: ANN001, ANN201
+        return history[:, -1, :len(cv.DELTA)]
+
+    def normalized_delta(self, delta):  # noqa: ANN001, ANN201
+        return delta
+
+
+def test_a_rollout_loss_feeds_the_model_its_own_predictions() -> None:
+    """rollout = K: step k's prediction comes from a history holding the model's own steps 0 … k-1, not the
+    log's — so a model that repeats its last delta is scored on that one delta against all K logged ones."""
+    from s2s.core.dynamics.training import loss_on
+
+    steps = synthetic_steps([60])
+    steps.state[:, cv.X] = 0.05 * np.arange(60) ** 2  # accelerating: every logged delta differs
+    steps.state[:, cv.VX] = 0.1 * np.arange(60)
+    windows = Windows.build(steps, horizon=12).with_rollout(3)
+    ends = windows.ends
+    last = windows.history_rows[ends, :len(cv.DELTA)]  # [B, 6] the delta each window's history ended with
+    own = np.mean([np.mean((last - windows.next_delta[ends + k]) ** 2) for k in range(3)])
+    logged = np.mean([np.mean((windows.next_delta[ends + k - 1] - windows.next_delta[ends + k]) ** 2)
+                      for k in range(3)])  # what a history kept on the log would score
+    loss = float(loss_on(RepeatsItsLastDelta(), windows, ends, torch.device("cpu"), rollout=3))
+    assert loss == pytest.approx(own, rel=1e-5) and abs(own - logged) > 0.1 * own
+
+
+def test_a_rollout_distillation_trains_only_on_windows_with_its_steps_after_them(small_registry) -> None:
+    """``rollout_steps = K`` drops each episode's last K - 1 windows (nothing to score them against) and keeps
+    the setting in the artifact's config."""
+    run = lambda k: distill(DistillConfig(**{**BASE_BRIEF, "model": "ddm", "name": f"dyn-rollout-{k}",  # noqa: E731
+                                             "rollout_steps": k}), small_registry, show_progress=False)
+    one, three = run(1), run(3)
+    episodes = json.loads(three.path("training.json").read_text())["train_episodes"]
+    assert three.metrics["train_windows"] == one.metrics["train_windows"] - 2 * episodes
+    assert three.config["rollout_steps"] == 3 and math.isfinite(three.metrics["best_val_loss"])
 
 
 @pytest.mark.parametrize("conditional", [False, True])

@@ -161,6 +161,14 @@ def apply_body_delta(state_t: Any, delta: Any) -> Any:
     return _stack(columns, like=state_t)
 
 
+def push_history(history: Any, delta: Any, velocity: Any, action: Any) -> Any:
+    """The history one step later: ``history [..., H, 11]`` (HISTORY, oldest row first) without its oldest row,
+    and the step just taken appended — the ``delta [..., 6]`` (DELTA, body frame) that arrived, the body-frame
+    ``velocity [..., 3]`` after it (m/s, m/s, rad/s) and the ``action [..., 2]`` (ACTION) that caused it."""
+    row = _concatenate([delta, velocity, action], like=history)
+    return _concatenate([history[..., 1:, :], row[..., None, :]], like=history, axis=-2)
+
+
 def trajectory_to_deltas(states: Any) -> Any:
     """Deltas between consecutive states: ``[..., T, 6]`` states → ``[..., T-1, 6]`` deltas."""
     return body_delta(states[..., :-1, :], states[..., 1:, :])
@@ -204,3 +212,11 @@ def _stack(columns: list[Any], *, like: Any, axis: int = -1) -> Any:
     import torch
 
     return torch.stack(columns, dim=axis)
+
+
+def _concatenate(parts: list[Any], *, like: Any, axis: int = -1) -> Any:
+    if _is_numpy(like):
+        return np.concatenate(parts, axis=axis)
+    import torch
+
+    return torch.cat(parts, dim=axis)

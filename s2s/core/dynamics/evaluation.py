@@ -67,8 +67,7 @@ def open_loop(predict: Predictor, windows: Windows, horizon: int = 10, batch: in
             state = cv.apply_body_delta(state, delta.double())
             truth = torch.as_tensor(steps.state[ends + j + 1, cv.POSITION], dtype=torch.float64, device=device)
             errors.append(torch.linalg.norm(state[:, cv.POSITION] - truth, dim=-1))
-            row = torch.cat([delta, state[:, cv.BODY_VELOCITY].float(), action], dim=-1)
-            hist = torch.cat([hist[:, 1:], row.unsqueeze(1)], dim=1)
+            hist = cv.push_history(hist, delta, state[:, cv.BODY_VELOCITY].float(), action)
         err = torch.stack(errors, dim=1)
         ssde.append(err[:, 0])
         ade.append(err.mean(1))
@@ -107,8 +106,7 @@ def straight_line_drift(predict: Predictor, horizon: int, dt: float, speed_mps: 
         dx, dy = float(delta[cv.X]), float(delta[cv.Y])
         pose += (c * dx - s * dy, s * dx + c * dy, float(delta[cv.YAW]))
         velocity = history[0, -1, cv.HISTORY_VELOCITY] + delta[cv.BODY_VELOCITY]
-        row = torch.cat([delta, velocity, action[0]])
-        history = torch.cat([history[:, 1:], row[None, None]], dim=1)
+        history = cv.push_history(history, delta[None], velocity[None], action)
     return float(pose[1])
 
 

@@ -1,6 +1,12 @@
 """Fit a dynamics model: MSE on normalised targets, AdamW with warm-up and cosine decay, early stopping on
 the validation loss, an optional wall-clock budget, seeded shuffling. Keeps the best validation state.
 
+With ``rollout`` K > 1 the loss is that of K-step open-loop rollouts: from each window the model predicts a
+step, its prediction enters its own history (as when it drives the env), and the loss averages the K steps'
+errors against the log. A one-step loss sees every step from the logged history only, and can fall while the
+rollouts that a policy trains in drift further: re-distilled on a policy's ice states, the one-step loss fell
+and the 10-step error on those states rose by 75 % (docs/dagger.md).
+
 With ``mirror``, each training window is replaced by its left–right mirror image with probability ½
 (conventions.MIRRORED: lateral displacement, yaw, lateral velocity, yaw rate and steering change sign). The
 car is symmetric, so the mirrored window is as true as the recorded one; a data-driven model that never sees
@@ -38,6 +44,7 @@ class FitSettings:
     grad_clip: float
     seed: int
     mirror: bool = True  # train on random left–right mirror images too (module doc)
+    rollout: int = 1  # steps of the model's own rollout in each loss (module doc); windows need as many after them
 
 
 @dataclass
@@ -50,26 +57,36 @@ class FitResult:
     curve: list[dict[str, float]] = field(default_factory=list)
 
 
-def batch_tensors(windows: Windows, ends: np.ndarray, device: torch.device) -> tuple[torch.Tensor, ...]:
-    history, action, surface, target = windows.gather(ends)
+def batch_tensors(windows: Windows, ends: np.ndarray, device: torch.device,
+                  rollout: int = 1) -> tuple[torch.Tensor, ...]:
+    """``history [B, H, 11]`` at the windows' ends t, and for the ``rollout`` K steps t … t+K-1 the logged
+    ``action [B, K, 2]``, ``surface [B, K]`` and target delta ``[B, K, 6]``."""
+    history = windows.gather(ends)[0]
+    ahead = ends[:, None] + np.arange(rollout)  # [B, K]
     to = lambda a, dtype=torch.float32: torch.as_tensor(a, dtype=dtype, device=device)  # noqa: E731
-    return to(history), to(action), to(surface, torch.long), to(target)
+    return (to(history), to(windows.steps.action[ahead]), to(windows.steps.surface[ahead], torch.long),
+            to(windows.next_delta[ahead]))
 
 
 def loss_on(model: DynamicsModel, windows: Windows, ends: np.ndarray, device: torch.device,
-            mirror: torch.Tensor | None = None) -> torch.Tensor:
-    """MSE on normalised targets over the windows ending at ``ends``; ``mirror [B]`` (bool) marks the windows
-    to score as their mirror images."""
-    history, action, surface, target = batch_tensors(windows, ends, device)
+            mirror: torch.Tensor | None = None, rollout: int = 1) -> torch.Tensor:
+    """MSE on normalised targets over ``rollout`` steps of the model's own rollout from the windows ending at
+    ``ends`` (1: the next step only); ``mirror [B]`` (bool) marks the windows to score as their mirror images."""
+    history, action, surface, target = batch_tensors(windows, ends, device, rollout)
     if mirror is not None:
         history, action, target = mirrored(history, action, target, mirror)
-    pred = model(history, action, surface if model.conditional else None)
-    return torch.mean((model.normalized_delta(pred) - model.normalized_delta(target)) ** 2)
+    total = torch.zeros((), device=device)
+    for k in range(rollout):
+        pred = model(history, action[:, k], surface[:, k] if model.conditional else None)
+        total = total + torch.mean((model.normalized_delta(pred) - model.normalized_delta(target[:, k])) ** 2)
+        velocity = history[:, -1, cv.HISTORY_VELOCITY] + pred[:, cv.BODY_VELOCITY]
+        history = cv.push_history(history, pred, velocity, action[:, k])
+    return total / rollout
 
 
 def mirrored(history: torch.Tensor, action: torch.Tensor, target: torch.Tensor,
              which: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``history [B, H, 11]`` (HISTORY), ``action [B, 2]`` (ACTION) and ``target [B, 6]`` (DELTA) with the
+    """``history [B, H, 11]`` (HISTORY), ``action [B, …, 2]`` (ACTION) and ``target [B, …, 6]`` (DELTA) with the
     rows where ``which [B]`` is true replaced by their mirror images (body frame, SI units)."""
     def flip(x: torch.Tensor, layout: cv.Layout) -> torch.Tensor:
         signs = torch.as_tensor(cv.mirror_signs(layout), dtype=x.dtype, device=x.device)
@@ -79,12 +96,12 @@ def mirrored(history: torch.Tensor, action: torch.Tensor, target: torch.Tensor,
 
 @torch.no_grad()
 def validation_loss(model: DynamicsModel, windows: Windows, ends: np.ndarray, batch: int,
-                    device: torch.device) -> float:
+                    device: torch.device, rollout: int = 1) -> float:
     model.eval()
     total = 0.0
     for i in range(0, len(ends), batch):
         chunk = ends[i:i + batch]
-        total += float(loss_on(model, windows, chunk, device)) * len(chunk)
+        total += float(loss_on(model, windows, chunk, device, rollout=rollout)) * len(chunk)
     model.train()
     return total / max(len(ends), 1)
 
@@ -96,6 +113,9 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
     None: every window once per epoch, shuffled."""
     if draw_p is not None and len(draw_p) != len(train):
         raise ValueError(f"draw_p has {len(draw_p)} probabilities for {len(train)} training windows")
+    for windows in (train, val):
+        if len(windows.with_rollout(s.rollout)) != len(windows):
+            raise ValueError(f"rollout = {s.rollout}: some windows have fewer logged steps after them")
     rng = np.random.default_rng(s.seed)  # epoch shuffles
     flips = torch.Generator().manual_seed(s.seed)  # which training windows are mirrored
     val_rng = np.random.default_rng([s.seed, 1])  # the validation subsample, independent of the shuffles
@@ -115,14 +135,14 @@ def fit(model: DynamicsModel, train: Windows, val: Windows, s: FitSettings, devi
         for i in range(0, per_epoch, s.batch_size):
             batch = order[i:i + s.batch_size]
             mirror = (torch.rand(len(batch), generator=flips) < 0.5).to(device) if s.mirror else None
-            loss = loss_on(model, train, batch, device, mirror)
+            loss = loss_on(model, train, batch, device, mirror, s.rollout)
             optim.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), s.grad_clip)
             optim.step()
             schedule.step()
             train_loss += float(loss.detach()) * len(batch)
-        val_loss = validation_loss(model, val, val_ends, 4 * s.batch_size, device)
+        val_loss = validation_loss(model, val, val_ends, 4 * s.batch_size, device, s.rollout)
         result.epochs_run = epoch
         result.curve.append({"epoch": epoch, "train_loss": train_loss / per_epoch, "val_loss": val_loss,
                              "lr": schedule.get_last_lr()[0], "wall_s": round(time.monotonic() - start, 2)})

@@ -53,6 +53,11 @@ class DaggerConfig(Config):
     workers: int = option(2, "Collect worker processes.", ge=1, le=64)
     distill_epochs: int = option(10, "Epochs of each warm-started distillation (no time limit: a busy machine "
                                      "fits the same model; early stopping as the starting model's recipe).", ge=1)
+    distill_lr: float = option(1e-4, "Peak learning rate of each warm-started distillation (a fine-tuning rate: "
+                                     "the starting model's 1e-3 first knocks it off what it had learnt).", gt=0)
+    distill_rollout: int = option(3, "Steps of the model's own rollout in each re-distillation loss (distill "
+                                     "rollout_steps): a one-step loss let the rounds trade the policy's ice states "
+                                     "for its asphalt ones.", ge=1, le=20)
     policy_weight: float = option(0.0, "Share of each re-distillation epoch drawn from the rounds' "
                                        "collections (all so far together, each equally, their scripted share "
                                        "included; distill mix_weights); 0 = each dataset by its size.",
@@ -138,7 +143,8 @@ def _distill(cfg: DaggerConfig, start: Start, r: int, init: str) -> dict[str, An
     return {**_inherited(start.dynamics), "dataset": _pinned(first),
             "more_datasets": [*map(_pinned, more), *(f"@dagger/r{k}/collect" for k in range(1, r + 1))],
             "init": init, "base": _pinned(start.base) if start.base else "",
-            "epochs": cfg.distill_epochs, "max_minutes": NO_TIME_LIMIT,
+            "epochs": cfg.distill_epochs, "max_minutes": NO_TIME_LIMIT, "lr": cfg.distill_lr,
+            "rollout_steps": cfg.distill_rollout,
             **_mix_weights(cfg.policy_weight, len(start.datasets), r), "name": f"{start.policy.name}-dyn-r{r}"}
 
 

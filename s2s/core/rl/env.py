@@ -200,8 +200,7 @@ class LearnedDynamicsEnv(EnvBase):
                    "timeout": truncated & ~reached}
         self._record_finished(terminated | (truncated & self.active), outcome, state, b, a, t1)
 
-        row = torch.cat([delta, state[:, cv.BODY_VELOCITY], action], -1)  # conventions.HISTORY
-        self.history = torch.cat([self.history[:, 1:], row[:, None]], 1)
+        self.history = cv.push_history(self.history, delta, state[:, cv.BODY_VELOCITY], action)
         self.state, self.prev_action, self.prev_accel = state, action, accel
         self.surface = self.schedule.advance(self.surface, t1.float() * self.dt, self.dt, self.generator)
         out = self._observation()

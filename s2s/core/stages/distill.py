@@ -92,6 +92,10 @@ class DistillConfig(Config):
     hidden: int = option(64, "MLP / GRU width of the physics models.", ge=4)
     mirror: bool = option(True, "Also train on left–right mirror images of the windows (the car is symmetric), "
                                 "so the model cannot learn a drift to one side.")
+    rollout_steps: int = option(1, "Steps of the model's own open-loop rollout in each training and validation "
+                                   "loss (1 = the next step from the logged history); only windows with as many "
+                                   "logged steps after them train. A re-distillation round uses 3 (s2s dagger).",
+                                ge=1, le=20)
     seed: int = option(0, "Seed of the split, the initialisation and the shuffling.", ge=0)
     device: str = option("auto", "auto, cpu, cuda, cuda:N.")
     threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
@@ -140,6 +144,8 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
     train_eps, val_eps = sources.train_episodes, sources.val_episodes
     train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))
     val = windows.subset(windows.in_episodes(val_eps) & _subset_mask(windows, cfg.training_subset))
+    # A K-step loss needs K logged steps after each window (1 holds for every window already).
+    train, val = train.with_rollout(cfg.rollout_steps), val.with_rollout(cfg.rollout_steps)
     if len(train) == 0 or len(val) == 0:
         raise S2SError(f"dataset {dataset.ref}: too little data for {cfg.model} on the {cfg.training_subset} "
                        f"subset ({len(train)} training and {len(val)} validation windows of H={cfg.horizon})")
@@ -323,7 +329,7 @@ def _vehicle_constants(dataset: Version) -> VehicleConstants:
 def _fit_settings(cfg: DistillConfig) -> FitSettings:
     return FitSettings(cfg.epochs, cfg.batch_size, cfg.lr, cfg.weight_decay, cfg.warmup_steps, cfg.patience,
                        cfg.max_minutes, cfg.windows_per_epoch, cfg.validation_windows, cfg.grad_clip, cfg.seed,
-                       cfg.mirror)
+                       cfg.mirror, cfg.rollout_steps)
 
 
 def _evaluate(model: DynamicsModel, windows: Windows, val_eps: np.ndarray, cfg: DistillConfig, dt: float,

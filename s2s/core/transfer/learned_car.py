@@ -63,8 +63,7 @@ class LearnedCar(Simulator):
         if self._faulted:  # as the learned env does: the car stays where it was, and the run ends (lap: fault)
             state, change = self._state.copy(), np.zeros(6)
         acceleration = change[[cv.VX, cv.VY]] / self.rates.control_dt
-        self._history = np.concatenate([self._history[1:], np.concatenate([change, state[cv.BODY_VELOCITY],
-                                                                           action])[None]])
+        self._history = cv.push_history(self._history, change, state[cv.BODY_VELOCITY], action)
         self._state, self._ticks = state, self._ticks + 1
         self._current = self._vehicle_state(float(action[cv.TAU]), float(action[cv.STEER]), acceleration)
         return self._current
