@@ -99,6 +99,7 @@ QUICK_AND_LONG = textwrap.dedent("""
     from s2s.core.pipeline.plan import Step
     from s2s.core.pipeline.reproduce import Runner, run_steps
     from s2s.core.registry import Registry
+    from s2s.core.registry.store import PUBLISHED
     from s2s.core.signals import terminate_as_interrupt
     if __name__ == "__main__":
         terminate_as_interrupt()
@@ -106,7 +107,11 @@ QUICK_AND_LONG = textwrap.dedent("""
                  Step("train/long", "train", {"dynamics": "dyn-bicycle", "steps": 10**9, "env.worlds": 8,
                                               "ppo.minibatch": 256, "train_scenes": 8, "evaluate": False}),
                  Step("evaluate/long", "evaluate", {"policy": "@train/long", "scenes": "@scenes/quick"})]
-        run_steps(steps, Registry(Path(sys.argv[1])), Runner("test", jobs=2, show_progress=False))
+        try:
+            run_steps(steps, Registry(Path(sys.argv[1])), Runner("test", jobs=2, show_progress=False))
+        except KeyboardInterrupt:
+            print("published:", *PUBLISHED, file=sys.stderr)  # what the CLI names after an interrupt
+            raise
 """)
 
 
@@ -135,6 +140,7 @@ def test_sigterm_to_a_background_run_stops_it_after_a_step_beside_the_running_on
     assert session_gone, "processes of the run left behind"
     assert checkpoint.stat().st_mtime_ns > written, "the PPO step did not stop at a checkpoint of its own"
     assert Registry(root).list("policy") == []
+    assert "published: scenes-train:v1" in stderr, "the step published in its own process went unnamed"
 
 
 def test_a_step_whose_process_is_killed_fails_its_dependents_and_the_run_says_which(tmp_path) -> None:

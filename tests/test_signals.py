@@ -41,6 +41,26 @@ def test_a_held_interrupt_reaches_a_thread_that_blocks_the_signal(python_default
         signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
 
 
+def test_a_signal_while_the_handlers_are_put_back_finds_them_all_put_back(python_default_sigint,
+                                                                          monkeypatch) -> None:
+    """Ctrl-C just after SIGINT's handler is back and before SIGTERM's is: it still interrupts, and SIGTERM is
+    not left with the block's holder (which would swallow every later `kill PID`)."""
+    term = signal.getsignal(signal.SIGTERM)
+    real = signal.signal
+
+    def put_back_then_ctrl_c(signum, handler):  # noqa: ANN001, ANN202
+        old = real(signum, handler)
+        if signum == signal.SIGINT and handler is signal.default_int_handler:
+            os.kill(os.getpid(), signal.SIGINT)
+        return old
+
+    with pytest.raises(KeyboardInterrupt):
+        with held_interrupts():
+            monkeypatch.setattr(signal, "signal", put_back_then_ctrl_c)
+    monkeypatch.undo()
+    assert signal.getsignal(signal.SIGTERM) == term
+
+
 def test_an_ignored_signal_stays_ignored_after_the_block() -> None:
     previous = signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:

@@ -87,8 +87,7 @@ def held_interrupts() -> Iterator[None]:
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        _restore(previous)
         for signum in dict.fromkeys(arrived):  # one delivery per kind: two Ctrl-C held read as one request
             _deliver(signum, previous[signum])
 
@@ -130,6 +129,18 @@ def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Cal
             after()
         finally:
             signal.signal(signal.SIGINT, previous)
+
+
+def _restore(handlers: dict[int, object]) -> None:
+    """Put ``handlers`` back with the signals blocked meanwhile: one arriving between two of them would run
+    the first one's handler (``KeyboardInterrupt``) and leave the second's holder installed for good. What
+    arrives meanwhile reaches the restored handlers once the signals are unblocked."""
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
 
 def _deliver(signum: int, handler: object) -> None:

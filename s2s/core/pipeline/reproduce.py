@@ -35,6 +35,7 @@ from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
 from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import digest_ref
+from s2s.core.registry.store import PUBLISHED
 from s2s.core.runtime import check_device
 
 
@@ -223,6 +224,7 @@ def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Lo
                     continue
                 made[step.id] = version
                 outcomes[step.id] = Outcome(step, version, False, seconds)
+                PUBLISHED.append(version.ref)  # its own process published it: an interrupted run names it too
                 log(f"{counter[step.id]}: published {version.ref} in {seconds:.0f} s")
     first = next((err for err in failed.values() if err is not None), None)
     if first is not None:
