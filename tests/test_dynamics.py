@@ -366,11 +366,45 @@ def test_a_rollout_loss_feeds_the_model_its_own_predictions() -> None:
     assert loss == pytest.approx(own, rel=1e-5) and abs(own - logged) > 0.1 * own
 
 
+@torch.no_grad()
+def test_a_rollout_loss_scores_each_step_as_the_env_would_roll_it() -> None:
+    """A conditional model, mirrored and plain windows that cross onto ice: the K-step loss is the mean of
+    the steps' losses, each step fed the logged action and surface of its own time and a history that the
+    model's previous predictions extended (done here by hand)."""
+    from s2s.core.dynamics.training import loss_on
+
+    torch.manual_seed(0)
+    model = make_model(ModelSpec("ddm-re-c", hidden=8)).eval()
+    n, rng = 80, np.random.default_rng(0)
+    steps = synthetic_steps([n])
+    steps.action[:] = rng.uniform(-1, 1, (n, 2))
+    steps.surface[40:] = cv.ICE
+    steps.state[:, cv.VY], steps.state[:, cv.YAW_RATE] = rng.normal(0, 0.3, n), rng.normal(0, 0.2, n)
+    windows = Windows.build(steps, horizon=12).with_rollout(3)
+    ends = windows.ends[20:44]  # some roll onto ice
+    mirror = torch.arange(len(ends)) % 2 == 0
+    flip = lambda x, layout: np.where(mirror.numpy().reshape(-1, *[1] * (x.ndim - 1)),  # noqa: E731
+                                      x * np.asarray(cv.mirror_signs(layout)), x)
+    history = flip(windows.gather(ends)[0], cv.HISTORY)
+    losses = []
+    for k in range(3):
+        action, target = flip(steps.action[ends + k], cv.ACTION), flip(windows.next_delta[ends + k], cv.DELTA)
+        as_t = lambda x: torch.as_tensor(x, dtype=torch.float32)  # noqa: E731
+        pred = model(as_t(history), as_t(action), torch.as_tensor(steps.surface[ends + k]))
+        losses.append(float(torch.mean((model.normalized_delta(pred) - model.normalized_delta(as_t(target))) ** 2)))
+        velocity = history[:, -1, cv.HISTORY_VELOCITY] + pred[:, cv.BODY_VELOCITY].numpy()
+        row = np.concatenate([pred.numpy(), velocity, action], axis=1)
+        history = np.concatenate([history[:, 1:], row[:, None]], axis=1)
+    loss = float(loss_on(model, windows, ends, torch.device("cpu"), mirror, rollout=3))
+    assert loss == pytest.approx(np.mean(losses), rel=1e-4)
+
+
 def test_a_rollout_distillation_trains_only_on_windows_with_its_steps_after_them(small_registry) -> None:
-    """``rollout_steps = K`` drops each episode's last K - 1 windows (nothing to score them against) and keeps
-    the setting in the artifact's config."""
+    """``rollout_steps = K`` drops each episode's last K - 1 windows (nothing to score them against; the
+    collection has no gaps) and keeps the setting in the artifact's config."""
     run = lambda k: distill(DistillConfig(**{**BASE_BRIEF, "model": "ddm", "name": f"dyn-rollout-{k}",  # noqa: E731
-                                             "rollout_steps": k}), small_registry, show_progress=False)
+                                             "subset": "all", "rollout_steps": k}), small_registry,
+                            show_progress=False)
     one, three = run(1), run(3)
     episodes = json.loads(three.path("training.json").read_text())["train_episodes"]
     assert three.metrics["train_windows"] == one.metrics["train_windows"] - 2 * episodes

@@ -5,6 +5,7 @@ from __future__ import annotations
 import _thread
 import os
 import signal
+import threading
 
 import pytest
 
@@ -44,13 +45,17 @@ def test_a_held_interrupt_reaches_a_thread_that_blocks_the_signal(python_default
 def test_a_signal_while_the_handlers_are_put_back_finds_them_all_put_back(python_default_sigint,
                                                                           monkeypatch) -> None:
     """Ctrl-C just after SIGINT's handler is back and before SIGTERM's is: it still interrupts, and SIGTERM is
-    not left with the block's holder (which would swallow every later `kill PID`)."""
+    not left with the block's holder (which would swallow every later `kill PID`) — also when the kernel hands
+    the signal to another thread of the process, as it may in any process that has imported torch."""
     term = signal.getsignal(signal.SIGTERM)
     real = signal.signal
+    done, pressed = threading.Event(), []
+    threading.Thread(target=done.wait, daemon=True).start()
 
     def put_back_then_ctrl_c(signum, handler):  # noqa: ANN001, ANN202
         old = real(signum, handler)
-        if signum == signal.SIGINT and handler is signal.default_int_handler:
+        if signum == signal.SIGINT and handler is signal.default_int_handler and not pressed:
+            pressed.append(signum)
             os.kill(os.getpid(), signal.SIGINT)
         return old
 
@@ -58,6 +63,7 @@ def test_a_signal_while_the_handlers_are_put_back_finds_them_all_put_back(python
         with held_interrupts():
             monkeypatch.setattr(signal, "signal", put_back_then_ctrl_c)
     monkeypatch.undo()
+    done.set()
     assert signal.getsignal(signal.SIGTERM) == term
 
 

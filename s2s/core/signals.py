@@ -87,9 +87,11 @@ def held_interrupts() -> Iterator[None]:
     try:
         yield
     finally:
-        _restore(previous)
-        for signum in dict.fromkeys(arrived):  # one delivery per kind: two Ctrl-C held read as one request
-            _deliver(signum, previous[signum])
+        try:
+            _restore(previous)
+        finally:
+            for signum in dict.fromkeys(arrived):  # one delivery per kind: two Ctrl-C held read as one request
+                _deliver(signum, previous[signum])
 
 
 def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Callable[[], None]) -> R:
@@ -132,15 +134,20 @@ def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Cal
 
 
 def _restore(handlers: dict[int, object]) -> None:
-    """Put ``handlers`` back with the signals blocked meanwhile: one arriving between two of them would run
-    the first one's handler (``KeyboardInterrupt``) and leave the second's holder installed for good. What
-    arrives meanwhile reaches the restored handlers once the signals are unblocked."""
-    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-    try:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+    """Put every one of ``handlers`` back. ``signal.signal`` first runs the handlers of signals that arrived
+    (in any thread), so one arriving after the first is back raises its ``KeyboardInterrupt`` from the
+    second's call, before it installs: that call is made again until it has, and the first such exception
+    is raised once all are back. (Blocking the signals would not do: it holds them in this thread only.)"""
+    raised: BaseException | None = None
+    for sig, handler in handlers.items():
+        while True:
+            try:
+                signal.signal(sig, handler)
+                break
+            except BaseException as err:  # noqa: BLE001 — a handler's exception, raised again below
+                raised = raised or err
+    if raised is not None:
+        raise raised
 
 
 def _deliver(signum: int, handler: object) -> None:

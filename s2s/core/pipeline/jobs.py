@@ -32,7 +32,7 @@ from s2s.core.parallel import GRACE_S
 from s2s.core.pipeline.plan import Step
 from s2s.core.pipeline.stages import STAGES
 from s2s.core.pipeline.step_process import StepProcess, ready
-from s2s.core.registry import Registry
+from s2s.core.registry import Registry, Version
 from s2s.core.registry.refs import digest_ref
 from s2s.core.signals import held_interrupts, ignoring_interrupts, terminate_as_interrupt
 
@@ -73,7 +73,7 @@ def run_child(task: ChildStep) -> str:
     try:
         key = task.stamps.get(STEP_KEY)
         done = None if task.rerun or key is None else \
-            registry.newest(stage.kind, where=lambda v: v.metadata.get(STEP_KEY) == key)  # as a resume finds it
+            published_for(registry, stage.kind, key)  # as a resume finds it
         if done is None:
             with registry.stamped(stage.kind, **task.stamps):
                 done = stage(config, registry, show_progress=task.show_progress, **stage.run_kwargs)
@@ -91,6 +91,11 @@ def share(config: dict[str, Any], run_only: tuple[str, ...], jobs: int) -> dict[
 
 def threads_per_job(jobs: int) -> int:
     return max(1, (os.cpu_count() or 1) // jobs)
+
+
+def published_for(registry: Registry, kind: str, key: str) -> Version | None:
+    """The newest version of ``kind`` that a step with ``key`` published, if any."""
+    return registry.newest(kind, where=lambda v: v.metadata.get(STEP_KEY) == key)
 
 
 def child_step(step: Step, config: Config, stamps: dict[str, Any], root: Path, jobs: int,

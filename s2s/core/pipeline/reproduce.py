@@ -29,7 +29,7 @@ from s2s.core import heap
 from s2s.core.config import Config, option
 from s2s.core.errors import ConfigError
 from s2s.core.parallel import EXECUTORS, LOCAL, RAY, check_executor
-from s2s.core.pipeline.jobs import STEP_KEY, Pool, Slots, child_step, dependencies, levels
+from s2s.core.pipeline.jobs import STEP_KEY, Pool, Slots, child_step, dependencies, levels, published_for
 from s2s.core.pipeline.plan import PROFILES, Step, plan
 from s2s.core.pipeline.stages import STAGES, Stage
 from s2s.core.registry import Registry, Version
@@ -169,14 +169,37 @@ def _prepared(step: Step, registry: Registry, runner: Runner,
     config = _config(step, stage, made, runner.device)
     key = step_key(step.stage, config, runner.stamps.get(step.id))
     # The report is always rebuilt: it reads the newest artifacts, which may be newer than this run's.
-    done = None if stage.rebuilt else \
-        registry.newest(stage.kind, where=lambda v, key=key: v.metadata.get(STEP_KEY) == key)
+    done = None if stage.rebuilt else published_for(registry, stage.kind, key)
     return config, key, done
 
 
 def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Log) -> list[Outcome]:
     """Each step in a process of its own, up to ``runner.jobs`` at once, as soon as its inputs are made (the
-    report after every other step); a failed step's dependents are not run, the first failure is raised."""
+    report after every other step); a failed step's dependents are not run, the first failure is raised.
+    Interrupted, the run names what its steps published (in their own processes) among this process's
+    :data:`PUBLISHED`, as a command run in one process does."""
+    submitted: dict[str, tuple[str, str, str | None]] = {}  # step id → kind, key, digest of its newest before
+    try:
+        return _schedule(steps, registry, runner, log, submitted)
+    except KeyboardInterrupt:
+        PUBLISHED.extend(_published_by(registry, submitted))
+        raise
+
+
+def _published_by(registry: Registry, submitted: dict[str, tuple[str, str, str | None]]) -> list[str]:
+    """Refs of the versions the ``submitted`` steps published, found by their keys: a step may have published
+    and been stopped before it could answer."""
+    refs = []
+    for kind, key, before in submitted.values():
+        newest = published_for(registry, kind, key)
+        if newest is not None and newest.digest != before:
+            refs.append(newest.ref)
+    return refs
+
+
+def _schedule(steps: list[Step], registry: Registry, runner: Runner, log: Log,
+              submitted: dict[str, tuple[str, str, str | None]]) -> list[Outcome]:
+    """:func:`_side_by_side`'s loop; each step it starts is entered in ``submitted``."""
     counter = {step.id: f"[{i}/{len(steps)}] {step.id}" for i, step in enumerate(steps, 1)}
     needs = dependencies(steps)
     made: dict[str, Version] = {}
@@ -208,6 +231,9 @@ def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Lo
                         break  # it is next: nothing after it starts until the machine is its own
                     continue
                 pending.remove(step)
+                kind = STAGES[step.stage].kind  # a rebuilt step (the report) may have a version with its key
+                earlier = published_for(registry, kind, key)
+                submitted[step.id] = (kind, key, earlier.digest if earlier else None)
                 pool.submit(step, child_step(step, config, runner.stamps_of(step, key), registry.root, runner.jobs,
                                              runner.show_progress))
                 log(f"{counter[step.id]}: running")
@@ -224,7 +250,6 @@ def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Lo
                     continue
                 made[step.id] = version
                 outcomes[step.id] = Outcome(step, version, False, seconds)
-                PUBLISHED.append(version.ref)  # its own process published it: an interrupted run names it too
                 log(f"{counter[step.id]}: published {version.ref} in {seconds:.0f} s")
     first = next((err for err in failed.values() if err is not None), None)
     if first is not None:

@@ -142,10 +142,11 @@ def run(cfg: DistillConfig, registry: Registry, show_progress: bool = True) -> V
                       cfg.validation_fraction, cfg.seed)
     windows = Windows.build(sources.steps, cfg.horizon)  # every transition, up to the last step of each episode
     train_eps, val_eps = sources.train_episodes, sources.val_episodes
-    train = windows.subset(windows.in_episodes(train_eps) & _subset_mask(windows, cfg.training_subset))
-    val = windows.subset(windows.in_episodes(val_eps) & _subset_mask(windows, cfg.training_subset))
-    # A K-step loss needs K logged steps after each window (1 holds for every window already).
-    train, val = train.with_rollout(cfg.rollout_steps), val.with_rollout(cfg.rollout_steps)
+    # A K-step loss needs K logged steps after each window (1 holds for every window already), on the subset.
+    usable = windows.with_rollout(cfg.rollout_steps)
+    subset = _subset_mask(usable, cfg.training_subset, cfg.rollout_steps)
+    train = usable.subset(usable.in_episodes(train_eps) & subset)
+    val = usable.subset(usable.in_episodes(val_eps) & subset)
     if len(train) == 0 or len(val) == 0:
         raise S2SError(f"dataset {dataset.ref}: too little data for {cfg.model} on the {cfg.training_subset} "
                        f"subset ({len(train)} training and {len(val)} validation windows of H={cfg.horizon})")
@@ -313,8 +314,9 @@ def _a_dataset_of(dynamics: Version, registry: Registry) -> Version:
                       "it learnt cannot be checked")
 
 
-def _subset_mask(windows: Windows, subset: str) -> np.ndarray:
-    return windows.on_surface(cv.ASPHALT) if subset == "asphalt" else np.ones(len(windows), dtype=bool)
+def _subset_mask(windows: Windows, subset: str, rollout: int) -> np.ndarray:
+    """The windows of ``subset``: on ``asphalt``, those whose history and ``rollout`` steps after are all."""
+    return windows.on_surface(cv.ASPHALT, rollout) if subset == "asphalt" else np.ones(len(windows), dtype=bool)
 
 
 def _vehicle_constants(dataset: Version) -> VehicleConstants:
