@@ -17,8 +17,9 @@ step "s2s collect: ten simulated minutes on the mixed asphalt/ice layout, two si
 s2s collect --sim pybullet --surface mixed --duration 10m --workers 2 --seed 1
 s2s registry show pybullet-mixed
 
-step "s2s distill: DDM + surface-conditioned residual on that dataset, two minutes of training"
-s2s distill --model ddm-re-c --set epochs=40 --set max_minutes=2
+step "s2s distill: DDM on that dataset's asphalt, then a surface-conditioned residual on it (about three minutes)"
+s2s distill --model ddm --set epochs=20 --set max_minutes=1
+s2s distill --model ddm-re-c --base dyn-ddm --set epochs=40 --set max_minutes=2   # the DDM kept fixed
 
 step "s2s train: 450 k steps of PPO in the batched learned-dynamics env (asphalt label; 3–6 min on 2 cores)"
 s2s scenes generate train --count 200 --seed 0 --name demo-scenes

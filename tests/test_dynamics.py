@@ -336,6 +336,24 @@ def test_training_without_a_time_budget_runs_its_epochs_however_slow(monkeypatch
     assert result.stopped == "epochs" and result.epochs_run == 3
 
 
+def test_an_asphalt_model_on_a_rollout_loss_never_rolls_onto_ice(small_registry) -> None:
+    """On the asphalt subset with ``rollout_steps = K`` a training window's history and all K steps after it
+    are on asphalt: the K-step loss never scores a step on ice for a model that cannot feel it."""
+    from s2s.core.artifacts import DATASET
+    from s2s.core.data.dataset import read_parquet
+    from s2s.core.dynamics.sources import combine
+
+    version = distill(DistillConfig(**{**BASE_BRIEF, "model": "ddm", "name": "dyn-asphalt-rollout",
+                                       "rollout_steps": 3}), small_registry, show_progress=False)
+    data = small_registry.get(version.config["dataset"])
+    sources = combine([read_parquet(data.path(DATASET.data), source=data.ref)], 0.2, 0)
+    windows = Windows.build(sources.steps, 12).with_rollout(3)
+    in_train = windows.in_episodes(sources.train_episodes)
+    on_asphalt = windows.on_surface(cv.ASPHALT, rollout=3)
+    assert version.metrics["train_windows"] == int((in_train & on_asphalt).sum())
+    assert (in_train & windows.on_surface(cv.ASPHALT)).sum() > (in_train & on_asphalt).sum()  # ice follows some
+
+
 class RepeatsItsLastDelta(torch.nn.Module):
     """A stand-in model that predicts the delta its history ended with, on unnormalised targets."""
 

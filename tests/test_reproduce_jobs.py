@@ -235,3 +235,18 @@ def test_a_ray_address_where_nothing_answers_is_one_line_at_once() -> None:
     with pytest.raises(ConfigError, match=f"ray_address = '127.0.0.1:{port}': no Ray cluster answers there"):
         _answers(f"127.0.0.1:{port}")
     _answers("auto")  # Ray's to resolve
+
+
+def test_an_interrupted_run_names_what_a_step_published_before_it_could_answer(tmp_path) -> None:
+    """Found by step key: a version published by a step that never answered is named; one that was there
+    before the step started (the report's earlier build, say) is not, nor a step that published nothing."""
+    from s2s.core.pipeline.reproduce import _published_by
+
+    registry = Registry(tmp_path / "reg")
+    with registry.stamped("dynamics", **{STEP_KEY: "cut-short"}):
+        published = publish_model(registry, "bicycle")
+    with registry.stamped("dynamics", **{STEP_KEY: "built-before"}):
+        earlier = publish_model(registry, "ddm")
+    submitted = {"a": ("dynamics", "cut-short", None), "b": ("dynamics", "built-before", earlier.digest),
+                 "c": ("dynamics", "never-published", None)}
+    assert _published_by(registry, submitted) == [published.ref]

@@ -6,6 +6,7 @@ import _thread
 import os
 import signal
 import threading
+import time
 
 import pytest
 
@@ -42,29 +43,68 @@ def test_a_held_interrupt_reaches_a_thread_that_blocks_the_signal(python_default
         signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
 
 
-def test_a_signal_while_the_handlers_are_put_back_finds_them_all_put_back(python_default_sigint,
-                                                                          monkeypatch) -> None:
+@pytest.mark.parametrize("to_another_thread", [False, True])
+def test_a_signal_while_the_handlers_are_put_back_finds_them_all_put_back(python_default_sigint, monkeypatch,
+                                                                          to_another_thread: bool) -> None:
     """Ctrl-C just after SIGINT's handler is back and before SIGTERM's is: it still interrupts, and SIGTERM is
     not left with the block's holder (which would swallow every later `kill PID`) — also when the kernel hands
     the signal to another thread of the process, as it may in any process that has imported torch."""
     term = signal.getsignal(signal.SIGTERM)
     real = signal.signal
     done, pressed = threading.Event(), []
-    threading.Thread(target=done.wait, daemon=True).start()
+    helper = threading.Thread(target=done.wait, daemon=True)
+    helper.start()
 
     def put_back_then_ctrl_c(signum, handler):  # noqa: ANN001, ANN202
         old = real(signum, handler)
         if signum == signal.SIGINT and handler is signal.default_int_handler and not pressed:
             pressed.append(signum)
-            os.kill(os.getpid(), signal.SIGINT)
+            if to_another_thread:  # its C handler runs there; this thread runs the Python one at its next check
+                signal.pthread_kill(helper.ident, signal.SIGINT)
+                time.sleep(0.05)
+            else:
+                os.kill(os.getpid(), signal.SIGINT)
         return old
 
-    with pytest.raises(KeyboardInterrupt):
-        with held_interrupts():
-            monkeypatch.setattr(signal, "signal", put_back_then_ctrl_c)
-    monkeypatch.undo()
-    done.set()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with held_interrupts():
+                monkeypatch.setattr(signal, "signal", put_back_then_ctrl_c)
+    finally:
+        monkeypatch.undo()
+        done.set()
     assert signal.getsignal(signal.SIGTERM) == term
+
+
+def test_a_holder_left_behind_hands_later_signals_on(monkeypatch) -> None:
+    """Should a signal cut the putting back short where no retry can catch it (between two calls), the
+    holder left in place passes the next `kill PID` to the handler it stood in for, and steps aside."""
+    from s2s.core import signals
+
+    seen = []
+    record = lambda signum, _frame: seen.append(signum)  # noqa: E731
+    before = signal.signal(signal.SIGTERM, record)
+    install = signals._install
+
+    def cut_short_on_putting_back(handlers):  # noqa: ANN001, ANN202
+        if handlers.get(signal.SIGTERM) is record:  # putting back: SIGINT's goes in, then an interrupt
+            install({sig: h for sig, h in handlers.items() if sig != signal.SIGTERM})
+            raise KeyboardInterrupt
+        install(handlers)
+
+    try:
+        monkeypatch.setattr(signals, "_install", cut_short_on_putting_back)
+        with pytest.raises(KeyboardInterrupt):
+            with held_interrupts():
+                pass
+        monkeypatch.undo()
+        assert signal.getsignal(signal.SIGTERM) is not record  # the holder is left in place
+        for times in (1, 2):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)
+            assert seen == [signal.SIGTERM] * times and signal.getsignal(signal.SIGTERM) is record
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def test_an_ignored_signal_stays_ignored_after_the_block() -> None:

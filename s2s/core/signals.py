@@ -17,7 +17,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 R = TypeVar("R")
@@ -82,13 +82,26 @@ def held_interrupts() -> Iterator[None]:
         yield
         return
     arrived: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, _frame: arrived.append(signum)) for sig in STOP_SIGNALS
+    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS
                 if signal.getsignal(sig) is not None}  # one installed outside Python could not be put back
+    closed = False
+
+    def hold(signum: int, _frame: object) -> None:
+        if not closed:
+            arrived.append(signum)
+            return
+        # Still here after the block: a signal cut putting the handlers back short, between two of them. This
+        # one, and every later one, goes where it belongs.
+        signal.signal(signum, previous[signum])
+        _deliver(signum, previous[signum])
+
     try:
+        _install(dict.fromkeys(previous, hold))
         yield
     finally:
+        closed = True
         try:
-            _restore(previous)
+            _install(previous)
         finally:
             for signum in dict.fromkeys(arrived):  # one delivery per kind: two Ctrl-C held read as one request
                 _deliver(signum, previous[signum])
@@ -133,19 +146,19 @@ def cancellable_call(fn: Callable[[], R], before: Callable[[], None], after: Cal
             signal.signal(signal.SIGINT, previous)
 
 
-def _restore(handlers: dict[int, object]) -> None:
-    """Put every one of ``handlers`` back. ``signal.signal`` first runs the handlers of signals that arrived
-    (in any thread), so one arriving after the first is back raises its ``KeyboardInterrupt`` from the
-    second's call, before it installs: that call is made again until it has, and the first such exception
-    is raised once all are back. (Blocking the signals would not do: it holds them in this thread only.)"""
+def _install(handlers: dict[int, Any]) -> None:
+    """Install each of ``handlers``. ``signal.signal`` first runs the handlers of signals that have arrived (in
+    any thread), so one arriving after the first is in raises its ``KeyboardInterrupt`` from the next one's
+    call, before that installs: the call is made again until it has, and the first such exception is raised
+    once all are in. (Blocking the signals would not do: that holds them in this thread only. Between two
+    calls the interpreter may run a handler too; :func:`held_interrupts`' holder mends what that leaves.)"""
     raised: BaseException | None = None
     for sig, handler in handlers.items():
-        while True:
+        while signal.getsignal(sig) is not handler:
             try:
                 signal.signal(sig, handler)
-                break
             except BaseException as err:  # noqa: BLE001 — a handler's exception, raised again below
-                raised = raised or err
+                raised = err if raised is None else raised
     if raised is not None:
         raise raised
 

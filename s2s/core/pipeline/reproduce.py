@@ -19,6 +19,7 @@ they still meet only through registry artifacts.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import time
 from collections.abc import Callable
@@ -37,6 +38,7 @@ from s2s.core.registry.manifest import canonical_json
 from s2s.core.registry.refs import digest_ref
 from s2s.core.registry.store import PUBLISHED
 from s2s.core.runtime import check_device
+from s2s.core.signals import held_interrupts
 
 
 MAX_LOCAL_JOBS = 64  # processes on one machine; a Ray cluster may take more
@@ -176,19 +178,22 @@ def _prepared(step: Step, registry: Registry, runner: Runner,
 def _side_by_side(steps: list[Step], registry: Registry, runner: Runner, log: Log) -> list[Outcome]:
     """Each step in a process of its own, up to ``runner.jobs`` at once, as soon as its inputs are made (the
     report after every other step); a failed step's dependents are not run, the first failure is raised.
-    Interrupted, the run names what its steps published (in their own processes) among this process's
-    :data:`PUBLISHED`, as a command run in one process does."""
+    What its steps publish (in their own processes) joins this process's :data:`PUBLISHED`, as a command run
+    in one process fills it: an interrupted run names it."""
     submitted: dict[str, tuple[str, str, str | None]] = {}  # step id → kind, key, digest of its newest before
     try:
         return _schedule(steps, registry, runner, log, submitted)
     except KeyboardInterrupt:
-        PUBLISHED.extend(_published_by(registry, submitted))
+        # A second Ctrl-C while the registry is read waits for the names; a registry that cannot be read then
+        # leaves them out: the interrupt is the news.
+        with held_interrupts(), contextlib.suppress(Exception):
+            PUBLISHED.extend(ref for ref in _published_by(registry, submitted) if ref not in PUBLISHED)
         raise
 
 
 def _published_by(registry: Registry, submitted: dict[str, tuple[str, str, str | None]]) -> list[str]:
-    """Refs of the versions the ``submitted`` steps published, found by their keys: a step may have published
-    and been stopped before it could answer."""
+    """Refs of the versions the ``submitted`` steps that never answered published, found by their keys: a step
+    may have published and been stopped before it could answer."""
     refs = []
     for kind, key, before in submitted.values():
         newest = published_for(registry, kind, key)
@@ -199,7 +204,8 @@ def _published_by(registry: Registry, submitted: dict[str, tuple[str, str, str |
 
 def _schedule(steps: list[Step], registry: Registry, runner: Runner, log: Log,
               submitted: dict[str, tuple[str, str, str | None]]) -> list[Outcome]:
-    """:func:`_side_by_side`'s loop; each step it starts is entered in ``submitted``."""
+    """:func:`_side_by_side`'s loop; each step it starts is entered in ``submitted``, and leaves it once it
+    answers with what it published."""
     counter = {step.id: f"[{i}/{len(steps)}] {step.id}" for i, step in enumerate(steps, 1)}
     needs = dependencies(steps)
     made: dict[str, Version] = {}
@@ -250,6 +256,8 @@ def _schedule(steps: list[Step], registry: Registry, runner: Runner, log: Log,
                     continue
                 made[step.id] = version
                 outcomes[step.id] = Outcome(step, version, False, seconds)
+                PUBLISHED.append(version.ref)
+                del submitted[step.id]
                 log(f"{counter[step.id]}: published {version.ref} in {seconds:.0f} s")
     first = next((err for err in failed.values() if err is not None), None)
     if first is not None:
