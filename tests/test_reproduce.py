@@ -65,6 +65,17 @@ def test_step_key_follows_what_a_step_makes_not_where_it_runs() -> None:
     assert step_key("deploy", base) != step_key("deploy", base.replace(policy="p@sha256:" + "1" * 64))
 
 
+def test_an_option_added_later_leaves_the_keys_made_before_it_alone() -> None:
+    """A study run before ``distill rollout_steps`` existed resumes after the upgrade: at its former value (1,
+    what distill did before) the field is not in the step key; any other value keys the step."""
+    from s2s.core.stages.distill import DistillConfig
+
+    before = DistillConfig(model="ddm")
+    assert "rollout_steps" not in before.key_dict() and "rollout_steps" in before.to_dict()
+    assert {k: v for k, v in before.to_dict().items() if k != "rollout_steps"} == before.key_dict()
+    assert step_key("distill", before) != step_key("distill", before.replace(rollout_steps=3))
+
+
 def test_a_stage_revision_makes_its_steps_run_again(monkeypatch) -> None:
     """A model family whose structure changed cannot load its old weights: reproduce must distil again."""
     import dataclasses

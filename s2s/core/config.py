@@ -49,11 +49,16 @@ def option(
     ge: float | None = None,
     lt: float | None = None,
     le: float | None = None,
+    former: Any = _MISSING,
 ) -> Any:
-    """A documented config field; bounds and choices are checked when the config is constructed."""
+    """A documented config field; bounds and choices are checked when the config is constructed. ``former``:
+    for a field added to a stage that had run without it, the value that does what the stage did before; at
+    that value :meth:`Config.key_dict` leaves the field out, so a step keyed before it existed is still found."""
     if not doc:
         raise ValueError("every config field needs a doc string")
     meta = {"doc": doc, "choices": choices, "gt": gt, "ge": ge, "lt": lt, "le": le}
+    if former is not _MISSING:
+        meta["former"] = former
     if default_factory is not _MISSING:
         return field(default_factory=default_factory, metadata=meta)
     return field(default=default, metadata=meta)
@@ -86,6 +91,17 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON/TOML-ready dict (tuples become lists, nested configs become dicts)."""
         return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+
+    def key_dict(self) -> dict[str, Any]:
+        """:meth:`to_dict` without the fields at their ``former`` value (:func:`option`), nested configs alike:
+        what identifies a recipe across code versions (``s2s reproduce``'s step keys)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if "former" in f.metadata and value == f.metadata["former"]:
+                continue
+            out[f.name] = value.key_dict() if isinstance(value, Config) else _plain(value)
+        return out
 
     @classmethod
     def from_dict(cls: type[C], data: dict[str, Any], source: str = "config") -> C:

@@ -268,8 +268,9 @@ def _schedule(steps: list[Step], registry: Registry, runner: Runner, log: Log,
 def step_key(stage: str, config: Config, stamps: dict[str, Any] | None = None) -> str:
     """Same stage, same resolved config (inputs pinned by digest) → same key; where it runs is left out. A
     stage whose artifacts changed meaning declares a ``REVISION``: its older steps are then done again. A
-    runner's ``stamps`` (a re-distillation round's) key too, so no other plan's step is taken for it."""
-    what = {k: v for k, v in config.to_dict().items() if k not in type(config).RUN_ONLY}
+    runner's ``stamps`` (a re-distillation round's) key too, so no other plan's step is taken for it. A field
+    added later is left out at the value that does what the stage did without it (``former``)."""
+    what = {k: v for k, v in config.key_dict().items() if k not in type(config).RUN_ONLY}
     keyed: dict[str, Any] = {"stage": stage, "config": what, **({"stamps": stamps} if stamps else {})}
     revision = STAGES[stage].revision
     if revision is not None:

@@ -95,7 +95,7 @@ class DistillConfig(Config):
     rollout_steps: int = option(1, "Steps of the model's own open-loop rollout in each training and validation "
                                    "loss (1 = the next step from the logged history); only windows with as many "
                                    "logged steps after them train. A re-distillation round uses 3 (s2s dagger).",
-                                ge=1, le=20)
+                                ge=1, le=20, former=1)
     seed: int = option(0, "Seed of the split, the initialisation and the shuffling.", ge=0)
     device: str = option("auto", "auto, cpu, cuda, cuda:N.")
     threads: int = option(0, "torch CPU threads (0 = torch's default).", ge=0)
