@@ -98,7 +98,7 @@ class Config:
         out: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if "former" in f.metadata and value == f.metadata["former"]:
+            if "former" in f.metadata and _plain(value) == _plain(f.metadata["former"]):
                 continue
             out[f.name] = value.key_dict() if isinstance(value, Config) else _plain(value)
         return out

@@ -92,17 +92,19 @@ def held_interrupts() -> Iterator[None]:
             return
         # Still here after the block: a signal cut putting the handlers back short, between two of them. This
         # one, and every later one, goes where it belongs.
-        signal.signal(signum, previous[signum])
-        _deliver(signum, previous[signum])
+        try:
+            _install({signum: previous[signum]})
+        finally:
+            _deliver(signum, previous[signum])
 
     try:
         _install(dict.fromkeys(previous, hold))
         yield
     finally:
-        closed = True
         try:
             _install(previous)
         finally:
+            closed = True  # only now: one arriving while they are put back is held with the rest, not twice
             for signum in dict.fromkeys(arrived):  # one delivery per kind: two Ctrl-C held read as one request
                 _deliver(signum, previous[signum])
 
@@ -154,7 +156,7 @@ def _install(handlers: dict[int, Any]) -> None:
     calls the interpreter may run a handler too; :func:`held_interrupts`' holder mends what that leaves.)"""
     raised: BaseException | None = None
     for sig, handler in handlers.items():
-        while signal.getsignal(sig) is not handler:
+        while signal.getsignal(sig) != handler:  # != : SIG_DFL given as 0 reads back as Handlers.SIG_DFL
             try:
                 signal.signal(sig, handler)
             except BaseException as err:  # noqa: BLE001 — a handler's exception, raised again below
