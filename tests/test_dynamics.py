@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -266,16 +267,17 @@ def test_a_mirror_image_flips_exactly_the_lateral_components() -> None:
     assert all(torch.equal(x, y) for x, y in zip(mirrored(h, a, d, which), (history, action, target)))
 
 
-def test_a_published_model_loads_without_its_dataset(small_registry: Registry) -> None:
+def test_a_published_model_loads_without_its_dataset(small_registry: Registry, tmp_path) -> None:
     distill(DistillConfig(model="trans", name="dyn-loadable", **{**BRIEF, "epochs": 1}), small_registry,
             show_progress=False)
     shown = json.loads(run_s2s("--registry", str(small_registry.root), "registry", "show", "dyn-loadable",
                                "--json").stdout)
     for key in ("ssde_m", "ade10_m", "fde10_m"):
         assert key in shown["metrics"]
-    dataset = small_registry.resolve("pybullet-mixed")
-    small_registry.remove(dataset.ref, force=True)
-    model = load_model(small_registry.get("dyn-loadable").root)
+    small_registry.close()
+    copy = Registry(shutil.copytree(small_registry.root, tmp_path / "registry"))  # the module's keeps its data
+    copy.remove(copy.resolve("pybullet-mixed").ref, force=True)
+    model = load_model(copy.get("dyn-loadable").root)
     history, action, _ = random_inputs()
     assert torch.isfinite(model(history, action)).all()
 
