@@ -79,9 +79,8 @@ def loss_on(model: DynamicsModel, windows: Windows, ends: np.ndarray, device: to
     for k in range(rollout):
         pred = model(history, action[:, k], surface[:, k] if model.conditional else None)
         total = total + torch.mean((model.normalized_delta(pred) - model.normalized_delta(target[:, k])) ** 2)
-        if k + 1 < rollout:  # the last prediction feeds no further step
-            velocity = history[:, -1, cv.HISTORY_VELOCITY] + pred[:, cv.BODY_VELOCITY]
-            history = cv.push_history(history, pred, velocity, action[:, k])
+        velocity = history[:, -1, cv.HISTORY_VELOCITY] + pred[:, cv.BODY_VELOCITY]
+        history = cv.push_history(history, pred, velocity, action[:, k])
     return total / rollout
 
 
